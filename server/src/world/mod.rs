@@ -1,0 +1,24 @@
+//! The simulated towing world: one module per stage of an episode step.
+//!
+//! An episode step ([`episode::SimEpisode::step`]) reads as its stages:
+//! commands are validated and clipped, the physics advances one control period
+//! in fixed substeps (PD velocity tracking, Coulomb ground friction on the load,
+//! rope-joint cables, contact detection), then reward and termination are
+//! evaluated, metrics are accumulated and every robot's observation is built.
+
+pub mod batch;
+pub mod episode;
+pub mod events;
+pub mod geometry;
+pub mod ids;
+pub mod map;
+pub mod metrics;
+pub mod observe;
+pub mod params;
+pub mod physics;
+pub mod planner;
+pub mod randomize;
+pub mod reward;
+pub mod scenario;
+
+pub use ids::RobotId;

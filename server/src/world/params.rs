@@ -1,0 +1,201 @@
+//! Parameter structs of the simulated world. Every field documents its unit and
+//! its default; the defaults are the calibrated ones described in
+//! `docs/world.md`.
+
+use serde::{Deserialize, Serialize};
+
+/// Fixed physical and task constants of the simulation (not randomized).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimParams {
+    /// Control period (s): one policy command per robot per period. Default 0.1 (10 Hz).
+    pub control_dt: f32,
+    /// Physics substeps per control period. Default 10 (a fixed 10 ms physics step).
+    pub substeps: u32,
+    /// Robot body length along its forward axis (m). Default 0.6 (about a Go1).
+    pub robot_length: f32,
+    /// Robot body width (m). Default 0.3.
+    pub robot_width: f32,
+    /// Robot mass (kg). Default 12.
+    pub robot_mass: f32,
+    /// Largest horizontal force a robot's legs can exert (N), the norm of the
+    /// PD output is clipped to it. Default 10: with μ = 0.5 one robot moves a
+    /// 1 kg load (4.9 N of friction) and three are needed for 4.6 kg (22.6 N).
+    pub robot_max_force: f32,
+    /// Largest yaw torque a robot can exert (N·m). Default 3.
+    pub robot_max_torque: f32,
+    /// Top forward speed command (m/s); also the reward weight α. Default 0.6.
+    pub max_forward_speed: f32,
+    /// Top backward speed command (m/s, positive). Default 0.3.
+    pub max_backward_speed: f32,
+    /// Top lateral speed command (m/s, either side). Default 0.3.
+    pub max_lateral_speed: f32,
+    /// Top yaw-rate command (rad/s, either way). Default 1.0.
+    pub max_yaw_rate: f32,
+    /// Load edge length (m); the load is a square box. Default 0.5.
+    pub load_size: f32,
+    /// Gravity used for the load's ground friction (m/s²). Default 9.81.
+    pub gravity: f32,
+    /// Goal threshold T_d (m): the task is done when the load centre is this
+    /// close to the goal. Default 0.5.
+    pub goal_threshold: f32,
+    /// Local-goal look-ahead along the A* path (m). Default 1.8.
+    pub lookahead: f32,
+    /// Timeout slope (s per metre of initial load–goal distance). Default 8.
+    pub timeout_per_metre: f32,
+    /// Timeout offset (s). Default 20.
+    pub timeout_offset: f32,
+}
+
+impl Default for SimParams {
+    fn default() -> Self {
+        Self {
+            control_dt: 0.1,
+            substeps: 10,
+            robot_length: 0.6,
+            robot_width: 0.3,
+            robot_mass: 12.0,
+            robot_max_force: 10.0,
+            robot_max_torque: 3.0,
+            max_forward_speed: 0.6,
+            max_backward_speed: 0.3,
+            max_lateral_speed: 0.3,
+            max_yaw_rate: 1.0,
+            load_size: 0.5,
+            gravity: 9.81,
+            goal_threshold: 0.5,
+            lookahead: 1.8,
+            timeout_per_metre: 8.0,
+            timeout_offset: 20.0,
+        }
+    }
+}
+
+impl SimParams {
+    /// The physics step (s): control period / substeps.
+    pub fn physics_dt(&self) -> f32 {
+        self.control_dt / self.substeps as f32
+    }
+
+    /// The reward weight α of the task-completion term: the robots' top speed.
+    pub fn alpha(&self) -> f32 {
+        self.max_forward_speed
+    }
+
+    /// Episode time limit (s) for an initial load–goal distance `d` (m):
+    /// T_max = 8·d + 20 with the defaults.
+    pub fn timeout(&self, d: f32) -> f32 {
+        self.timeout_per_metre * d + self.timeout_offset
+    }
+}
+
+/// A closed interval `[lo, hi]` a parameter is drawn from uniformly.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Range {
+    /// Lower bound.
+    pub lo: f32,
+    /// Upper bound (≥ lo; equal bounds fix the value).
+    pub hi: f32,
+}
+
+impl Range {
+    /// A range from its bounds.
+    pub const fn new(lo: f32, hi: f32) -> Self {
+        Self { lo, hi }
+    }
+
+    /// The mid-point, used as the nominal value.
+    pub fn mid(&self) -> f32 {
+        0.5 * (self.lo + self.hi)
+    }
+
+    /// A range that always gives `v`.
+    pub const fn fixed(v: f32) -> Self {
+        Self { lo: v, hi: v }
+    }
+}
+
+/// Ranges of the per-episode domain randomization (the paper's PD gains,
+/// friction, load mass, cable length and observation noise).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RandomizationParams {
+    /// Proportional gain of the linear velocity tracking (1/s), per robot. Default [3, 8].
+    pub kp_linear: Range,
+    /// Derivative gain of the linear velocity tracking (dimensionless), per robot. Default [0, 0.1].
+    pub kd_linear: Range,
+    /// Proportional gain of the yaw-rate tracking (1/s), per robot. Default [3, 8].
+    pub kp_yaw: Range,
+    /// Derivative gain of the yaw-rate tracking (dimensionless), per robot. Default [0, 0.1].
+    pub kd_yaw: Range,
+    /// Coulomb friction coefficient between load and ground. Default [0.35, 0.65].
+    pub friction: Range,
+    /// Load mass (kg). Default [0.8, 5.0] (the paper's 1 kg and 4.6 kg inside).
+    pub load_mass: Range,
+    /// Cable length (m), per robot. Default [0.9, 1.1].
+    pub cable_length: Range,
+    /// Standard deviation of the Gaussian noise on observed positions (m). Default [0, 0.02].
+    pub obs_noise: Range,
+}
+
+impl Default for RandomizationParams {
+    fn default() -> Self {
+        Self {
+            kp_linear: Range::new(3.0, 8.0),
+            kd_linear: Range::new(0.0, 0.1),
+            kp_yaw: Range::new(3.0, 8.0),
+            kd_yaw: Range::new(0.0, 0.1),
+            friction: Range::new(0.35, 0.65),
+            load_mass: Range::new(0.8, 5.0),
+            cable_length: Range::new(0.9, 1.1),
+            obs_noise: Range::new(0.0, 0.02),
+        }
+    }
+}
+
+impl RandomizationParams {
+    /// Every range collapsed to its mid-point: the nominal, deterministic dynamics.
+    pub fn nominal(&self) -> Self {
+        let f = |r: Range| Range::fixed(r.mid());
+        Self {
+            kp_linear: f(self.kp_linear),
+            kd_linear: f(self.kd_linear),
+            kp_yaw: f(self.kp_yaw),
+            kd_yaw: f(self.kd_yaw),
+            friction: f(self.friction),
+            load_mass: f(self.load_mass),
+            cable_length: f(self.cable_length),
+            obs_noise: f(self.obs_noise),
+        }
+    }
+
+    /// Checks that every range is finite, ordered and physically meaningful;
+    /// the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let fields = [
+            ("kp_linear", self.kp_linear, 0.0),
+            ("kd_linear", self.kd_linear, 0.0),
+            ("kp_yaw", self.kp_yaw, 0.0),
+            ("kd_yaw", self.kd_yaw, 0.0),
+            ("friction", self.friction, 0.0),
+            ("load_mass", self.load_mass, 1e-3),
+            ("cable_length", self.cable_length, 0.3),
+            ("obs_noise", self.obs_noise, 0.0),
+        ];
+        for (name, r, min) in fields {
+            if !(r.lo.is_finite() && r.hi.is_finite()) {
+                return Err(format!(
+                    "{name}: bounds must be finite, got [{}, {}]",
+                    r.lo, r.hi
+                ));
+            }
+            if r.lo > r.hi {
+                return Err(format!("{name}: lo {} is above hi {}", r.lo, r.hi));
+            }
+            if r.lo < min {
+                return Err(format!("{name}: lo {} is below the minimum {min}", r.lo));
+            }
+        }
+        Ok(())
+    }
+}

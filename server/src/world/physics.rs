@@ -1,0 +1,764 @@
+//! rapier2d physics of the towing system, seen from above (no gravity in the
+//! plane).
+//!
+//! * Robots: dynamic boxes. Each physics substep a PD law tracks the commanded
+//!   (forward, lateral, yaw-rate) velocity in the robot frame; the force norm
+//!   and the torque are clipped to the robot's limits — this is what makes the
+//!   number of robots a load needs depend on its mass and friction.
+//! * Load: a dynamic square box. Coulomb ground friction is a free joint to the
+//!   ground whose velocity motors target zero velocity with their force capped
+//!   at μ·m·g (and the yaw torque at μ·m·g·r̄, r̄ ≈ 0.383·edge the mean lever arm
+//!   of a uniformly pressed square). The constraint solver therefore gives true
+//!   static friction (a load pulled below the threshold does not creep) and
+//!   kinetic friction above it. The linear axes are turned to the load's
+//!   direction of motion each substep so the friction cone is round, not square.
+//! * Cables: rope joints from each robot's centroid to its attachment point:
+//!   no force while slack (shorter than the cable), inextensible when taut.
+//!   Rope joints do not collide with anything, so cables pass over obstacles.
+//! * Walls and obstacles: colliders of one fixed body.
+//!
+//! Any contact between two bodies is reported by [`Physics::step`] as a
+//! [`Contact`] naming both bodies; the episode ends on it.
+
+use rapier2d::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::geometry::{Pose2, Rect, Vec2};
+use super::ids::RobotId;
+use super::map::{Attachment, MapInstance};
+use super::params::SimParams;
+use super::randomize::{LoadDynamics, RobotDynamics};
+
+/// A velocity command in the robot frame, already checked and clipped.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Twist {
+    /// Forward speed (m/s), robot x axis.
+    pub forward: f32,
+    /// Lateral speed (m/s), robot y axis (left positive).
+    pub lateral: f32,
+    /// Yaw rate (rad/s), counter-clockwise positive.
+    pub yaw_rate: f32,
+}
+
+/// A body taking part in a contact.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(tag = "kind", content = "index", rename_all = "snake_case")]
+pub enum BodyRef {
+    /// A robot.
+    Robot(RobotId),
+    /// The load.
+    Load,
+    /// Obstacle number i of the map.
+    Obstacle(u32),
+    /// Boundary wall number i (bottom, top, left, right).
+    Wall(u32),
+}
+
+impl BodyRef {
+    fn encode(self) -> u128 {
+        match self {
+            BodyRef::Robot(id) => (1u128 << 64) | id.0 as u128,
+            BodyRef::Load => 2u128 << 64,
+            BodyRef::Obstacle(i) => (3u128 << 64) | i as u128,
+            BodyRef::Wall(i) => (4u128 << 64) | i as u128,
+        }
+    }
+
+    fn decode(v: u128) -> Option<Self> {
+        let idx = (v & u64::MAX as u128) as u32;
+        Some(match v >> 64 {
+            1 => BodyRef::Robot(RobotId(idx)),
+            2 => BodyRef::Load,
+            3 => BodyRef::Obstacle(idx),
+            4 => BodyRef::Wall(idx),
+            _ => return None,
+        })
+    }
+
+    fn rank(self) -> u8 {
+        match self {
+            BodyRef::Robot(_) => 0,
+            BodyRef::Load => 1,
+            BodyRef::Obstacle(_) => 2,
+            BodyRef::Wall(_) => 3,
+        }
+    }
+}
+
+/// Two bodies touching: `a` sorts before `b` (robots, then load, obstacles, walls).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Contact {
+    /// First body.
+    pub a: BodyRef,
+    /// Second body.
+    pub b: BodyRef,
+}
+
+impl Contact {
+    fn new(x: BodyRef, y: BodyRef) -> Self {
+        let key = |r: BodyRef| (r.rank(), r.encode());
+        if key(x) <= key(y) {
+            Contact { a: x, b: y }
+        } else {
+            Contact { a: y, b: x }
+        }
+    }
+}
+
+/// Distance (m) below which two colliders count as touching.
+const CONTACT_DISTANCE: f32 = 1e-3;
+/// Mean distance from the centre of a unit square to its points: the lever
+/// arm of uniformly distributed Coulomb friction against yaw.
+const SQUARE_MEAN_LEVER: f32 = 0.382_598;
+/// Damping of the friction motors: stiff enough to stop the load in one step.
+const FRICTION_MOTOR_DAMPING: f32 = 1.0e9;
+/// Cables within this distance (m) of their length count as taut.
+pub const TAUT_TOLERANCE: f32 = 0.01;
+
+/// A displacement being applied to a robot by a push event.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Push {
+    velocity: Vec2,
+    remaining: f32,
+}
+
+/// One robot in the physics.
+#[derive(Clone, Debug)]
+pub struct RobotBody {
+    /// Its id.
+    pub id: RobotId,
+    /// Where its cable meets the load.
+    pub attachment: Attachment,
+    /// Its randomized dynamics.
+    pub dynamics: RobotDynamics,
+    body: RigidBodyHandle,
+    cable: ImpulseJointHandle,
+    command: Twist,
+    prev_error: [f32; 3],
+    push: Option<Push>,
+}
+
+/// The physics of one episode.
+pub struct Physics {
+    world: PhysicsWorld,
+    sim: SimParams,
+    load: RigidBodyHandle,
+    friction_joint: ImpulseJointHandle,
+    robots: Vec<RobotBody>,
+    obstacles: Vec<Rect>,
+    walls: Vec<Rect>,
+    next_id: u32,
+    friction: f32,
+    load_mass: f32,
+}
+
+impl Physics {
+    /// Builds the bodies, colliders and cables of `map`.
+    pub fn new(
+        map: &MapInstance,
+        robots: &[RobotDynamics],
+        load: LoadDynamics,
+        sim: &SimParams,
+    ) -> Self {
+        let mut world = PhysicsWorld::new();
+        world.gravity = Vector::ZERO;
+        world.integration_parameters.dt = sim.physics_dt();
+        // Without the position-only stabilization pass every correction of a
+        // stretched cable goes through velocities, where the friction motors see
+        // it: a load held by static friction then stays put (creep < 0.1 mm/s)
+        // instead of being walked forward by the cable's position corrections.
+        world
+            .integration_parameters
+            .num_internal_stabilization_iterations = 0;
+        let fixed = world.insert_body(RigidBodyBuilder::fixed());
+        for (i, o) in map.obstacles.iter().enumerate() {
+            insert_box(
+                &mut world,
+                fixed,
+                o.pose,
+                o.length,
+                o.width,
+                1.0,
+                BodyRef::Obstacle(i as u32),
+                true,
+            );
+        }
+        for (i, w) in map.walls.iter().enumerate() {
+            insert_box(
+                &mut world,
+                fixed,
+                w.pose,
+                w.length,
+                w.width,
+                1.0,
+                BodyRef::Wall(i as u32),
+                true,
+            );
+        }
+        let load_body = world.insert_body(
+            RigidBodyBuilder::dynamic()
+                .translation(map.load.position())
+                .rotation(map.load.yaw)
+                .can_sleep(false),
+        );
+        let s = sim.load_size;
+        insert_box(
+            &mut world,
+            load_body,
+            Pose2::default(),
+            s,
+            s,
+            load.load_mass / (s * s),
+            BodyRef::Load,
+            false,
+        );
+        let ground = world.insert_body(RigidBodyBuilder::fixed());
+        let friction = GenericJointBuilder::new(JointAxesMask::empty())
+            .local_frame1(Pose::from_translation(map.load.position()))
+            .local_frame2(Pose::IDENTITY)
+            .motor_model(JointAxis::LinX, MotorModel::ForceBased)
+            .motor_model(JointAxis::LinY, MotorModel::ForceBased)
+            .motor_model(JointAxis::AngX, MotorModel::ForceBased)
+            .motor_velocity(JointAxis::LinX, 0.0, FRICTION_MOTOR_DAMPING)
+            .motor_velocity(JointAxis::LinY, 0.0, FRICTION_MOTOR_DAMPING)
+            .motor_velocity(JointAxis::AngX, 0.0, FRICTION_MOTOR_DAMPING)
+            .contacts_enabled(false)
+            .build();
+        let friction_joint = world.insert_impulse_joint(ground, load_body, friction);
+        let mut physics = Self {
+            world,
+            sim: sim.clone(),
+            load: load_body,
+            friction_joint,
+            robots: Vec::with_capacity(robots.len()),
+            obstacles: map.obstacles.clone(),
+            walls: map.walls.clone(),
+            next_id: 0,
+            friction: load.friction,
+            load_mass: load.load_mass,
+        };
+        physics.update_friction_limits();
+        for ((pose, attachment), dynamics) in map.robots.iter().zip(&map.attachments).zip(robots) {
+            physics.add_robot(*pose, *attachment, *dynamics);
+        }
+        physics
+    }
+
+    /// Adds a robot at `pose` with its cable to `attachment`; returns its new id.
+    pub fn add_robot(
+        &mut self,
+        pose: Pose2,
+        attachment: Attachment,
+        dynamics: RobotDynamics,
+    ) -> RobotId {
+        let id = RobotId(self.next_id);
+        self.next_id += 1;
+        let body = self.world.insert_body(
+            RigidBodyBuilder::dynamic()
+                .translation(pose.position())
+                .rotation(pose.yaw)
+                .can_sleep(false),
+        );
+        let (l, w) = (self.sim.robot_length, self.sim.robot_width);
+        insert_box(
+            &mut self.world,
+            body,
+            Pose2::default(),
+            l,
+            w,
+            self.sim.robot_mass / (l * w),
+            BodyRef::Robot(id),
+            false,
+        );
+        let rope = RopeJointBuilder::new(dynamics.cable_length)
+            .local_anchor1(Vector::ZERO)
+            .local_anchor2(attachment.local)
+            .contacts_enabled(true)
+            .build();
+        let cable = self.world.insert_impulse_joint(body, self.load, rope);
+        self.robots.push(RobotBody {
+            id,
+            attachment,
+            dynamics,
+            body,
+            cable,
+            command: Twist::default(),
+            prev_error: [0.0; 3],
+            push: None,
+        });
+        id
+    }
+
+    /// Removes a robot and its cable. Returns false for an unknown id.
+    pub fn remove_robot(&mut self, id: RobotId) -> bool {
+        let Some(k) = self.robots.iter().position(|r| r.id == id) else {
+            return false;
+        };
+        let r = self.robots.remove(k);
+        self.world.remove_impulse_joint(r.cable);
+        self.world.remove_body(r.body);
+        true
+    }
+
+    /// Adds `kg` to the load's mass (may be negative down to a small floor).
+    pub fn add_load_mass(&mut self, kg: f32) {
+        self.load_mass = (self.load_mass + kg).max(0.05);
+        let base = self.sim.load_size * self.sim.load_size;
+        let density = self.load_mass / base;
+        let colliders: Vec<ColliderHandle> = self.world.bodies[self.load].colliders().to_vec();
+        for c in colliders {
+            if let Some(col) = self.world.colliders.get_mut(c) {
+                col.set_density(density);
+            }
+        }
+        self.update_friction_limits();
+    }
+
+    /// Starts displacing robot `id` by `displacement` (m, world frame) spread
+    /// evenly over `duration` seconds, regardless of its own control.
+    pub fn push(&mut self, id: RobotId, displacement: Vec2, duration: f32) -> bool {
+        let Some(r) = self.robots.iter_mut().find(|r| r.id == id) else {
+            return false;
+        };
+        let duration = duration.max(self.sim.physics_dt());
+        r.push = Some(Push {
+            velocity: displacement / duration,
+            remaining: duration,
+        });
+        true
+    }
+
+    fn update_friction_limits(&mut self) {
+        let normal = self.friction * self.load_mass * self.sim.gravity;
+        let torque = normal * SQUARE_MEAN_LEVER * self.sim.load_size;
+        if let Some(j) = self
+            .world
+            .impulse_joints
+            .get_mut(self.friction_joint, false)
+        {
+            j.data
+                .set_motor_max_force(JointAxis::LinX, normal)
+                .set_motor_max_force(JointAxis::LinY, normal)
+                .set_motor_max_force(JointAxis::AngX, torque);
+        }
+    }
+
+    /// Sets the command each robot tracks until the next call; robots not
+    /// listed keep a zero command.
+    pub fn set_commands(&mut self, commands: &[(RobotId, Twist)]) {
+        for r in &mut self.robots {
+            r.command = commands
+                .iter()
+                .find(|(id, _)| *id == r.id)
+                .map(|c| c.1)
+                .unwrap_or_default();
+        }
+    }
+
+    /// Advances one control period (the configured substeps). Returns the
+    /// first contact seen, after which the caller ends the episode; the
+    /// substeps stop at the contact.
+    pub fn step(&mut self) -> Option<Contact> {
+        let dt = self.sim.physics_dt();
+        for _ in 0..self.sim.substeps {
+            self.apply_robot_control(dt);
+            self.align_friction_frame();
+            self.world.step();
+            self.apply_pushes(dt);
+            if let Some(c) = self.first_contact() {
+                return Some(c);
+            }
+        }
+        None
+    }
+
+    /// PD velocity tracking with clipped force and torque, as impulses.
+    fn apply_robot_control(&mut self, dt: f32) {
+        let (max_f, max_t) = (self.sim.robot_max_force, self.sim.robot_max_torque);
+        for r in &mut self.robots {
+            let Some(rb) = self.world.bodies.get_mut(r.body) else {
+                continue;
+            };
+            let yaw = rb.rotation().angle();
+            let (s, c) = yaw.sin_cos();
+            let want = Vec2::new(
+                c * r.command.forward - s * r.command.lateral,
+                s * r.command.forward + c * r.command.lateral,
+            );
+            let v = rb.linvel();
+            let e = want - v;
+            let ew = r.command.yaw_rate - rb.angvel();
+            let de = Vec2::new(e.x - r.prev_error[0], e.y - r.prev_error[1]) / dt;
+            let dew = (ew - r.prev_error[2]) / dt;
+            r.prev_error = [e.x, e.y, ew];
+            let d = r.dynamics;
+            let mut force = (e * d.kp_linear + de * d.kd_linear) * rb.mass();
+            let norm = force.length();
+            if norm > max_f {
+                force *= max_f / norm;
+            }
+            let inertia = rb.mass_properties().local_mprops.principal_inertia();
+            let torque = ((ew * d.kp_yaw + dew * d.kd_yaw) * inertia).clamp(-max_t, max_t);
+            rb.apply_impulse(force * dt, true);
+            rb.apply_torque_impulse(torque * dt, true);
+        }
+    }
+
+    /// Keeps the friction joint's frame at the load, its x axis along the
+    /// load's velocity, so the per-axis friction caps form a round cone.
+    fn align_friction_frame(&mut self) {
+        let rb = &self.world.bodies[self.load];
+        let p = rb.translation();
+        let v = rb.linvel();
+        let Some(j) = self
+            .world
+            .impulse_joints
+            .get_mut(self.friction_joint, false)
+        else {
+            return;
+        };
+        let angle = if v.length_squared() > 1e-8 {
+            v.y.atan2(v.x)
+        } else {
+            j.data.local_frame1.rotation.angle()
+        };
+        j.data.set_local_frame1(Pose::new(p, angle));
+    }
+
+    fn apply_pushes(&mut self, dt: f32) {
+        for r in &mut self.robots {
+            let Some(push) = r.push.as_mut() else {
+                continue;
+            };
+            let Some(rb) = self.world.bodies.get_mut(r.body) else {
+                continue;
+            };
+            let step = dt.min(push.remaining);
+            rb.set_translation(rb.translation() + push.velocity * step, true);
+            push.remaining -= step;
+            if push.remaining <= 0.0 {
+                r.push = None;
+            }
+        }
+    }
+
+    /// The first pair of bodies touching, by exact geometry of the boxes
+    /// (separating axes, [`CONTACT_DISTANCE`] of slack), in a fixed order:
+    /// robots against robots, the load, obstacles, walls; then the load.
+    fn first_contact(&self) -> Option<Contact> {
+        let robots: Vec<(RobotId, Rect)> = self
+            .robots
+            .iter()
+            .map(|r| {
+                (
+                    r.id,
+                    Rect::new(
+                        self.pose_of(r.body),
+                        self.sim.robot_length,
+                        self.sim.robot_width,
+                    )
+                    .inflated(CONTACT_DISTANCE),
+                )
+            })
+            .collect();
+        let s = self.sim.load_size;
+        let load = Rect::new(self.pose_of(self.load), s, s).inflated(CONTACT_DISTANCE);
+        let fixed = self
+            .obstacles
+            .iter()
+            .enumerate()
+            .map(|(i, o)| (BodyRef::Obstacle(i as u32), o))
+            .chain(
+                self.walls
+                    .iter()
+                    .enumerate()
+                    .map(|(i, w)| (BodyRef::Wall(i as u32), w)),
+            );
+        for (k, (id, body)) in robots.iter().enumerate() {
+            if let Some((other, _)) = robots[k + 1..].iter().find(|(_, o)| body.overlaps(o)) {
+                return Some(Contact::new(BodyRef::Robot(*id), BodyRef::Robot(*other)));
+            }
+            if body.overlaps(&load) {
+                return Some(Contact::new(BodyRef::Robot(*id), BodyRef::Load));
+            }
+            if let Some((tag, _)) = fixed.clone().find(|(_, o)| body.overlaps(o)) {
+                return Some(Contact::new(BodyRef::Robot(*id), tag));
+            }
+        }
+        fixed
+            .clone()
+            .find(|(_, o)| load.overlaps(o))
+            .map(|(tag, _)| Contact::new(BodyRef::Load, tag))
+    }
+
+    /// The robots, in id order.
+    pub fn robots(&self) -> &[RobotBody] {
+        &self.robots
+    }
+
+    /// Pose of robot `id`, or `None` if unknown.
+    pub fn robot_pose(&self, id: RobotId) -> Option<Pose2> {
+        let r = self.robots.iter().find(|r| r.id == id)?;
+        Some(self.pose_of(r.body))
+    }
+
+    /// Pose of each robot, in id order.
+    pub fn robot_poses(&self) -> Vec<(RobotId, Pose2)> {
+        self.robots
+            .iter()
+            .map(|r| (r.id, self.pose_of(r.body)))
+            .collect()
+    }
+
+    /// Linear velocity (m/s, world) of robot `id`.
+    pub fn robot_velocity(&self, id: RobotId) -> Option<Vec2> {
+        let r = self.robots.iter().find(|r| r.id == id)?;
+        Some(self.world.bodies[r.body].linvel())
+    }
+
+    /// The load's pose.
+    pub fn load_pose(&self) -> Pose2 {
+        self.pose_of(self.load)
+    }
+
+    /// The load's linear velocity (m/s, world).
+    pub fn load_velocity(&self) -> Vec2 {
+        self.world.bodies[self.load].linvel()
+    }
+
+    /// The load's current mass (kg).
+    pub fn load_mass(&self) -> f32 {
+        self.load_mass
+    }
+
+    /// The load–ground friction coefficient.
+    pub fn friction(&self) -> f32 {
+        self.friction
+    }
+
+    /// World position of robot `r`'s attachment point on the load.
+    pub fn attachment_point(&self, r: &RobotBody) -> Vec2 {
+        self.load_pose().transform_point(r.attachment.local)
+    }
+
+    /// Whether robot `r`'s cable is taut (stretched to its length, within
+    /// [`TAUT_TOLERANCE`]).
+    pub fn cable_taut(&self, r: &RobotBody) -> bool {
+        let p = self.pose_of(r.body).position();
+        (p - self.attachment_point(r)).length() >= r.dynamics.cable_length - TAUT_TOLERANCE
+    }
+
+    /// The next id a robot added to this episode would get.
+    pub fn next_robot_id(&self) -> RobotId {
+        RobotId(self.next_id)
+    }
+
+    fn pose_of(&self, h: RigidBodyHandle) -> Pose2 {
+        let rb = &self.world.bodies[h];
+        let p = rb.translation();
+        Pose2::new(p.x, p.y, rb.rotation().angle())
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn insert_box(
+    world: &mut PhysicsWorld,
+    body: RigidBodyHandle,
+    local: Pose2,
+    length: f32,
+    width: f32,
+    density: f32,
+    tag: BodyRef,
+    fixed: bool,
+) {
+    let mut builder = ColliderBuilder::cuboid(0.5 * length, 0.5 * width)
+        .position(Pose::new(local.position(), local.yaw))
+        .friction(0.0)
+        .restitution(0.0)
+        .user_data(tag.encode());
+    if !fixed {
+        builder = builder.density(density);
+    }
+    world.insert_collider(builder, Some(body));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::map::attachment_layout;
+    use crate::world::planner::Path;
+    use crate::world::scenario::ArenaSpec;
+
+    /// A 20 x 20 m empty arena, load at (10, 10) facing +x, the given robots
+    /// on the standard attachment layout.
+    fn scene(robots: &[Pose2], load_mass: f32) -> Physics {
+        scene_with(robots, attachment_layout(robots.len(), 0.5), load_mass)
+    }
+
+    fn scene_with(robots: &[Pose2], attachments: Vec<Attachment>, load_mass: f32) -> Physics {
+        let sim = SimParams::default();
+        let map = MapInstance {
+            arena: ArenaSpec {
+                width: 20.0,
+                height: 20.0,
+            },
+            obstacles: vec![],
+            walls: vec![],
+            load: Pose2::new(10.0, 10.0, 0.0),
+            goal: Vec2::new(18.0, 10.0),
+            robots: robots.to_vec(),
+            attachments,
+            path: Path::new(vec![Vec2::new(10.0, 10.0), Vec2::new(18.0, 10.0)]),
+        };
+        let dynamics = RobotDynamics {
+            kp_linear: 5.5,
+            kd_linear: 0.05,
+            kp_yaw: 5.5,
+            kd_yaw: 0.05,
+            cable_length: 1.0,
+        };
+        let load = LoadDynamics {
+            friction: 0.5,
+            load_mass,
+            obs_noise: 0.0,
+        };
+        Physics::new(&map, &vec![dynamics; robots.len()], load, &sim)
+    }
+
+    fn run(p: &mut Physics, steps: usize, twist: Twist) {
+        let cmds: Vec<_> = p.robots().iter().map(|r| (r.id, twist)).collect();
+        p.set_commands(&cmds);
+        for _ in 0..steps {
+            assert_eq!(p.step(), None, "unexpected contact");
+        }
+    }
+
+    const FORWARD: Twist = Twist {
+        forward: 0.6,
+        lateral: 0.0,
+        yaw_rate: 0.0,
+    };
+
+    /// `n` robots pulling forward (+x) together in a fan: cables to points
+    /// spread along the load's front edge, each robot 0.999 m from its point
+    /// (just taut) and facing along its cable, the robots 0.7 m apart sideways.
+    fn pullers(n: usize) -> (Vec<Pose2>, Vec<Attachment>) {
+        let attachments: Vec<Attachment> = (0..n)
+            .map(|k| Attachment {
+                local: Vec2::new(0.25, (k as f32 - (n as f32 - 1.0) / 2.0) * 0.15),
+                edge_angle: 0.0,
+            })
+            .collect();
+        let robots = (0..n)
+            .map(|k| {
+                let y = 10.0 + (k as f32 - (n as f32 - 1.0) / 2.0) * 0.7;
+                let a = Vec2::new(10.0, 10.0) + attachments[k].local;
+                let dy = y - a.y;
+                let dx = (0.999f32 * 0.999 - dy * dy).sqrt();
+                Pose2::new(a.x + dx, y, dy.atan2(dx))
+            })
+            .collect();
+        (robots, attachments)
+    }
+
+    #[test]
+    fn slack_cable_leaves_load_still_taut_cable_tows() {
+        // Robot 0.5 m from its attachment (0.25 ahead of the load centre): slack.
+        let mut p = scene(&[Pose2::new(10.75, 10.0, 0.0)], 1.0);
+        // Circle slowly inside the cable length for 2 s.
+        run(
+            &mut p,
+            20,
+            Twist {
+                forward: 0.1,
+                lateral: 0.0,
+                yaw_rate: 0.5,
+            },
+        );
+        let r = &p.robots()[0];
+        assert!(!p.cable_taut(r));
+        let moved = (p.load_pose().position() - Vec2::new(10.0, 10.0)).length();
+        assert_eq!(moved, 0.0, "slack cable moved the load by {moved} m");
+        // Now walk away: the cable goes taut and the 1 kg load follows.
+        run(&mut p, 80, FORWARD);
+        assert!(p.cable_taut(&p.robots()[0]));
+        let moved = p.load_pose().x - 10.0;
+        assert!(
+            moved > 1.0,
+            "taut cable moved the load only {moved} m in 8 s"
+        );
+    }
+
+    #[test]
+    fn one_robot_tows_1kg_but_not_4_6kg_three_robots_tow_4_6kg() {
+        let mut light = {
+            let (r, a) = pullers(1);
+            scene_with(&r, a, 1.0)
+        };
+        run(&mut light, 100, FORWARD);
+        let d_light = light.load_pose().x - 10.0;
+        assert!(
+            d_light > 2.0,
+            "one robot moved 1 kg only {d_light} m in 10 s"
+        );
+
+        // Below the friction threshold the load may give a little when the cable
+        // snaps taut, then stays put: it is held, not creeping.
+        for n in [1, 2] {
+            let mut heavy = {
+                let (r, a) = pullers(n);
+                scene_with(&r, a, 4.6)
+            };
+            run(&mut heavy, 20, FORWARD);
+            let settled = heavy.load_pose().position();
+            run(&mut heavy, 80, FORWARD);
+            let d = (heavy.load_pose().position() - settled).length();
+            let total = (heavy.load_pose().position() - Vec2::new(10.0, 10.0)).length();
+            assert!(d < 2e-3, "{n} robot(s) kept moving 4.6 kg: {d} m in 8 s");
+            assert!(total < 0.05, "{n} robot(s) moved 4.6 kg by {total} m");
+        }
+        let mut three = {
+            let (r, a) = pullers(3);
+            scene_with(&r, a, 4.6)
+        };
+        run(&mut three, 100, FORWARD);
+        let d3 = three.load_pose().x - 10.0;
+        assert!(d3 > 0.5, "three robots moved 4.6 kg only {d3} m in 10 s");
+    }
+
+    #[test]
+    fn contact_names_both_bodies() {
+        // Two robots nose to tail 0.1 m apart, inside cable reach, driven into each other.
+        let mut p = scene(
+            &[Pose2::new(10.5, 10.9, 0.0), Pose2::new(9.8, 10.9, 0.0)],
+            1.0,
+        );
+        let cmds = [
+            (
+                RobotId(0),
+                Twist {
+                    forward: -0.3,
+                    lateral: 0.0,
+                    yaw_rate: 0.0,
+                },
+            ),
+            (
+                RobotId(1),
+                Twist {
+                    forward: 0.3,
+                    lateral: 0.0,
+                    yaw_rate: 0.0,
+                },
+            ),
+        ];
+        p.set_commands(&cmds);
+        let contact = (0..30).find_map(|_| p.step()).expect("robots must touch");
+        assert_eq!(
+            contact,
+            Contact {
+                a: BodyRef::Robot(RobotId(0)),
+                b: BodyRef::Robot(RobotId(1))
+            }
+        );
+    }
+}

@@ -1,0 +1,362 @@
+//! The load's global planner: A* on an occupancy grid of the map whose
+//! obstacles are inflated by the load's footprint, run once at episode start,
+//! and the local goal that walks along the resulting path.
+
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+use serde::{Deserialize, Serialize};
+
+use super::geometry::{point_segment_distance, Rect, Vec2};
+
+/// Planner grid resolution (m).
+pub const GRID_RESOLUTION: f32 = 0.1;
+/// Clearance added to the load's circumradius when inflating obstacles (m).
+pub const INFLATION_MARGIN: f32 = 0.05;
+
+/// How far obstacles are inflated for a square load of edge `load_size`: its
+/// circumradius (the load may turn) plus [`INFLATION_MARGIN`].
+pub fn inflation_for(load_size: f32) -> f32 {
+    load_size * std::f32::consts::FRAC_1_SQRT_2 + INFLATION_MARGIN
+}
+
+/// A boolean occupancy grid of the arena: a cell is blocked when its centre is
+/// within the inflation radius of an obstacle or of the arena boundary.
+#[derive(Clone, Debug)]
+pub struct OccupancyGrid {
+    /// Cell size (m).
+    pub resolution: f32,
+    /// Cells along x.
+    pub nx: usize,
+    /// Cells along y.
+    pub ny: usize,
+    blocked: Vec<bool>,
+}
+
+impl OccupancyGrid {
+    /// Rasterizes `obstacles` inflated by `inflation` into a grid of the
+    /// `width` × `height` arena.
+    pub fn new(
+        width: f32,
+        height: f32,
+        obstacles: &[Rect],
+        inflation: f32,
+        resolution: f32,
+    ) -> Self {
+        let nx = (width / resolution).ceil().max(1.0) as usize;
+        let ny = (height / resolution).ceil().max(1.0) as usize;
+        let mut blocked = vec![false; nx * ny];
+        for j in 0..ny {
+            for i in 0..nx {
+                let c = Vec2::new((i as f32 + 0.5) * resolution, (j as f32 + 0.5) * resolution);
+                if c.x < inflation
+                    || c.y < inflation
+                    || c.x > width - inflation
+                    || c.y > height - inflation
+                {
+                    blocked[j * nx + i] = true;
+                }
+            }
+        }
+        for o in obstacles {
+            let r = o.bounding_radius() + inflation;
+            let p = o.pose.position();
+            let i0 = ((p.x - r) / resolution).floor().max(0.0) as usize;
+            let j0 = ((p.y - r) / resolution).floor().max(0.0) as usize;
+            let i1 = (((p.x + r) / resolution).ceil() as usize).min(nx);
+            let j1 = (((p.y + r) / resolution).ceil() as usize).min(ny);
+            for j in j0..j1 {
+                for i in i0..i1 {
+                    let c = Vec2::new((i as f32 + 0.5) * resolution, (j as f32 + 0.5) * resolution);
+                    if o.distance_to_point(c) <= inflation {
+                        blocked[j * nx + i] = true;
+                    }
+                }
+            }
+        }
+        Self {
+            resolution,
+            nx,
+            ny,
+            blocked,
+        }
+    }
+
+    fn cell_of(&self, p: Vec2) -> Option<(usize, usize)> {
+        if !(p.x.is_finite() && p.y.is_finite()) || p.x < 0.0 || p.y < 0.0 {
+            return None;
+        }
+        let i = (p.x / self.resolution) as usize;
+        let j = (p.y / self.resolution) as usize;
+        (i < self.nx && j < self.ny).then_some((i, j))
+    }
+
+    fn centre(&self, i: usize, j: usize) -> Vec2 {
+        Vec2::new(
+            (i as f32 + 0.5) * self.resolution,
+            (j as f32 + 0.5) * self.resolution,
+        )
+    }
+
+    /// Whether the cell containing `p` is free (false outside the grid).
+    pub fn is_free(&self, p: Vec2) -> bool {
+        self.cell_of(p)
+            .is_some_and(|(i, j)| !self.blocked[j * self.nx + i])
+    }
+
+    /// Whether every point of the segment `a`–`b` lies in free cells.
+    pub fn segment_free(&self, a: Vec2, b: Vec2) -> bool {
+        let n = ((b - a).length() / (0.5 * self.resolution)).ceil().max(1.0) as usize;
+        (0..=n).all(|k| self.is_free(a + (b - a) * (k as f32 / n as f32)))
+    }
+
+    /// A* from `start` to `goal` (8-connected, no corner cutting), then
+    /// shortened by line-of-sight; the polyline starts at `start` and ends at
+    /// `goal`. `None` when either end is blocked or no path exists.
+    pub fn plan(&self, start: Vec2, goal: Vec2) -> Option<Path> {
+        let (si, sj) = self.cell_of(start)?;
+        let (gi, gj) = self.cell_of(goal)?;
+        let idx = |i: usize, j: usize| j * self.nx + i;
+        if self.blocked[idx(si, sj)] || self.blocked[idx(gi, gj)] {
+            return None;
+        }
+        let h = |i: usize, j: usize| {
+            let dx = (i as f32 - gi as f32).abs();
+            let dy = (j as f32 - gj as f32).abs();
+            dx.max(dy) + (std::f32::consts::SQRT_2 - 1.0) * dx.min(dy)
+        };
+        let mut g = vec![f32::INFINITY; self.nx * self.ny];
+        let mut parent = vec![usize::MAX; self.nx * self.ny];
+        let mut open = BinaryHeap::new();
+        g[idx(si, sj)] = 0.0;
+        open.push(Node {
+            f: h(si, sj),
+            cell: idx(si, sj),
+        });
+        let goal_cell = idx(gi, gj);
+        while let Some(Node { f, cell }) = open.pop() {
+            if cell == goal_cell {
+                break;
+            }
+            let (ci, cj) = (cell % self.nx, cell / self.nx);
+            if f > g[cell] + h(ci, cj) + 1e-4 {
+                continue; // stale entry
+            }
+            for (di, dj) in NEIGHBOURS {
+                let ni = ci as isize + di;
+                let nj = cj as isize + dj;
+                if ni < 0 || nj < 0 || ni >= self.nx as isize || nj >= self.ny as isize {
+                    continue;
+                }
+                let (ni, nj) = (ni as usize, nj as usize);
+                if self.blocked[idx(ni, nj)] {
+                    continue;
+                }
+                if di != 0 && dj != 0 && (self.blocked[idx(ni, cj)] || self.blocked[idx(ci, nj)]) {
+                    continue;
+                }
+                let step = if di != 0 && dj != 0 {
+                    std::f32::consts::SQRT_2
+                } else {
+                    1.0
+                };
+                let ng = g[cell] + step;
+                if ng < g[idx(ni, nj)] {
+                    g[idx(ni, nj)] = ng;
+                    parent[idx(ni, nj)] = cell;
+                    open.push(Node {
+                        f: ng + h(ni, nj),
+                        cell: idx(ni, nj),
+                    });
+                }
+            }
+        }
+        if !g[goal_cell].is_finite() {
+            return None;
+        }
+        let mut cells = vec![goal_cell];
+        while let Some(&c) = cells.last() {
+            if parent[c] == usize::MAX {
+                break;
+            }
+            cells.push(parent[c]);
+        }
+        cells.reverse();
+        let mut raw: Vec<Vec2> = Vec::with_capacity(cells.len() + 2);
+        raw.push(start);
+        raw.extend(
+            cells[1..cells.len().saturating_sub(1)]
+                .iter()
+                .map(|&c| self.centre(c % self.nx, c / self.nx)),
+        );
+        raw.push(goal);
+        Some(Path::new(self.shortcut(&raw)))
+    }
+
+    /// Greedy line-of-sight shortening: from each kept point jump to the
+    /// farthest later point visible from it.
+    fn shortcut(&self, raw: &[Vec2]) -> Vec<Vec2> {
+        let mut out = vec![raw[0]];
+        let mut i = 0;
+        while i + 1 < raw.len() {
+            let mut j = raw.len() - 1;
+            while j > i + 1 && !self.segment_free(raw[i], raw[j]) {
+                j -= 1;
+            }
+            out.push(raw[j]);
+            i = j;
+        }
+        out
+    }
+}
+
+const NEIGHBOURS: [(isize, isize); 8] = [
+    (1, 0),
+    (-1, 0),
+    (0, 1),
+    (0, -1),
+    (1, 1),
+    (1, -1),
+    (-1, 1),
+    (-1, -1),
+];
+
+#[derive(PartialEq)]
+struct Node {
+    f: f32,
+    cell: usize,
+}
+impl Eq for Node {}
+impl Ord for Node {
+    fn cmp(&self, other: &Self) -> Ordering {
+        // Min-heap on f, ties broken by cell index for determinism.
+        other
+            .f
+            .total_cmp(&self.f)
+            .then_with(|| other.cell.cmp(&self.cell))
+    }
+}
+impl PartialOrd for Node {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+/// A polyline path with cumulative arc lengths.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Path {
+    /// Vertices in the world frame (m), from the load's start to the goal.
+    pub points: Vec<Vec2>,
+    cumulative: Vec<f32>,
+}
+
+/// How far back (m) a projection may move along the path from the last one.
+const PROJECTION_BACK: f32 = 1.0;
+/// How far forward (m) a projection may move along the path in one step.
+const PROJECTION_FORWARD: f32 = 2.5;
+
+impl Path {
+    /// A path through `points` (at least one).
+    pub fn new(points: Vec<Vec2>) -> Self {
+        let mut cumulative = Vec::with_capacity(points.len());
+        let mut s = 0.0;
+        for (k, p) in points.iter().enumerate() {
+            if k > 0 {
+                s += (*p - points[k - 1]).length();
+            }
+            cumulative.push(s);
+        }
+        Self { points, cumulative }
+    }
+
+    /// Total arc length (m).
+    pub fn length(&self) -> f32 {
+        self.cumulative.last().copied().unwrap_or(0.0)
+    }
+
+    /// The point at arc length `s`, clamped to the ends.
+    pub fn point_at(&self, s: f32) -> Vec2 {
+        let s = s.clamp(0.0, self.length());
+        for k in 1..self.points.len() {
+            if s <= self.cumulative[k] {
+                let seg = self.cumulative[k] - self.cumulative[k - 1];
+                let t = if seg > 0.0 {
+                    (s - self.cumulative[k - 1]) / seg
+                } else {
+                    0.0
+                };
+                return self.points[k - 1] + (self.points[k] - self.points[k - 1]) * t;
+            }
+        }
+        self.points[self.points.len() - 1]
+    }
+
+    /// Arc length of the closest point of the path to `p`, searched within
+    /// [s_prev − 1 m, s_prev + 2.5 m] so that a path that doubles back (a U-turn)
+    /// never makes the projection jump to the other leg.
+    pub fn project(&self, p: Vec2, s_prev: f32) -> f32 {
+        let (lo, hi) = (s_prev - PROJECTION_BACK, s_prev + PROJECTION_FORWARD);
+        let mut best = (f32::INFINITY, s_prev.clamp(0.0, self.length()));
+        for k in 1..self.points.len() {
+            let (s0, s1) = (self.cumulative[k - 1], self.cumulative[k]);
+            if s1 < lo || s0 > hi {
+                continue;
+            }
+            let (d, t) = point_segment_distance(p, self.points[k - 1], self.points[k]);
+            let s = (s0 + t * (s1 - s0)).clamp(lo.max(0.0), hi);
+            if d < best.0 {
+                best = (d, s);
+            }
+        }
+        best.1
+    }
+
+    /// The local goal for a projection at arc length `s`: the point `lookahead`
+    /// metres further along the path, or the final goal when that is nearer.
+    pub fn local_goal(&self, s: f32, lookahead: f32) -> Vec2 {
+        self.point_at(s + lookahead)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::geometry::Pose2;
+
+    #[test]
+    fn astar_finds_path_around_wall_and_none_when_blocked() {
+        let wall = Rect::new(Pose2::new(5.0, 5.0, 0.0), 1.0, 8.0);
+        let grid = OccupancyGrid::new(10.0, 10.0, &[wall], 0.4, 0.1);
+        let path = grid
+            .plan(Vec2::new(2.0, 5.0), Vec2::new(8.0, 5.0))
+            .expect("path around the wall");
+        // Must go around the wall's end (y ≥ 9.0 + 0.4 or ≤ 1.0 − 0.4): longer than 6 m.
+        assert!(path.length() > 9.0, "length {}", path.length());
+        for w in path.points.windows(2) {
+            assert!(grid.segment_free(w[0], w[1]));
+        }
+        let full = Rect::new(Pose2::new(5.0, 5.0, 0.0), 1.0, 10.0);
+        let grid = OccupancyGrid::new(10.0, 10.0, &[full], 0.4, 0.1);
+        assert!(grid
+            .plan(Vec2::new(2.0, 5.0), Vec2::new(8.0, 5.0))
+            .is_none());
+    }
+
+    #[test]
+    fn local_goal_is_lookahead_ahead_on_path() {
+        let path = Path::new(vec![
+            Vec2::new(1.0, 1.0),
+            Vec2::new(5.0, 1.0),
+            Vec2::new(5.0, 6.0),
+        ]);
+        let s = path.project(Vec2::new(2.0, 1.3), 0.0);
+        assert!((s - 1.0).abs() < 1e-5);
+        let lg = path.local_goal(s, 1.8);
+        assert!((lg - Vec2::new(3.8, 1.0)).length() < 1e-5);
+        // Around the corner: projection at s = 3.5 → local goal at s = 5.3 = (5, 2.3).
+        let lg = path.local_goal(3.5, 1.8);
+        assert!((lg - Vec2::new(5.0, 2.3)).length() < 1e-5, "{lg:?}");
+        // Near the end the final goal is the local goal.
+        assert_eq!(path.local_goal(8.5, 1.8), Vec2::new(5.0, 6.0));
+    }
+}
