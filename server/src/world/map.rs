@@ -254,7 +254,6 @@ fn place_robots(
     sim: &SimParams,
     rng: &mut WorldRng,
 ) -> Option<Vec<Pose2>> {
-    let load_rect = Rect::new(load, sim.load_size, sim.load_size).inflated(START_CLEARANCE);
     let per_edge: Vec<usize> = (0..4)
         .map(|e| (0..attachments.len()).filter(|k| k % 4 == e).count())
         .collect();
@@ -262,27 +261,47 @@ fn place_robots(
     for (k, (a, &cable)) in attachments.iter().zip(cable_lengths).enumerate() {
         let m = per_edge[k % 4] as f32;
         let fan = (((k / 4) as f32) - 0.5 * (m - 1.0)) * 0.5;
-        let anchor = load.transform_point(a.local);
-        let base = load.yaw + a.edge_angle + fan;
-        let mut ok = None;
-        for _ in 0..TRIES_PER_ROBOT {
-            let dir = base + rng.random_range(-0.35..0.35);
-            let reach = cable * rng.random_range(0.55..0.95);
-            let p = anchor + Vec2::new(dir.cos(), dir.sin()) * reach;
-            let yaw = dir + rng.random_range(-0.4..0.4);
-            let body = Rect::new(Pose2::new(p.x, p.y, yaw), sim.robot_length, sim.robot_width);
-            let padded = body.inflated(START_CLEARANCE);
-            let clear = !padded.overlaps(&load_rect)
-                && !obstacles.iter().chain(walls).any(|o| padded.overlaps(o))
-                && !placed.iter().any(|r| padded.overlaps(r));
-            if clear {
-                ok = Some(body);
-                break;
-            }
-        }
-        placed.push(ok?);
+        let body = place_robot(load, a, fan, cable, obstacles, walls, &placed, sim, rng)?;
+        placed.push(body);
     }
     Some(placed.into_iter().map(|r| r.pose).collect())
+}
+
+/// Finds a start pose for one robot hooked to `attachment` of a load at
+/// `load`: on a ray out of the attachment point, turned by `fan` (rad) from the
+/// edge normal and jittered, at 55–95 % of `cable` from the point, clear of
+/// `obstacles`, `walls`, the load and the bodies in `placed`. Returns the
+/// robot's body rectangle.
+#[allow(clippy::too_many_arguments)]
+pub fn place_robot(
+    load: Pose2,
+    attachment: &Attachment,
+    fan: f32,
+    cable: f32,
+    obstacles: &[Rect],
+    walls: &[Rect],
+    placed: &[Rect],
+    sim: &SimParams,
+    rng: &mut WorldRng,
+) -> Option<Rect> {
+    let load_rect = Rect::new(load, sim.load_size, sim.load_size).inflated(START_CLEARANCE);
+    let anchor = load.transform_point(attachment.local);
+    let base = load.yaw + attachment.edge_angle + fan;
+    for _ in 0..TRIES_PER_ROBOT {
+        let dir = base + rng.random_range(-0.35..0.35);
+        let reach = cable * rng.random_range(0.55..0.95);
+        let p = anchor + Vec2::new(dir.cos(), dir.sin()) * reach;
+        let yaw = dir + rng.random_range(-0.4..0.4);
+        let body = Rect::new(Pose2::new(p.x, p.y, yaw), sim.robot_length, sim.robot_width);
+        let padded = body.inflated(START_CLEARANCE);
+        let clear = !padded.overlaps(&load_rect)
+            && !obstacles.iter().chain(walls).any(|o| padded.overlaps(o))
+            && !placed.iter().any(|r| padded.overlaps(r));
+        if clear {
+            return Some(body);
+        }
+    }
+    None
 }
 
 #[cfg(test)]

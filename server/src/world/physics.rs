@@ -55,24 +55,14 @@ pub enum BodyRef {
 }
 
 impl BodyRef {
-    fn encode(self) -> u128 {
+    /// A total order key: kind, then index.
+    fn sort_key(self) -> u128 {
         match self {
             BodyRef::Robot(id) => (1u128 << 64) | id.0 as u128,
             BodyRef::Load => 2u128 << 64,
             BodyRef::Obstacle(i) => (3u128 << 64) | i as u128,
             BodyRef::Wall(i) => (4u128 << 64) | i as u128,
         }
-    }
-
-    fn decode(v: u128) -> Option<Self> {
-        let idx = (v & u64::MAX as u128) as u32;
-        Some(match v >> 64 {
-            1 => BodyRef::Robot(RobotId(idx)),
-            2 => BodyRef::Load,
-            3 => BodyRef::Obstacle(idx),
-            4 => BodyRef::Wall(idx),
-            _ => return None,
-        })
     }
 
     fn rank(self) -> u8 {
@@ -96,7 +86,7 @@ pub struct Contact {
 
 impl Contact {
     fn new(x: BodyRef, y: BodyRef) -> Self {
-        let key = |r: BodyRef| (r.rank(), r.encode());
+        let key = |r: BodyRef| (r.rank(), r.sort_key());
         if key(x) <= key(y) {
             Contact { a: x, b: y }
         } else {
@@ -575,7 +565,7 @@ fn insert_box(
         .position(Pose::new(local.position(), local.yaw))
         .friction(0.0)
         .restitution(0.0)
-        .user_data(tag.encode());
+        .user_data(tag.sort_key());
     if !fixed {
         builder = builder.density(density);
     }
