@@ -1,1 +1,49 @@
-fn main() {}
+//! `towline`: the multi-call command line. Each subcommand parses its
+//! arguments and calls into the crates; the work lives there.
+//!
+//! Exit codes: 0 success, 1 the command failed (the message says why),
+//! 2 bad command-line usage.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod cmd;
+mod picture;
+
+/// Decentralized multi-robot cable towing: simulation, agents and training.
+#[derive(Parser, Debug)]
+#[command(name = "towline", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run one episode end to end with the baseline controller and write its pictures.
+    Demo(cmd::demo::DemoArgs),
+    /// Draw a scenario's start state (or a trajectory) as SVG or PNG.
+    Render(cmd::render::RenderArgs),
+    /// Evaluate a policy on unseen random maps (the paper's Table I).
+    Eval(cmd::eval::EvalArgs),
+    /// Benchmarks of the hot paths.
+    Bench(cmd::bench::BenchArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Demo(args) => cmd::demo::run(args),
+        Command::Render(args) => cmd::render::run(args),
+        Command::Eval(args) => cmd::eval::run(args),
+        Command::Bench(args) => cmd::bench::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("towline: error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -1,1 +1,8 @@
-//! stub
+//! towline-agent: what runs on (or for) one robot. A [`policy::Policy`] turns
+//! that robot's own observation into a velocity command; the non-learned
+//! [`baseline::Baseline`] controller ships as the first policy.
+#![warn(missing_docs)]
+
+pub mod baseline;
+pub mod policy;
+pub mod rollout;

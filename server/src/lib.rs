@@ -10,4 +10,5 @@
 //! ([`world::episode`]), plus a batched stepper for trainers ([`world::batch`]).
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod world;

@@ -1,1 +1,6 @@
-//! stub
+//! towline-trainer: learning and evaluating decentralized towing policies.
+//! For now it holds the evaluation that reproduces the paper's Table I
+//! ([`eval`]); MAPPO and the curriculum arrive with their issue.
+#![warn(missing_docs)]
+
+pub mod eval;

@@ -11,6 +11,8 @@
 //! assert!((episode.time() - 0.1).abs() < 1e-6);
 //! ```
 
+use std::time::{Duration, Instant};
+
 use serde::{Deserialize, Serialize};
 
 use super::events::{Event, EventError, EventOutcome};
@@ -195,6 +197,16 @@ pub struct SimEpisode {
     // Workspace only: rebuilt every step, not part of the episode's record.
     scene_robots: Vec<(RobotId, Pose2, Vec2)>,
     fixed: Vec<Rect>,
+    stage_times: StageTimes,
+}
+
+/// Wall time spent in each stage of [`SimEpisode::step`] so far (for benchmarks).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimes {
+    /// Physics substeps.
+    pub physics: Duration,
+    /// Building every robot's observation.
+    pub observe: Duration,
 }
 
 impl SimEpisode {
@@ -217,7 +229,13 @@ impl SimEpisode {
         let robots: Vec<RobotDynamics> = (0..config.robots)
             .map(|_| RobotDynamics::draw(&mut dyn_rng, &config.randomization))
             .collect();
-        let load_dynamics = LoadDynamics::draw(&mut dyn_rng, &config.randomization);
+        let load_dynamics = LoadDynamics::draw(
+            &mut dyn_rng,
+            &config.randomization,
+            config.robots,
+            config.sim.robot_max_force,
+            config.sim.gravity,
+        );
         let cables: Vec<f32> = robots.iter().map(|r| r.cable_length).collect();
         let mut map_rng = randomize::rng_for(config.seed, Stream::Map);
         let map = map::generate(&config.scenario, &cables, &config.sim, &mut map_rng)?;
@@ -242,6 +260,7 @@ impl SimEpisode {
             observations: Vec::new(),
             scene_robots: Vec::new(),
             fixed,
+            stage_times: StageTimes::default(),
         };
         episode.observe();
         Ok(episode)
@@ -268,7 +287,9 @@ impl SimEpisode {
         // 2. Physics for one control period.
         let load_before = self.physics.load_pose().position();
         self.physics.set_commands(&twists);
+        let started = Instant::now();
         let contact = self.physics.step();
+        self.stage_times.physics += started.elapsed();
         self.time += self.config.sim.control_dt;
         let load_after = self.physics.load_pose().position();
         // 3. Reward and termination.
@@ -302,7 +323,9 @@ impl SimEpisode {
             .path
             .local_goal(self.path_s, self.config.sim.lookahead);
         // 6. Observations.
+        let started = Instant::now();
         self.observe();
+        self.stage_times.observe += started.elapsed();
         Ok(StepOutcome {
             reward,
             end,
@@ -397,6 +420,7 @@ impl SimEpisode {
             self.physics.load_pose(),
             &attachment,
             0.0,
+            1.0,
             dynamics.cable_length,
             &self.map.obstacles,
             &self.map.walls,
@@ -465,6 +489,11 @@ impl SimEpisode {
                 .collect(),
             local_goal: self.local_goal,
         }
+    }
+
+    /// Time spent per step stage so far.
+    pub fn stage_times(&self) -> StageTimes {
+        self.stage_times
     }
 
     /// The metrics so far (final once the episode has ended).

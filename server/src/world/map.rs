@@ -259,9 +259,11 @@ fn place_robots(
         .collect();
     let mut placed: Vec<Rect> = Vec::with_capacity(attachments.len());
     for (k, (a, &cable)) in attachments.iter().zip(cable_lengths).enumerate() {
+        // Robots sharing an edge fan out evenly, so that a full team of 12
+        // stands at equal angles around the load.
         let m = per_edge[k % 4] as f32;
-        let fan = (((k / 4) as f32) - 0.5 * (m - 1.0)) * 0.5;
-        let body = place_robot(load, a, fan, cable, obstacles, walls, &placed, sim, rng)?;
+        let fan = (((k / 4) as f32) - 0.5 * (m - 1.0)) * std::f32::consts::FRAC_PI_2 / m;
+        let body = place_robot(load, a, fan, m, cable, obstacles, walls, &placed, sim, rng)?;
         placed.push(body);
     }
     Some(placed.into_iter().map(|r| r.pose).collect())
@@ -269,7 +271,8 @@ fn place_robots(
 
 /// Finds a start pose for one robot hooked to `attachment` of a load at
 /// `load`: on a ray out of the attachment point, turned by `fan` (rad) from the
-/// edge normal and jittered, at 55–95 % of `cable` from the point, clear of
+/// edge normal and jittered (less when `sharing` robots share the edge), at
+/// 55–95 % of `cable` from the point (75–95 % on a shared edge), clear of
 /// `obstacles`, `walls`, the load and the bodies in `placed`. Returns the
 /// robot's body rectangle.
 #[allow(clippy::too_many_arguments)]
@@ -277,6 +280,7 @@ pub fn place_robot(
     load: Pose2,
     attachment: &Attachment,
     fan: f32,
+    sharing: f32,
     cable: f32,
     obstacles: &[Rect],
     walls: &[Rect],
@@ -287,11 +291,13 @@ pub fn place_robot(
     let load_rect = Rect::new(load, sim.load_size, sim.load_size).inflated(START_CLEARANCE);
     let anchor = load.transform_point(attachment.local);
     let base = load.yaw + attachment.edge_angle + fan;
+    let jitter = 0.35 / sharing.max(1.0);
+    let min_reach = if sharing > 1.0 { 0.75 } else { 0.55 };
     for _ in 0..TRIES_PER_ROBOT {
-        let dir = base + rng.random_range(-0.35..0.35);
-        let reach = cable * rng.random_range(0.55..0.95);
+        let dir = base + rng.random_range(-jitter..jitter);
+        let reach = cable * rng.random_range(min_reach..0.95);
         let p = anchor + Vec2::new(dir.cos(), dir.sin()) * reach;
-        let yaw = dir + rng.random_range(-0.4..0.4);
+        let yaw = dir + rng.random_range(-jitter..jitter);
         let body = Rect::new(Pose2::new(p.x, p.y, yaw), sim.robot_length, sim.robot_width);
         let padded = body.inflated(START_CLEARANCE);
         let clear = !padded.overlaps(&load_rect)

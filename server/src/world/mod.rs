@@ -21,5 +21,5 @@ pub mod randomize;
 pub mod reward;
 pub mod scenario;
 
-pub use episode::{Command, EndCause, EpisodeConfig, SimEpisode, StepOutcome};
+pub use episode::{Command, EndCause, EpisodeConfig, EpisodeError, SimEpisode, StepOutcome};
 pub use ids::RobotId;

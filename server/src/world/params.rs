@@ -131,7 +131,13 @@ pub struct RandomizationParams {
     /// Coulomb friction coefficient between load and ground. Default [0.35, 0.65].
     pub friction: Range,
     /// Load mass (kg). Default [0.8, 5.0] (the paper's 1 kg and 4.6 kg inside).
+    /// The draw is capped so that the team can move the load at all (see
+    /// `feasible_force_margin`): an impossible episode teaches nothing.
     pub load_mass: Range,
+    /// The team's combined force limit must exceed the load's friction
+    /// μ·m·g by this factor: the mass draw is capped at
+    /// n·F_max / (margin·μ·g). Default 1.2. Set 0 to disable the cap.
+    pub feasible_force_margin: f32,
     /// Cable length (m), per robot. Default [0.9, 1.1].
     pub cable_length: Range,
     /// Standard deviation of the Gaussian noise on observed positions (m). Default [0, 0.02].
@@ -147,6 +153,7 @@ impl Default for RandomizationParams {
             kd_yaw: Range::new(0.0, 0.1),
             friction: Range::new(0.35, 0.65),
             load_mass: Range::new(0.8, 5.0),
+            feasible_force_margin: 1.2,
             cable_length: Range::new(0.9, 1.1),
             obs_noise: Range::new(0.0, 0.02),
         }
@@ -164,6 +171,7 @@ impl RandomizationParams {
             kd_yaw: f(self.kd_yaw),
             friction: f(self.friction),
             load_mass: f(self.load_mass),
+            feasible_force_margin: self.feasible_force_margin,
             cable_length: f(self.cable_length),
             obs_noise: f(self.obs_noise),
         }
@@ -182,6 +190,12 @@ impl RandomizationParams {
             ("cable_length", self.cable_length, 0.3),
             ("obs_noise", self.obs_noise, 0.0),
         ];
+        if !self.feasible_force_margin.is_finite() || self.feasible_force_margin < 0.0 {
+            return Err(format!(
+                "feasible_force_margin: {} must be a finite non-negative factor",
+                self.feasible_force_margin
+            ));
+        }
         for (name, r, min) in fields {
             if !(r.lo.is_finite() && r.hi.is_finite()) {
                 return Err(format!(

@@ -84,11 +84,25 @@ pub struct LoadDynamics {
 }
 
 impl LoadDynamics {
-    /// Draws the episode-wide values.
-    pub fn draw(rng: &mut WorldRng, p: &RandomizationParams) -> Self {
+    /// Draws the episode-wide values for a team of `robots` whose robots can
+    /// each pull with at most `max_force` N, under gravity `gravity`.
+    pub fn draw(
+        rng: &mut WorldRng,
+        p: &RandomizationParams,
+        robots: usize,
+        max_force: f32,
+        gravity: f32,
+    ) -> Self {
+        let friction = draw(rng, p.friction);
+        let mut mass = p.load_mass;
+        if p.feasible_force_margin > 0.0 && friction > 0.0 {
+            let cap = robots as f32 * max_force / (p.feasible_force_margin * friction * gravity);
+            mass.hi = mass.hi.min(cap).max(mass.lo.min(cap));
+            mass.lo = mass.lo.min(mass.hi);
+        }
         Self {
-            friction: draw(rng, p.friction),
-            load_mass: draw(rng, p.load_mass),
+            friction,
+            load_mass: draw(rng, mass),
             obs_noise: draw(rng, p.obs_noise),
         }
     }

@@ -1,0 +1,55 @@
+//! Running whole episodes in-process with one policy instance per robot, as
+//! the decentralized agents would (each sees only its own observation).
+
+use towline_server::world::metrics::EpisodeMetrics;
+use towline_server::world::{Command, EpisodeError, RobotId, SimEpisode};
+
+use crate::policy::Policy;
+
+/// One robot's policy and its recurrent state.
+pub struct Seat {
+    /// The robot it drives.
+    pub robot: RobotId,
+    /// Its policy.
+    pub policy: Box<dyn Policy>,
+    /// Its hidden state.
+    pub hidden: Vec<f32>,
+}
+
+/// Runs `episode` to its end, each robot acting on its own observation with
+/// a policy made by `make_policy`; `on_step` sees the episode after every step.
+pub fn run_episode(
+    episode: &mut SimEpisode,
+    make_policy: &dyn Fn() -> Box<dyn Policy>,
+    mut on_step: impl FnMut(&SimEpisode),
+) -> Result<EpisodeMetrics, EpisodeError> {
+    let mut seats: Vec<Seat> = Vec::new();
+    on_step(episode);
+    while episode.end().is_none() {
+        // Robots may come and go through events: keep one seat per robot.
+        seats.retain(|s| episode.observations().iter().any(|o| o.robot == s.robot));
+        let mut commands = Vec::with_capacity(episode.observations().len());
+        for o in episode.observations() {
+            if !seats.iter().any(|s| s.robot == o.robot) {
+                let policy = make_policy();
+                let hidden = policy.initial_hidden();
+                seats.push(Seat {
+                    robot: o.robot,
+                    policy,
+                    hidden,
+                });
+            }
+            if let Some(seat) = seats.iter_mut().find(|s| s.robot == o.robot) {
+                let out = seat.policy.act(o, &seat.hidden);
+                seat.hidden = out.hidden;
+                commands.push(Command {
+                    robot: o.robot,
+                    twist: out.mean,
+                });
+            }
+        }
+        episode.step(&commands)?;
+        on_step(episode);
+    }
+    Ok(episode.metrics())
+}

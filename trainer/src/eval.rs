@@ -1,0 +1,156 @@
+//! Evaluation on unseen random maps: the paper's Table I (success rate,
+//! average load speed ± sd, heading cosine similarity ± sd) per team size.
+//!
+//! Evaluation seeds start at [`EVAL_SEED_BASE`]; training seeds are drawn
+//! below it, so no evaluation map is ever seen in training.
+
+use serde::{Deserialize, Serialize};
+use towline_agent::policy::Policy;
+use towline_agent::rollout::run_episode;
+use towline_server::world::metrics::EpisodeMetrics;
+use towline_server::world::scenario::Scenario;
+use towline_server::world::{EpisodeConfig, EpisodeError, SimEpisode};
+
+/// First seed of the evaluation maps (map i uses seed base + i).
+pub const EVAL_SEED_BASE: u64 = 1 << 40;
+
+/// Mean and (population) standard deviation.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MeanSd {
+    /// Mean.
+    pub mean: f64,
+    /// Standard deviation.
+    pub sd: f64,
+}
+
+impl MeanSd {
+    /// Of a sample (0 ± 0 when empty).
+    pub fn of(xs: &[f64]) -> Self {
+        if xs.is_empty() {
+            return Self { mean: 0.0, sd: 0.0 };
+        }
+        let n = xs.len() as f64;
+        let mean = xs.iter().sum::<f64>() / n;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+        Self {
+            mean,
+            sd: var.sqrt(),
+        }
+    }
+}
+
+/// One row of Table I.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TableRow {
+    /// Team size.
+    pub robots: usize,
+    /// Maps run.
+    pub maps: usize,
+    /// Fraction of episodes that reached the goal.
+    pub success_rate: f64,
+    /// Average load speed (m/s) over successful episodes.
+    pub load_speed: MeanSd,
+    /// Heading cosine similarity over successful episodes.
+    pub heading_cosine: MeanSd,
+    /// Episodes ended by collision.
+    pub collisions: usize,
+    /// Episodes ended by timeout.
+    pub timeouts: usize,
+}
+
+impl TableRow {
+    /// Aggregates per-episode metrics.
+    pub fn from_metrics(robots: usize, metrics: &[EpisodeMetrics]) -> Self {
+        let ok: Vec<&EpisodeMetrics> = metrics.iter().filter(|m| m.success).collect();
+        let count = |name: &str| {
+            metrics
+                .iter()
+                .filter(|m| m.end.map(|e| e.name()) == Some(name))
+                .count()
+        };
+        Self {
+            robots,
+            maps: metrics.len(),
+            success_rate: ok.len() as f64 / metrics.len().max(1) as f64,
+            load_speed: MeanSd::of(
+                &ok.iter()
+                    .map(|m| m.avg_load_speed as f64)
+                    .collect::<Vec<_>>(),
+            ),
+            heading_cosine: MeanSd::of(
+                &ok.iter()
+                    .map(|m| m.heading_cosine as f64)
+                    .collect::<Vec<_>>(),
+            ),
+            collisions: count("collision"),
+            timeouts: count("timeout"),
+        }
+    }
+}
+
+/// Runs `maps` evaluation maps of `scenario` for a team of `robots`, one
+/// policy instance per robot, on `threads` threads. Results are in map order
+/// and independent of the thread count.
+pub fn evaluate(
+    scenario: &Scenario,
+    robots: usize,
+    maps: usize,
+    threads: usize,
+    make_policy: &(dyn Fn() -> Box<dyn Policy> + Sync),
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<EpisodeMetrics>, EpisodeError> {
+    let threads = threads.max(1);
+    let mut results: Vec<Option<Result<EpisodeMetrics, EpisodeError>>> =
+        (0..maps).map(|_| None).collect();
+    let chunk = maps.div_ceil(threads).max(1);
+    std::thread::scope(|s| {
+        for (c, out) in results.chunks_mut(chunk).enumerate() {
+            s.spawn(move || {
+                for (k, slot) in out.iter_mut().enumerate() {
+                    let seed = EVAL_SEED_BASE + (c * chunk + k) as u64;
+                    let config = EpisodeConfig::new(scenario.clone(), robots, seed);
+                    *slot = Some(
+                        SimEpisode::new(config)
+                            .and_then(|mut e| run_episode(&mut e, make_policy, |_| {})),
+                    );
+                    progress();
+                }
+            });
+        }
+    });
+    results
+        .into_iter()
+        .map(|r| r.unwrap_or(Err(EpisodeError::Ended("not run"))))
+        .collect()
+}
+
+/// Table I as markdown.
+pub fn markdown(rows: &[TableRow]) -> String {
+    let mut s = String::from("| robots | maps | success rate | avg load speed (m/s) | heading cosine similarity | collisions | timeouts |\n|---|---|---|---|---|---|---|\n");
+    for r in rows {
+        s.push_str(&format!(
+            "| {} | {} | {:.2} % | {:.2} ± {:.2} | {:.2} ± {:.2} | {} | {} |\n",
+            r.robots,
+            r.maps,
+            100.0 * r.success_rate,
+            r.load_speed.mean,
+            r.load_speed.sd,
+            r.heading_cosine.mean,
+            r.heading_cosine.sd,
+            r.collisions,
+            r.timeouts
+        ));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_sd() {
+        let m = MeanSd::of(&[1.0, 3.0]);
+        assert_eq!((m.mean, m.sd), (2.0, 1.0));
+    }
+}
