@@ -71,12 +71,10 @@ fn write_picture(
         Format::Png => {
             let root = BitMapBackend::new(&tmp, size).into_drawing_area();
             draw_png(&root)?;
-            root.present()
-                .with_context(|| format!("writing {}", tmp.display()))?;
+            root.present().with_context(|| format!("writing {}", tmp.display()))?;
         }
     }
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }
 
 /// Maps world metres to canvas pixels (y up in the world, down on the canvas).
@@ -119,19 +117,14 @@ fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
 }
 
 /// The fixed part of a scene: background, walls, obstacles, path and goal.
-fn draw_map<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    view: &View,
-    map: &MapInstance,
-) -> Result<()> {
+fn draw_map<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, view: &View, map: &MapInstance) -> Result<()> {
     area.fill(&WHITE).map_err(err)?;
     for r in map.walls.iter().chain(&map.obstacles) {
         area.draw(&Polygon::new(view.polygon(r), OBSTACLE.filled()))
             .map_err(err)?;
     }
     let path: Vec<(i32, i32)> = map.path.points.iter().map(|p| view.px(*p)).collect();
-    area.draw(&PathElement::new(path, PATH.stroke_width(2)))
-        .map_err(err)?;
+    area.draw(&PathElement::new(path, PATH.stroke_width(2))).map_err(err)?;
     area.draw(&Polygon::new(star(view, map.goal, 0.3), PATH.filled()))
         .map_err(err)?;
     Ok(())
@@ -148,33 +141,22 @@ fn draw_snapshot<DB: DrawingBackend>(
     for r in &s.robots {
         let (color, width) = if r.taut { (TAUT, 2) } else { (SLACK, 1) };
         let line = vec![view.px(r.pose.position()), view.px(r.attachment)];
-        area.draw(&PathElement::new(
-            line,
-            color.mix(opacity).stroke_width(width),
-        ))
-        .map_err(err)?;
+        area.draw(&PathElement::new(line, color.mix(opacity).stroke_width(width)))
+            .map_err(err)?;
     }
     let load = Rect::new(s.load, sim.load_size, sim.load_size);
-    area.draw(&Polygon::new(
-        view.polygon(&load),
-        LOAD.mix(opacity).filled(),
-    ))
-    .map_err(err)?;
+    area.draw(&Polygon::new(view.polygon(&load), LOAD.mix(opacity).filled()))
+        .map_err(err)?;
     for r in &s.robots {
         let body = Rect::new(r.pose, sim.robot_length, sim.robot_width);
-        area.draw(&Polygon::new(
-            view.polygon(&body),
-            ROBOT.mix(opacity).filled(),
-        ))
-        .map_err(err)?;
+        area.draw(&Polygon::new(view.polygon(&body), ROBOT.mix(opacity).filled()))
+            .map_err(err)?;
         area.draw(&Polygon::new(
             view.polygon(&body),
             BLACK.mix(opacity * 0.6).stroke_width(1),
         ))
         .map_err(err)?;
-        let nose = r
-            .pose
-            .transform_point(Vec2::new(0.5 * sim.robot_length, 0.0));
+        let nose = r.pose.transform_point(Vec2::new(0.5 * sim.robot_length, 0.0));
         let left = r
             .pose
             .transform_point(Vec2::new(0.1 * sim.robot_length, 0.35 * sim.robot_width));
@@ -215,22 +197,14 @@ fn draw_trajectory<DB: DrawingBackend>(
         draw_snapshot(area, &view, f, sim, opacity)?;
     }
     if let Some(last) = frames.last() {
-        area.draw(&Polygon::new(
-            star(&view, last.local_goal, 0.2),
-            LOCAL_GOAL.filled(),
-        ))
-        .map_err(err)?;
+        area.draw(&Polygon::new(star(&view, last.local_goal, 0.2), LOCAL_GOAL.filled()))
+            .map_err(err)?;
     }
     Ok(())
 }
 
 /// Writes a scene (one frame) or a trajectory (several frames overlaid).
-pub fn write_trajectory(
-    path: &Path,
-    map: &MapInstance,
-    frames: &[Snapshot],
-    sim: &SimParams,
-) -> Result<()> {
+pub fn write_trajectory(path: &Path, map: &MapInstance, frames: &[Snapshot], sim: &SimParams) -> Result<()> {
     write_picture(
         path,
         canvas_size(map),
@@ -294,9 +268,6 @@ fn draw_grids<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, obs: &Observati
 /// Writes one robot's three ego grids (load, obstacles, teammates) side by side.
 pub fn write_grids(path: &Path, obs: &Observation) -> Result<()> {
     let side = GRID_SIZE as i32 * CELL_PX;
-    let size = (
-        (3 * side + 4 * PANEL_GAP) as u32,
-        (side + 2 * PANEL_GAP) as u32,
-    );
+    let size = ((3 * side + 4 * PANEL_GAP) as u32, (side + 2 * PANEL_GAP) as u32);
     write_picture(path, size, |a| draw_grids(a, obs), |a| draw_grids(a, obs))
 }

@@ -21,20 +21,28 @@ pub struct BaselineParams {
     /// cable length so the cable stays slack. Default 0.75.
     pub follow_distance: f32,
     /// How strongly slots lean toward the direction of travel versus straight
-    /// out of the attachment edge. Default 1.6.
+    /// out of the attachment edge. Default 3.
     pub travel_weight: f32,
     /// Gain from slot error to velocity (1/s). Default 1.2.
     pub slot_gain: f32,
     /// Top speed of the command (m/s). Default 0.6.
     pub max_speed: f32,
-    /// Repulsion radius and gain for obstacles (m, m/s). Default 0.9, 0.9.
+    /// Repulsion radius and gain for obstacles (m, m/s). Default 0.65, 0.8.
     pub obstacle_repulsion: (f32, f32),
-    /// Repulsion radius and gain for teammates (m, m/s). Default 0.8, 0.7.
+    /// Repulsion radius and gain for teammates (m, m/s). Default 0.75, 0.6.
     pub teammate_repulsion: (f32, f32),
-    /// Repulsion radius and gain for the load (m, m/s). Default 0.75, 0.8.
+    /// Repulsion radius and gain for the load (m, m/s). Default 0.7, 0.8.
     pub load_repulsion: (f32, f32),
-    /// Yaw gain (1/s). Default 2.0.
+    /// Yaw gain (1/s). Default 3.0.
     pub yaw_gain: f32,
+    /// Angle round the load (rad) beyond which a robot orbits toward its slot
+    /// instead of heading straight for it. Default 0.7.
+    pub orbit_threshold: f32,
+    /// Distance from the load centre kept while orbiting (m). Default 0.95.
+    pub orbit_radius: f32,
+    /// Teammate cells in view (about 50 per robot) above which a robot on
+    /// the trailing side follows instead of pulling. Default 75.
+    pub pulling_team_cells: usize,
 }
 
 impl Default for BaselineParams {
@@ -42,13 +50,16 @@ impl Default for BaselineParams {
         Self {
             pull_distance: 1.35,
             follow_distance: 0.75,
-            travel_weight: 1.6,
+            travel_weight: 3.0,
             slot_gain: 1.2,
             max_speed: 0.6,
-            obstacle_repulsion: (0.9, 0.9),
-            teammate_repulsion: (0.8, 0.7),
-            load_repulsion: (0.75, 0.8),
-            yaw_gain: 2.0,
+            obstacle_repulsion: (0.65, 0.8),
+            teammate_repulsion: (0.75, 0.6),
+            load_repulsion: (0.7, 0.8),
+            yaw_gain: 3.0,
+            orbit_threshold: 0.7,
+            orbit_radius: 0.95,
+            pulling_team_cells: 75,
         }
     }
 }
@@ -77,18 +88,34 @@ impl Baseline {
             Vec2::new(yaw.cos(), yaw.sin())
         };
         let outward = (attach - load).try_normalize().unwrap_or(travel);
-        let slot = if outward.dot(travel) > -0.35 {
-            let dir = (outward + travel * p.travel_weight)
-                .try_normalize()
-                .unwrap_or(travel);
-            attach + dir * p.pull_distance
-        } else {
+        // Trailing-side cables follow, but only when enough teammates are in
+        // view to pull: a robot alone always pulls.
+        let teammates_seen = o.channel(Channel::Teammates).iter().filter(|&&c| c != 0).count();
+        let follower = outward.dot(travel) < -0.35 && teammates_seen >= p.pulling_team_cells;
+        let slot = if follower {
             let dir = (outward - travel * 0.5).try_normalize().unwrap_or(-travel);
             attach + dir * p.follow_distance
+        } else {
+            let dir = (outward + travel * p.travel_weight).try_normalize().unwrap_or(travel);
+            attach + dir * p.pull_distance
         };
-        let mut want = (slot - own) * p.slot_gain;
-        // Repulsion, computed in the ego frame then turned to the world frame.
-        let mut push = Vec2::ZERO;
+        // Go around the load, not through it: while the slot is far round the
+        // load from the robot, aim for a point a little further round it.
+        let rel = own - load;
+        let to_slot = slot - load;
+        let swing = wrap_angle(to_slot.y.atan2(to_slot.x) - rel.y.atan2(rel.x));
+        let target = if swing.abs() > p.orbit_threshold {
+            let step = p.orbit_threshold.copysign(swing);
+            load + rotate(rel.try_normalize().unwrap_or(travel), step) * p.orbit_radius
+        } else {
+            slot
+        };
+        let mut want = (target - own) * p.slot_gain;
+        // Near an obstacle, teammate or the load: drop the part of the motion
+        // that heads into it (the robot slides along instead) and add a push
+        // away that grows as it gets closer. Computed in the ego frame.
+        let mut ego_want = rotate(want, -yaw);
+        let mut top_speed = p.max_speed;
         for (channel, (radius, gain)) in [
             (Channel::Obstacles, p.obstacle_repulsion),
             (Channel::Teammates, p.teammate_repulsion),
@@ -96,12 +123,19 @@ impl Baseline {
         ] {
             if let Some(nearest) = nearest_cell(o, channel, radius) {
                 let d = nearest.length().max(1e-3);
-                push -= nearest / d * gain * (radius - d) / radius;
+                let away = -nearest / d;
+                let inward = ego_want.dot(away);
+                if inward < 0.0 {
+                    ego_want -= away * inward;
+                }
+                ego_want += away * gain * (radius - d) / radius;
+                // Slow down near things: full speed from `radius` out, a fifth at 0.3 m.
+                top_speed = top_speed.min(p.max_speed * ((d - 0.3) / (radius - 0.3)).clamp(0.2, 1.0));
             }
         }
-        want += rotate(push, yaw);
-        if want.length() > p.max_speed {
-            want = want.normalize() * p.max_speed;
+        want = rotate(ego_want, yaw);
+        if want.length() > top_speed {
+            want = want.normalize() * top_speed;
         }
         let ego = rotate(want, -yaw);
         let heading_error = if want.length() > 0.05 {

@@ -154,12 +154,7 @@ pub fn map_generation(robots: usize, count: usize) -> Result<MapRow, EpisodeErro
 }
 
 /// Steps a batch of `episodes` × `robots` for `steps` batch steps on `threads`.
-pub fn batched_rate(
-    episodes: usize,
-    robots: usize,
-    steps: usize,
-    threads: usize,
-) -> Result<f64, EpisodeError> {
+pub fn batched_rate(episodes: usize, robots: usize, steps: usize, threads: usize) -> Result<f64, EpisodeError> {
     let scenario = random_scenario()?;
     let eps = (0..episodes as u64)
         .map(|s| SimEpisode::new(EpisodeConfig::new(scenario.clone(), robots, s)))

@@ -38,11 +38,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             for r in &b.stepping {
                 println!(
                     "| {} | {:.0} | {:.0} | {:.1} | {:.1} |",
-                    r.robots,
-                    r.control_steps_per_s,
-                    r.agent_steps_per_s,
-                    r.physics_us,
-                    r.observe_us
+                    r.robots, r.control_steps_per_s, r.agent_steps_per_s, r.physics_us, r.observe_us
                 );
             }
             println!("\n| robots | map generation median ms | p99 ms |\n|---|---|---|");

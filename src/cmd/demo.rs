@@ -21,8 +21,9 @@ pub struct DemoArgs {
     /// Team size.
     #[arg(long, default_value_t = 4)]
     pub robots: usize,
-    /// Episode seed.
-    #[arg(long, default_value_t = 7)]
+    /// Episode seed (the default shows the baseline succeeding; see the
+    /// README for its success rate over seeds).
+    #[arg(long, default_value_t = 8)]
     pub seed: u64,
     /// Folder for the pictures.
     #[arg(long, default_value = "out/demo")]
@@ -57,26 +58,20 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let end = metrics.end.map(|e| format!("{e:?}")).unwrap_or_default();
     println!(
         "outcome: {} ({end})",
-        if metrics.success {
-            "success"
-        } else {
-            "failure"
-        }
+        if metrics.success { "success" } else { "failure" }
     );
     println!(
         "duration {:.1} s, {} steps, average load speed {:.3} m/s, heading cosine similarity {:.3}",
         metrics.duration, metrics.steps, metrics.avg_load_speed, metrics.heading_cosine
     );
-    let path = args.out.join("trajectory.svg");
-    picture::write_trajectory(
-        &path,
-        episode.map(),
-        &picture::pick_frames(&frames, 8),
-        &sim,
-    )?;
-    println!(
-        "trajectory (overlaid snapshots, later ones fainter): {}",
-        path.display()
-    );
+    let picked = picture::pick_frames(&frames, 8);
+    for name in ["trajectory.svg", "trajectory.png"] {
+        let path = args.out.join(name);
+        picture::write_trajectory(&path, episode.map(), &picked, &sim)?;
+        println!(
+            "trajectory (overlaid snapshots, later ones fainter): {}",
+            path.display()
+        );
+    }
     Ok(())
 }

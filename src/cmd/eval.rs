@@ -35,17 +35,13 @@ pub struct EvalArgs {
 /// Runs the evaluation and writes the table.
 pub fn run(args: EvalArgs) -> Result<()> {
     if args.policy != "baseline" {
-        bail!(
-            "--policy: unknown policy {:?}; available: baseline",
-            args.policy
-        );
+        bail!("--policy: unknown policy {:?}; available: baseline", args.policy);
     }
     let scenario = Scenario::resolve(&args.scenario)?;
     let mut rows: Vec<TableRow> = Vec::new();
     for &n in &args.robots {
         let bar = ProgressBar::new(args.maps as u64).with_style(
-            ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} maps, eta {eta}")
-                .context("progress style")?,
+            ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} maps, eta {eta}").context("progress style")?,
         );
         bar.set_message(format!("{n} robot(s)"));
         let metrics = eval::evaluate(
@@ -61,8 +57,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
     let table = eval::markdown(&rows);
     print!("{table}");
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     write_atomic(&args.out.join("table.md"), table.as_bytes())?;
     write_atomic(
         &args.out.join("table.json"),

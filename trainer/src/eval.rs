@@ -32,10 +32,7 @@ impl MeanSd {
         let n = xs.len() as f64;
         let mean = xs.iter().sum::<f64>() / n;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
-        Self {
-            mean,
-            sd: var.sqrt(),
-        }
+        Self { mean, sd: var.sqrt() }
     }
 }
 
@@ -62,26 +59,13 @@ impl TableRow {
     /// Aggregates per-episode metrics.
     pub fn from_metrics(robots: usize, metrics: &[EpisodeMetrics]) -> Self {
         let ok: Vec<&EpisodeMetrics> = metrics.iter().filter(|m| m.success).collect();
-        let count = |name: &str| {
-            metrics
-                .iter()
-                .filter(|m| m.end.map(|e| e.name()) == Some(name))
-                .count()
-        };
+        let count = |name: &str| metrics.iter().filter(|m| m.end.map(|e| e.name()) == Some(name)).count();
         Self {
             robots,
             maps: metrics.len(),
             success_rate: ok.len() as f64 / metrics.len().max(1) as f64,
-            load_speed: MeanSd::of(
-                &ok.iter()
-                    .map(|m| m.avg_load_speed as f64)
-                    .collect::<Vec<_>>(),
-            ),
-            heading_cosine: MeanSd::of(
-                &ok.iter()
-                    .map(|m| m.heading_cosine as f64)
-                    .collect::<Vec<_>>(),
-            ),
+            load_speed: MeanSd::of(&ok.iter().map(|m| m.avg_load_speed as f64).collect::<Vec<_>>()),
+            heading_cosine: MeanSd::of(&ok.iter().map(|m| m.heading_cosine as f64).collect::<Vec<_>>()),
             collisions: count("collision"),
             timeouts: count("timeout"),
         }
@@ -100,8 +84,7 @@ pub fn evaluate(
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<EpisodeMetrics>, EpisodeError> {
     let threads = threads.max(1);
-    let mut results: Vec<Option<Result<EpisodeMetrics, EpisodeError>>> =
-        (0..maps).map(|_| None).collect();
+    let mut results: Vec<Option<Result<EpisodeMetrics, EpisodeError>>> = (0..maps).map(|_| None).collect();
     let chunk = maps.div_ceil(threads).max(1);
     std::thread::scope(|s| {
         for (c, out) in results.chunks_mut(chunk).enumerate() {
@@ -109,10 +92,7 @@ pub fn evaluate(
                 for (k, slot) in out.iter_mut().enumerate() {
                     let seed = EVAL_SEED_BASE + (c * chunk + k) as u64;
                     let config = EpisodeConfig::new(scenario.clone(), robots, seed);
-                    *slot = Some(
-                        SimEpisode::new(config)
-                            .and_then(|mut e| run_episode(&mut e, make_policy, |_| {})),
-                    );
+                    *slot = Some(SimEpisode::new(config).and_then(|mut e| run_episode(&mut e, make_policy, |_| {})));
                     progress();
                 }
             });

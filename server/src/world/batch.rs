@@ -24,8 +24,7 @@ impl BatchSim {
     /// episode's alone: one episode's error never touches another.
     pub fn step(&mut self, commands: &[Vec<Command>]) -> Vec<Result<StepOutcome, EpisodeError>> {
         let n = self.episodes.len();
-        let mut results: Vec<Option<Result<StepOutcome, EpisodeError>>> =
-            (0..n).map(|_| None).collect();
+        let mut results: Vec<Option<Result<StepOutcome, EpisodeError>>> = (0..n).map(|_| None).collect();
         let empty: Vec<Command> = Vec::new();
         let cmd = |i: usize| commands.get(i).unwrap_or(&empty);
         if self.threads == 1 || n < 2 {

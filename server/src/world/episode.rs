@@ -156,11 +156,7 @@ pub struct Snapshot {
 /// values beyond the robot's limits are clipped to them (a real robot's
 /// controller saturates the same way).
 pub fn checked_twist(t: Twist, sim: &SimParams, index: usize) -> Result<Twist, EpisodeError> {
-    for (name, v) in [
-        ("forward", t.forward),
-        ("lateral", t.lateral),
-        ("yaw_rate", t.yaw_rate),
-    ] {
+    for (name, v) in [("forward", t.forward), ("lateral", t.lateral), ("yaw_rate", t.yaw_rate)] {
         if !v.is_finite() {
             return Err(EpisodeError::InvalidCommand {
                 field: format!("commands[{index}].{name}"),
@@ -169,12 +165,8 @@ pub fn checked_twist(t: Twist, sim: &SimParams, index: usize) -> Result<Twist, E
         }
     }
     Ok(Twist {
-        forward: t
-            .forward
-            .clamp(-sim.max_backward_speed, sim.max_forward_speed),
-        lateral: t
-            .lateral
-            .clamp(-sim.max_lateral_speed, sim.max_lateral_speed),
+        forward: t.forward.clamp(-sim.max_backward_speed, sim.max_forward_speed),
+        lateral: t.lateral.clamp(-sim.max_lateral_speed, sim.max_lateral_speed),
         yaw_rate: t.yaw_rate.clamp(-sim.max_yaw_rate, sim.max_yaw_rate),
     })
 }
@@ -277,10 +269,7 @@ impl SimEpisode {
         let mut twists = Vec::with_capacity(commands.len());
         for (index, c) in commands.iter().enumerate() {
             if !self.physics.robots().iter().any(|r| r.id == c.robot) {
-                return Err(EpisodeError::UnknownRobot {
-                    index,
-                    robot: c.robot,
-                });
+                return Err(EpisodeError::UnknownRobot { index, robot: c.robot });
             }
             twists.push((c.robot, checked_twist(c.twist, &self.config.sim, index)?));
         }
@@ -305,23 +294,12 @@ impl SimEpisode {
         );
         self.end = end;
         // 4. Metrics.
-        let poses: Vec<Pose2> = self
-            .physics
-            .robot_poses()
-            .into_iter()
-            .map(|(_, p)| p)
-            .collect();
-        self.metrics.record(
-            self.config.sim.control_dt,
-            (load_after - load_before).length(),
-            &poses,
-        );
+        let poses: Vec<Pose2> = self.physics.robot_poses().into_iter().map(|(_, p)| p).collect();
+        self.metrics
+            .record(self.config.sim.control_dt, (load_after - load_before).length(), &poses);
         // 5. Local goal along the planned path.
         self.path_s = self.map.path.project(load_after, self.path_s);
-        self.local_goal = self
-            .map
-            .path
-            .local_goal(self.path_s, self.config.sim.lookahead);
+        self.local_goal = self.map.path.local_goal(self.path_s, self.config.sim.lookahead);
         // 6. Observations.
         let started = Instant::now();
         self.observe();
@@ -338,8 +316,7 @@ impl SimEpisode {
         self.scene_robots.clear();
         for r in self.physics.robots() {
             if let Some(pose) = self.physics.robot_pose(r.id) {
-                self.scene_robots
-                    .push((r.id, pose, self.physics.attachment_point(r)));
+                self.scene_robots.push((r.id, pose, self.physics.attachment_point(r)));
             }
         }
         let sim = &self.config.sim;
@@ -354,13 +331,7 @@ impl SimEpisode {
         self.observations
             .resize_with(self.scene_robots.len(), || Observation::new(RobotId(0)));
         for (k, out) in self.observations.iter_mut().enumerate() {
-            observe::observe(
-                &scene,
-                k,
-                self.load_dynamics.obs_noise,
-                &mut self.noise_rng,
-                out,
-            );
+            observe::observe(&scene, k, self.load_dynamics.obs_noise, &mut self.noise_rng, out);
         }
     }
 
@@ -406,8 +377,7 @@ impl SimEpisode {
             return Err(EventError::TeamFull);
         }
         let sim = &self.config.sim;
-        let attachments: Vec<Attachment> =
-            self.physics.robots().iter().map(|r| r.attachment).collect();
+        let attachments: Vec<Attachment> = self.physics.robots().iter().map(|r| r.attachment).collect();
         let attachment = free_attachment(&attachments, sim.load_size);
         let dynamics = RobotDynamics::draw(&mut self.event_rng, &self.config.randomization);
         let placed: Vec<Rect> = self
@@ -457,9 +427,7 @@ impl SimEpisode {
     /// The critic's global state: every robot's vector state then the
     /// privileged values, and every robot's grids stacked on channels.
     pub fn global_state(&self) -> GlobalState {
-        let mut vector = Vec::with_capacity(
-            self.observations.len() * VECTOR_DIM + 4 + 5 * self.observations.len(),
-        );
+        let mut vector = Vec::with_capacity(self.observations.len() * VECTOR_DIM + 4 + 5 * self.observations.len());
         let mut grids = Vec::with_capacity(self.observations.len() * GRID_CHANNELS * GRID_CELLS);
         for o in &self.observations {
             vector.extend_from_slice(&o.vector);
@@ -554,9 +522,7 @@ pub struct GlobalState {
 /// An attachment point for a robot joining a team with `existing` cables: the
 /// edge with the fewest cables, at the middle of its widest free stretch.
 fn free_attachment(existing: &[Attachment], load_size: f32) -> Attachment {
-    let edge_of = |a: &Attachment| {
-        ((a.edge_angle / std::f32::consts::FRAC_PI_2).round() as i32).rem_euclid(4) as usize
-    };
+    let edge_of = |a: &Attachment| ((a.edge_angle / std::f32::consts::FRAC_PI_2).round() as i32).rem_euclid(4) as usize;
     let mut counts = [0usize; 4];
     for a in existing {
         counts[edge_of(a)] += 1;

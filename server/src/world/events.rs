@@ -59,9 +59,7 @@ impl Event {
             })
         };
         match *self {
-            Event::Push {
-                dx, dy, duration, ..
-            } => {
+            Event::Push { dx, dy, duration, .. } => {
                 for (f, v) in [("push.dx", dx), ("push.dy", dy)] {
                     if !v.is_finite() || v.abs() > 2.0 {
                         return bad(f, format!("{v} is not a finite displacement within ±2 m"));
@@ -73,10 +71,7 @@ impl Event {
             }
             Event::AddLoadMass { kg } => {
                 if !kg.is_finite() || kg.abs() > 50.0 {
-                    return bad(
-                        "add_load_mass.kg",
-                        format!("{kg} is not a finite mass within ±50 kg"),
-                    );
+                    return bad("add_load_mass.kg", format!("{kg} is not a finite mass within ±50 kg"));
                 }
             }
             Event::RemoveRobot { .. } | Event::AddRobot => {}

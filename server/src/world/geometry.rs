@@ -72,11 +72,7 @@ pub struct Rect {
 impl Rect {
     /// A rectangle from its centre pose and side lengths.
     pub fn new(pose: Pose2, length: f32, width: f32) -> Self {
-        Self {
-            pose,
-            length,
-            width,
-        }
+        Self { pose, length, width }
     }
 
     /// Half extents (m) along the local axes.
@@ -102,11 +98,7 @@ impl Rect {
 
     /// The same rectangle grown by `margin` on every side.
     pub fn inflated(&self, margin: f32) -> Rect {
-        Rect::new(
-            self.pose,
-            self.length + 2.0 * margin,
-            self.width + 2.0 * margin,
-        )
+        Rect::new(self.pose, self.length + 2.0 * margin, self.width + 2.0 * margin)
     }
 
     /// Distance from `p` to the rectangle (0 inside).

@@ -18,8 +18,13 @@ use super::scenario::{ArenaSpec, Scenario};
 
 /// Thickness of the boundary walls, placed outside the arena (m).
 pub const WALL_THICKNESS: f32 = 0.5;
-/// Clearance kept between bodies at the start (m).
-const START_CLEARANCE: f32 = 0.08;
+/// Clearance (m) kept at the start between a robot and obstacles or walls:
+/// enough for the robot to turn on the spot (its half-diagonal is 0.34 m).
+const START_CLEARANCE_FIXED: f32 = 0.2;
+/// Clearance (m) kept at the start between two robots.
+const START_CLEARANCE_ROBOTS: f32 = 0.08;
+/// Clearance (m) kept at the start between a robot and the load.
+const START_CLEARANCE_LOAD: f32 = 0.08;
 /// Tries per robot along its ray before the whole start is redrawn.
 const TRIES_PER_ROBOT: usize = 24;
 /// Whole-start redraws before giving up.
@@ -38,9 +43,7 @@ pub struct Attachment {
 /// (angles 0, π/2, π, 3π/2 from the load's heading); with more than four robots
 /// the robots sharing an edge are evenly spaced along it.
 pub fn attachment_layout(n: usize, load_size: f32) -> Vec<Attachment> {
-    let per_edge: Vec<usize> = (0..4)
-        .map(|e| (0..n).filter(|k| k % 4 == e).count())
-        .collect();
+    let per_edge: Vec<usize> = (0..4).map(|e| (0..n).filter(|k| k % 4 == e).count()).collect();
     (0..n)
         .map(|k| {
             let edge = k % 4;
@@ -180,11 +183,7 @@ pub fn generate(
                 if !grid.is_free(p) {
                     continue;
                 }
-                Pose2::new(
-                    p.x,
-                    p.y,
-                    rng.random_range(-std::f32::consts::PI..std::f32::consts::PI),
-                )
+                Pose2::new(p.x, p.y, rng.random_range(-std::f32::consts::PI..std::f32::consts::PI))
             }
         };
         let goal = match scenario.goal {
@@ -208,19 +207,8 @@ pub fn generate(
             continue;
         };
         let robots = match &scenario.robots {
-            Some(fixed) if fixed.len() >= n => fixed[..n]
-                .iter()
-                .map(|r| Pose2::new(r.x, r.y, r.yaw))
-                .collect(),
-            _ => match place_robots(
-                load,
-                &attachments,
-                cable_lengths,
-                &obstacles,
-                &walls,
-                sim,
-                rng,
-            ) {
+            Some(fixed) if fixed.len() >= n => fixed[..n].iter().map(|r| Pose2::new(r.x, r.y, r.yaw)).collect(),
+            _ => match place_robots(load, &attachments, cable_lengths, &obstacles, &walls, sim, rng) {
                 Some(r) => r,
                 None => continue,
             },
@@ -288,7 +276,7 @@ pub fn place_robot(
     sim: &SimParams,
     rng: &mut WorldRng,
 ) -> Option<Rect> {
-    let load_rect = Rect::new(load, sim.load_size, sim.load_size).inflated(START_CLEARANCE);
+    let load_rect = Rect::new(load, sim.load_size, sim.load_size).inflated(START_CLEARANCE_LOAD);
     let anchor = load.transform_point(attachment.local);
     let base = load.yaw + attachment.edge_angle + fan;
     let jitter = 0.35 / sharing.max(1.0);
@@ -299,10 +287,12 @@ pub fn place_robot(
         let p = anchor + Vec2::new(dir.cos(), dir.sin()) * reach;
         let yaw = dir + rng.random_range(-jitter..jitter);
         let body = Rect::new(Pose2::new(p.x, p.y, yaw), sim.robot_length, sim.robot_width);
-        let padded = body.inflated(START_CLEARANCE);
-        let clear = !padded.overlaps(&load_rect)
-            && !obstacles.iter().chain(walls).any(|o| padded.overlaps(o))
-            && !placed.iter().any(|r| padded.overlaps(r));
+        let clear = !body.overlaps(&load_rect)
+            && !obstacles
+                .iter()
+                .chain(walls)
+                .any(|o| body.inflated(START_CLEARANCE_FIXED).overlaps(o))
+            && !placed.iter().any(|r| body.inflated(START_CLEARANCE_ROBOTS).overlaps(r));
         if clear {
             return Some(body);
         }

@@ -87,10 +87,7 @@ mod tests {
     fn cosine_similarity_of_headings() {
         let same = [Pose2::new(0.0, 0.0, 0.5), Pose2::new(1.0, 0.0, 0.5)];
         assert!((heading_cosine(&same) - 1.0).abs() < 1e-6);
-        let opposite = [
-            Pose2::new(0.0, 0.0, 0.0),
-            Pose2::new(1.0, 0.0, std::f32::consts::PI),
-        ];
+        let opposite = [Pose2::new(0.0, 0.0, 0.0), Pose2::new(1.0, 0.0, std::f32::consts::PI)];
         assert!((heading_cosine(&opposite) + 1.0).abs() < 1e-6);
         let three = [
             Pose2::new(0.0, 0.0, 0.0),

@@ -145,9 +145,9 @@ pub fn rasterize(channel: &mut [u8], frame: &EgoFrame, rect: &Rect) {
         return;
     }
     let corners = rect.corners().map(|c| frame.to_ego(c));
-    let (fmin, fmax) = corners.iter().fold((f32::MAX, f32::MIN), |(lo, hi), c| {
-        (lo.min(c.x), hi.max(c.x))
-    });
+    let (fmin, fmax) = corners
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(lo, hi), c| (lo.min(c.x), hi.max(c.x)));
     // Rows whose centre forward coordinate f_r = (C − r)·res lies in [fmin, fmax].
     let r_lo = ((CENTRE - fmax / GRID_RESOLUTION).ceil()).max(0.0);
     let r_hi = ((CENTRE - fmin / GRID_RESOLUTION).floor()).min((GRID_SIZE - 1) as f32);
@@ -175,9 +175,7 @@ pub fn rasterize(channel: &mut [u8], frame: &EgoFrame, rect: &Rect) {
         }
         // Columns whose centre left coordinate l_c = (C − c)·res lies in [lmin, lmax].
         let c_lo = (CENTRE - lmax / GRID_RESOLUTION).ceil().max(0.0);
-        let c_hi = (CENTRE - lmin / GRID_RESOLUTION)
-            .floor()
-            .min((GRID_SIZE - 1) as f32);
+        let c_hi = (CENTRE - lmin / GRID_RESOLUTION).floor().min((GRID_SIZE - 1) as f32);
         if c_lo <= c_hi {
             let row = &mut channel[r * GRID_SIZE..(r + 1) * GRID_SIZE];
             row[c_lo as usize..=c_hi as usize].fill(1);
@@ -218,11 +216,7 @@ pub fn observe(scene: &Scene, me: usize, noise: f32, rng: &mut WorldRng, out: &m
     let frame = EgoFrame::new(Pose2::new(own.x, own.y, pose.yaw));
     let (load_ch, rest) = out.grids.split_at_mut(GRID_CELLS);
     let (obst_ch, mate_ch) = rest.split_at_mut(GRID_CELLS);
-    rasterize(
-        load_ch,
-        &frame,
-        &Rect::new(load, scene.load_size, scene.load_size),
-    );
+    rasterize(load_ch, &frame, &Rect::new(load, scene.load_size, scene.load_size));
     for o in scene.fixed {
         // Only obstacles that can be in view get noise drawn (and drawn).
         if (o.pose.position() - own).length() - o.bounding_radius() > VIEW_RADIUS + 0.1 {
@@ -241,11 +235,7 @@ pub fn observe(scene: &Scene, me: usize, noise: f32, rng: &mut WorldRng, out: &m
             continue;
         }
         let p = jitter(other.position());
-        rasterize(
-            mate_ch,
-            &frame,
-            &Rect::new(Pose2::new(p.x, p.y, other.yaw), rl, rw),
-        );
+        rasterize(mate_ch, &frame, &Rect::new(Pose2::new(p.x, p.y, other.yaw), rl, rw));
     }
 }
 
@@ -292,11 +282,7 @@ mod tests {
     fn shape_out_of_view_draws_nothing() {
         let frame = EgoFrame::new(Pose2::new(0.0, 0.0, 0.0));
         let mut ch = vec![0u8; GRID_CELLS];
-        rasterize(
-            &mut ch,
-            &frame,
-            &Rect::new(Pose2::new(4.0, 0.0, 0.3), 1.0, 1.0),
-        );
+        rasterize(&mut ch, &frame, &Rect::new(Pose2::new(4.0, 0.0, 0.3), 1.0, 1.0));
         assert_eq!(count(&ch), 0);
     }
 
@@ -318,10 +304,7 @@ mod tests {
         let mut obs = Observation::new(RobotId(0));
         observe(&scene, 0, 0.0, &mut rng, &mut obs);
         let c = GRID_SIZE / 2;
-        assert!(
-            !obs.cell(Channel::Teammates, c, c),
-            "own centre cell is drawn"
-        );
+        assert!(!obs.cell(Channel::Teammates, c, c), "own centre cell is drawn");
         // Robot 1 is 1 m ahead (rotated by −0.3 rad): present, 0.6 x 0.3 → ~50 cells.
         let n = count(obs.channel(Channel::Teammates));
         assert!((40..=60).contains(&n), "{n} teammate cells");

@@ -198,10 +198,7 @@ impl RandomizationParams {
         }
         for (name, r, min) in fields {
             if !(r.lo.is_finite() && r.hi.is_finite()) {
-                return Err(format!(
-                    "{name}: bounds must be finite, got [{}, {}]",
-                    r.lo, r.hi
-                ));
+                return Err(format!("{name}: bounds must be finite, got [{}, {}]", r.lo, r.hi));
             }
             if r.lo > r.hi {
                 return Err(format!("{name}: lo {} is above hi {}", r.lo, r.hi));

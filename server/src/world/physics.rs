@@ -144,12 +144,7 @@ pub struct Physics {
 
 impl Physics {
     /// Builds the bodies, colliders and cables of `map`.
-    pub fn new(
-        map: &MapInstance,
-        robots: &[RobotDynamics],
-        load: LoadDynamics,
-        sim: &SimParams,
-    ) -> Self {
+    pub fn new(map: &MapInstance, robots: &[RobotDynamics], load: LoadDynamics, sim: &SimParams) -> Self {
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::ZERO;
         world.integration_parameters.dt = sim.physics_dt();
@@ -157,9 +152,7 @@ impl Physics {
         // stretched cable goes through velocities, where the friction motors see
         // it: a load held by static friction then stays put (creep < 0.1 mm/s)
         // instead of being walked forward by the cable's position corrections.
-        world
-            .integration_parameters
-            .num_internal_stabilization_iterations = 0;
+        world.integration_parameters.num_internal_stabilization_iterations = 0;
         let fixed = world.insert_body(RigidBodyBuilder::fixed());
         for (i, o) in map.obstacles.iter().enumerate() {
             insert_box(
@@ -235,12 +228,7 @@ impl Physics {
     }
 
     /// Adds a robot at `pose` with its cable to `attachment`; returns its new id.
-    pub fn add_robot(
-        &mut self,
-        pose: Pose2,
-        attachment: Attachment,
-        dynamics: RobotDynamics,
-    ) -> RobotId {
+    pub fn add_robot(&mut self, pose: Pose2, attachment: Attachment, dynamics: RobotDynamics) -> RobotId {
         let id = RobotId(self.next_id);
         self.next_id += 1;
         let body = self.world.insert_body(
@@ -321,11 +309,7 @@ impl Physics {
     fn update_friction_limits(&mut self) {
         let normal = self.friction * self.load_mass * self.sim.gravity;
         let torque = normal * SQUARE_MEAN_LEVER * self.sim.load_size;
-        if let Some(j) = self
-            .world
-            .impulse_joints
-            .get_mut(self.friction_joint, false)
-        {
+        if let Some(j) = self.world.impulse_joints.get_mut(self.friction_joint, false) {
             j.data
                 .set_motor_max_force(JointAxis::LinX, normal)
                 .set_motor_max_force(JointAxis::LinY, normal)
@@ -400,11 +384,7 @@ impl Physics {
         let rb = &self.world.bodies[self.load];
         let p = rb.translation();
         let v = rb.linvel();
-        let Some(j) = self
-            .world
-            .impulse_joints
-            .get_mut(self.friction_joint, false)
-        else {
+        let Some(j) = self.world.impulse_joints.get_mut(self.friction_joint, false) else {
             return;
         };
         let angle = if v.length_squared() > 1e-8 {
@@ -442,12 +422,8 @@ impl Physics {
             .map(|r| {
                 (
                     r.id,
-                    Rect::new(
-                        self.pose_of(r.body),
-                        self.sim.robot_length,
-                        self.sim.robot_width,
-                    )
-                    .inflated(CONTACT_DISTANCE),
+                    Rect::new(self.pose_of(r.body), self.sim.robot_length, self.sim.robot_width)
+                        .inflated(CONTACT_DISTANCE),
                 )
             })
             .collect();
@@ -458,12 +434,7 @@ impl Physics {
             .iter()
             .enumerate()
             .map(|(i, o)| (BodyRef::Obstacle(i as u32), o))
-            .chain(
-                self.walls
-                    .iter()
-                    .enumerate()
-                    .map(|(i, w)| (BodyRef::Wall(i as u32), w)),
-            );
+            .chain(self.walls.iter().enumerate().map(|(i, w)| (BodyRef::Wall(i as u32), w)));
         for (k, (id, body)) in robots.iter().enumerate() {
             if let Some((other, _)) = robots[k + 1..].iter().find(|(_, o)| body.overlaps(o)) {
                 return Some(Contact::new(BodyRef::Robot(*id), BodyRef::Robot(*other)));
@@ -494,10 +465,7 @@ impl Physics {
 
     /// Pose of each robot, in id order.
     pub fn robot_poses(&self) -> Vec<(RobotId, Pose2)> {
-        self.robots
-            .iter()
-            .map(|r| (r.id, self.pose_of(r.body)))
-            .collect()
+        self.robots.iter().map(|r| (r.id, self.pose_of(r.body))).collect()
     }
 
     /// Linear velocity (m/s, world) of robot `id`.
@@ -673,10 +641,7 @@ mod tests {
         run(&mut p, 80, FORWARD);
         assert!(p.cable_taut(&p.robots()[0]));
         let moved = p.load_pose().x - 10.0;
-        assert!(
-            moved > 1.0,
-            "taut cable moved the load only {moved} m in 8 s"
-        );
+        assert!(moved > 1.0, "taut cable moved the load only {moved} m in 8 s");
     }
 
     #[test]
@@ -687,10 +652,7 @@ mod tests {
         };
         run(&mut light, 100, FORWARD);
         let d_light = light.load_pose().x - 10.0;
-        assert!(
-            d_light > 2.0,
-            "one robot moved 1 kg only {d_light} m in 10 s"
-        );
+        assert!(d_light > 2.0, "one robot moved 1 kg only {d_light} m in 10 s");
 
         // Below the friction threshold the load may give a little when the cable
         // snaps taut, then stays put: it is held, not creeping.
@@ -719,10 +681,7 @@ mod tests {
     #[test]
     fn contact_names_both_bodies() {
         // Two robots nose to tail 0.1 m apart, inside cable reach, driven into each other.
-        let mut p = scene(
-            &[Pose2::new(10.5, 10.9, 0.0), Pose2::new(9.8, 10.9, 0.0)],
-            1.0,
-        );
+        let mut p = scene(&[Pose2::new(10.5, 10.9, 0.0), Pose2::new(9.8, 10.9, 0.0)], 1.0);
         let cmds = [
             (
                 RobotId(0),

@@ -36,24 +36,14 @@ pub struct OccupancyGrid {
 impl OccupancyGrid {
     /// Rasterizes `obstacles` inflated by `inflation` into a grid of the
     /// `width` × `height` arena.
-    pub fn new(
-        width: f32,
-        height: f32,
-        obstacles: &[Rect],
-        inflation: f32,
-        resolution: f32,
-    ) -> Self {
+    pub fn new(width: f32, height: f32, obstacles: &[Rect], inflation: f32, resolution: f32) -> Self {
         let nx = (width / resolution).ceil().max(1.0) as usize;
         let ny = (height / resolution).ceil().max(1.0) as usize;
         let mut blocked = vec![false; nx * ny];
         for j in 0..ny {
             for i in 0..nx {
                 let c = Vec2::new((i as f32 + 0.5) * resolution, (j as f32 + 0.5) * resolution);
-                if c.x < inflation
-                    || c.y < inflation
-                    || c.x > width - inflation
-                    || c.y > height - inflation
-                {
+                if c.x < inflation || c.y < inflation || c.x > width - inflation || c.y > height - inflation {
                     blocked[j * nx + i] = true;
                 }
             }
@@ -92,16 +82,12 @@ impl OccupancyGrid {
     }
 
     fn centre(&self, i: usize, j: usize) -> Vec2 {
-        Vec2::new(
-            (i as f32 + 0.5) * self.resolution,
-            (j as f32 + 0.5) * self.resolution,
-        )
+        Vec2::new((i as f32 + 0.5) * self.resolution, (j as f32 + 0.5) * self.resolution)
     }
 
     /// Whether the cell containing `p` is free (false outside the grid).
     pub fn is_free(&self, p: Vec2) -> bool {
-        self.cell_of(p)
-            .is_some_and(|(i, j)| !self.blocked[j * self.nx + i])
+        self.cell_of(p).is_some_and(|(i, j)| !self.blocked[j * self.nx + i])
     }
 
     /// Whether every point of the segment `a`–`b` lies in free cells.
@@ -210,16 +196,7 @@ impl OccupancyGrid {
     }
 }
 
-const NEIGHBOURS: [(isize, isize); 8] = [
-    (1, 0),
-    (-1, 0),
-    (0, 1),
-    (0, -1),
-    (1, 1),
-    (1, -1),
-    (-1, 1),
-    (-1, -1),
-];
+const NEIGHBOURS: [(isize, isize); 8] = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)];
 
 #[derive(PartialEq)]
 struct Node {
@@ -230,10 +207,7 @@ impl Eq for Node {}
 impl Ord for Node {
     fn cmp(&self, other: &Self) -> Ordering {
         // Min-heap on f, ties broken by cell index for determinism.
-        other
-            .f
-            .total_cmp(&self.f)
-            .then_with(|| other.cell.cmp(&self.cell))
+        other.f.total_cmp(&self.f).then_with(|| other.cell.cmp(&self.cell))
     }
 }
 impl PartialOrd for Node {
@@ -337,18 +311,12 @@ mod tests {
         }
         let full = Rect::new(Pose2::new(5.0, 5.0, 0.0), 1.0, 10.0);
         let grid = OccupancyGrid::new(10.0, 10.0, &[full], 0.4, 0.1);
-        assert!(grid
-            .plan(Vec2::new(2.0, 5.0), Vec2::new(8.0, 5.0))
-            .is_none());
+        assert!(grid.plan(Vec2::new(2.0, 5.0), Vec2::new(8.0, 5.0)).is_none());
     }
 
     #[test]
     fn local_goal_is_lookahead_ahead_on_path() {
-        let path = Path::new(vec![
-            Vec2::new(1.0, 1.0),
-            Vec2::new(5.0, 1.0),
-            Vec2::new(5.0, 6.0),
-        ]);
+        let path = Path::new(vec![Vec2::new(1.0, 1.0), Vec2::new(5.0, 1.0), Vec2::new(5.0, 6.0)]);
         let s = path.project(Vec2::new(2.0, 1.3), 0.0);
         assert!((s - 1.0).abs() < 1e-5);
         let lg = path.local_goal(s, 1.8);

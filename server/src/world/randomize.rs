@@ -86,13 +86,7 @@ pub struct LoadDynamics {
 impl LoadDynamics {
     /// Draws the episode-wide values for a team of `robots` whose robots can
     /// each pull with at most `max_force` N, under gravity `gravity`.
-    pub fn draw(
-        rng: &mut WorldRng,
-        p: &RandomizationParams,
-        robots: usize,
-        max_force: f32,
-        gravity: f32,
-    ) -> Self {
+    pub fn draw(rng: &mut WorldRng, p: &RandomizationParams, robots: usize, max_force: f32, gravity: f32) -> Self {
         let friction = draw(rng, p.friction);
         let mut mass = p.load_mass;
         if p.feasible_force_margin > 0.0 && friction > 0.0 {

@@ -202,13 +202,11 @@ impl Scenario {
                 problem: inner.to_string(),
             }
         })?;
-        scenario
-            .validate()
-            .map_err(|(field, problem)| ScenarioError {
-                source_name: source_name.to_string(),
-                field,
-                problem,
-            })?;
+        scenario.validate().map_err(|(field, problem)| ScenarioError {
+            source_name: source_name.to_string(),
+            field,
+            problem,
+        })?;
         Ok(scenario)
     }
 
@@ -225,22 +223,15 @@ impl Scenario {
                 return err(f, format!("{v} is outside 2..=100 m"));
             }
         }
-        let inside =
-            |x: f32, y: f32| x.is_finite() && y.is_finite() && x > 0.0 && x < w && y > 0.0 && y < h;
+        let inside = |x: f32, y: f32| x.is_finite() && y.is_finite() && x > 0.0 && x < w && y > 0.0 && y < h;
         for (i, o) in self.obstacles.iter().enumerate() {
             for (f, v) in [("length", o.length), ("width", o.width)] {
                 if !v.is_finite() || v <= 0.0 {
-                    return err(
-                        &format!("obstacles[{i}].{f}"),
-                        format!("{v} must be a positive length"),
-                    );
+                    return err(&format!("obstacles[{i}].{f}"), format!("{v} must be a positive length"));
                 }
             }
             if !o.yaw.is_finite() {
-                return err(
-                    &format!("obstacles[{i}].yaw"),
-                    format!("{} is not finite", o.yaw),
-                );
+                return err(&format!("obstacles[{i}].yaw"), format!("{} is not finite", o.yaw));
             }
             if !inside(o.x, o.y) {
                 return err(
@@ -268,23 +259,14 @@ impl Scenario {
             );
         }
         if !(1..=MAX_TEAM).contains(&self.max_robots) {
-            return err(
-                "max_robots",
-                format!("{} is outside 1..={MAX_TEAM}", self.max_robots),
-            );
+            return err("max_robots", format!("{} is outside 1..={MAX_TEAM}", self.max_robots));
         }
         let obstacles = self.fixed_obstacles();
         let check_free = |field: &str, p: Vec2, clearance: f32| -> Result<(), (String, String)> {
-            if let Some(j) = obstacles
-                .iter()
-                .position(|o| o.distance_to_point(p) < clearance)
-            {
+            if let Some(j) = obstacles.iter().position(|o| o.distance_to_point(p) < clearance) {
                 return err(
                     field,
-                    format!(
-                        "({}, {}) is within {clearance} m of obstacles[{j}]",
-                        p.x, p.y
-                    ),
+                    format!("({}, {}) is within {clearance} m of obstacles[{j}]", p.x, p.y),
                 );
             }
             Ok(())
@@ -303,10 +285,7 @@ impl Scenario {
         }
         if let Some(g) = self.goal {
             if !inside(g.x, g.y) {
-                return err(
-                    "goal",
-                    format!("({}, {}) is outside the {w} x {h} m arena", g.x, g.y),
-                );
+                return err("goal", format!("({}, {}) is outside the {w} x {h} m arena", g.x, g.y));
             }
             check_free("goal", Vec2::new(g.x, g.y), 0.0)?;
         }
