@@ -282,16 +282,14 @@ impl SimEpisode {
         self.time += self.config.sim.control_dt;
         let load_after = self.physics.load_pose().position();
         // 3. Reward and termination.
-        let (reward, end) = reward::evaluate(
-            &self.config.sim,
-            self.map.goal,
-            self.local_goal,
+        let transition = reward::Transition {
+            local_goal: self.local_goal,
             load_before,
             load_after,
             contact,
-            self.time,
-            self.time_limit,
-        );
+            elapsed: self.time,
+        };
+        let (reward, end) = reward::evaluate(&self.config.sim, self.map.goal, self.time_limit, &transition);
         self.end = end;
         // 4. Metrics.
         let poses: Vec<Pose2> = self.physics.robot_poses().into_iter().map(|(_, p)| p).collect();

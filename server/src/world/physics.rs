@@ -554,14 +554,24 @@ mod tests {
     }
 
     fn scene_with(robots: &[Pose2], attachments: Vec<Attachment>, load_mass: f32) -> Physics {
+        scene_full(robots, attachments, load_mass, vec![], vec![])
+    }
+
+    fn scene_full(
+        robots: &[Pose2],
+        attachments: Vec<Attachment>,
+        load_mass: f32,
+        obstacles: Vec<Rect>,
+        walls: Vec<Rect>,
+    ) -> Physics {
         let sim = SimParams::default();
         let map = MapInstance {
             arena: ArenaSpec {
                 width: 20.0,
                 height: 20.0,
             },
-            obstacles: vec![],
-            walls: vec![],
+            obstacles,
+            walls,
             load: Pose2::new(10.0, 10.0, 0.0),
             goal: Vec2::new(18.0, 10.0),
             robots: robots.to_vec(),
@@ -707,6 +717,99 @@ mod tests {
             Contact {
                 a: BodyRef::Robot(RobotId(0)),
                 b: BodyRef::Robot(RobotId(1))
+            }
+        );
+    }
+
+    /// Drives robot 0 with `twist` until a contact; fails after 10 s.
+    fn first_contact_of(mut p: Physics, twist: Twist) -> Contact {
+        p.set_commands(&[(RobotId(0), twist)]);
+        (0..100).find_map(|_| p.step()).expect("no contact within 10 s")
+    }
+
+    fn unit_box(x: f32, y: f32) -> Rect {
+        Rect::new(Pose2::new(x, y, 0.0), 1.0, 1.0)
+    }
+
+    #[test]
+    fn robot_obstacle_and_robot_wall_contacts() {
+        let robot = [Pose2::new(11.2, 10.0, 0.0)];
+        let slow = Twist {
+            forward: 0.3,
+            lateral: 0.0,
+            yaw_rate: 0.0,
+        };
+        let p = scene_full(
+            &robot,
+            attachment_layout(1, 0.5),
+            1.0,
+            vec![unit_box(12.2, 10.0)],
+            vec![],
+        );
+        assert_eq!(
+            first_contact_of(p, slow),
+            Contact {
+                a: BodyRef::Robot(RobotId(0)),
+                b: BodyRef::Obstacle(0)
+            }
+        );
+        let p = scene_full(
+            &robot,
+            attachment_layout(1, 0.5),
+            1.0,
+            vec![],
+            vec![unit_box(12.2, 10.0)],
+        );
+        assert_eq!(
+            first_contact_of(p, slow),
+            Contact {
+                a: BodyRef::Robot(RobotId(0)),
+                b: BodyRef::Wall(0)
+            }
+        );
+    }
+
+    #[test]
+    fn robot_load_contact() {
+        // Facing the load, 0.45 m from its front face: drive into it.
+        let p = scene(&[Pose2::new(11.0, 10.0, std::f32::consts::PI)], 1.0);
+        let c = first_contact_of(
+            p,
+            Twist {
+                forward: 0.3,
+                lateral: 0.0,
+                yaw_rate: 0.0,
+            },
+        );
+        assert_eq!(
+            c,
+            Contact {
+                a: BodyRef::Robot(RobotId(0)),
+                b: BodyRef::Load
+            }
+        );
+    }
+
+    #[test]
+    fn load_obstacle_and_load_wall_contacts() {
+        // The robot tows along y = 10 (its body spans y 9.85..10.15); the box
+        // spans y 10.2..11.2 from x = 11: only the load (y up to 10.25) hits it.
+        let robot = [Pose2::new(11.2, 10.0, 0.0)];
+        let block = Rect::new(Pose2::new(11.5, 10.7, 0.0), 1.0, 1.0);
+        let p = scene_full(&robot, attachment_layout(1, 0.5), 1.0, vec![block], vec![]);
+        assert_eq!(
+            first_contact_of(p, FORWARD),
+            Contact {
+                a: BodyRef::Load,
+                b: BodyRef::Obstacle(0)
+            }
+        );
+        let p = scene_full(&robot, attachment_layout(1, 0.5), 1.0, vec![], vec![block]);
+        assert_eq!(
+            first_contact_of(p, FORWARD),
+            Contact {
+                a: BodyRef::Load,
+                b: BodyRef::Wall(0)
             }
         );
     }

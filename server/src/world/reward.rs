@@ -53,25 +53,30 @@ pub fn extrinsic(goal: Vec2, load: Vec2, sim: &SimParams) -> f32 {
     }
 }
 
-/// The step reward and, if the episode ends, why. `elapsed` is the episode
-/// time after the step and `time_limit` is T_max.
-pub fn evaluate(
-    sim: &SimParams,
-    goal: Vec2,
-    local_goal: Vec2,
-    load_before: Vec2,
-    load_after: Vec2,
-    contact: Option<Contact>,
-    elapsed: f32,
-    time_limit: f32,
-) -> (f32, Option<EndCause>) {
-    let r_ex = extrinsic(goal, load_after, sim);
-    let reward = sim.alpha() * r_ex + intrinsic(local_goal, load_before, load_after);
-    let end = if let Some(contact) = contact {
+/// What happened in one control step, as far as reward and termination care.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transition {
+    /// The local goal during the step.
+    pub local_goal: Vec2,
+    /// Load centre before the step.
+    pub load_before: Vec2,
+    /// Load centre after the step.
+    pub load_after: Vec2,
+    /// A contact seen during the step.
+    pub contact: Option<Contact>,
+    /// Episode time after the step (s).
+    pub elapsed: f32,
+}
+
+/// The step reward and, if the episode ends, why; `time_limit` is T_max.
+pub fn evaluate(sim: &SimParams, goal: Vec2, time_limit: f32, t: &Transition) -> (f32, Option<EndCause>) {
+    let r_ex = extrinsic(goal, t.load_after, sim);
+    let reward = sim.alpha() * r_ex + intrinsic(t.local_goal, t.load_before, t.load_after);
+    let end = if let Some(contact) = t.contact {
         Some(EndCause::Collision { contact })
     } else if r_ex > 0.0 {
         Some(EndCause::Goal)
-    } else if elapsed >= time_limit - 1e-4 {
+    } else if t.elapsed >= time_limit - 1e-4 {
         Some(EndCause::Timeout)
     } else {
         None
@@ -83,19 +88,26 @@ pub fn evaluate(
 mod tests {
     use super::*;
 
+    fn step(local_goal: Vec2, load_before: Vec2, load_after: Vec2, elapsed: f32) -> Transition {
+        Transition {
+            local_goal,
+            load_before,
+            load_after,
+            contact: None,
+            elapsed,
+        }
+    }
+
     #[test]
     fn reward_is_progress_plus_alpha_at_goal() {
         let sim = SimParams::default();
         let lg = Vec2::new(5.0, 0.0);
+        let goal = Vec2::new(9.0, 0.0);
         let (r, end) = evaluate(
             &sim,
-            Vec2::new(9.0, 0.0),
-            lg,
-            Vec2::new(1.0, 0.0),
-            Vec2::new(1.3, 0.4),
-            None,
-            1.0,
+            goal,
             30.0,
+            &step(lg, Vec2::new(1.0, 0.0), Vec2::new(1.3, 0.4), 1.0),
         );
         let expected = 4.0 - (Vec2::new(3.7, -0.4)).length();
         assert!((r - expected).abs() < 1e-6, "{r} vs {expected}");
@@ -103,13 +115,9 @@ mod tests {
         // Inside 0.5 m of the goal: + α (0.6) and the episode ends with success.
         let (r, end) = evaluate(
             &sim,
-            Vec2::new(9.0, 0.0),
-            Vec2::new(9.0, 0.0),
-            Vec2::new(8.3, 0.0),
-            Vec2::new(8.6, 0.0),
-            None,
-            5.0,
+            goal,
             30.0,
+            &step(goal, Vec2::new(8.3, 0.0), Vec2::new(8.6, 0.0), 5.0),
         );
         assert!((r - (0.6 + 0.3)).abs() < 1e-5, "{r}");
         assert_eq!(end, Some(EndCause::Goal));
@@ -122,27 +130,10 @@ mod tests {
         let sim = SimParams::default();
         assert_eq!(sim.timeout(5.0), 60.0);
         assert_eq!(sim.timeout(0.0), 20.0);
-        let (_, end) = evaluate(
-            &sim,
-            Vec2::new(9.0, 0.0),
-            Vec2::ZERO,
-            Vec2::ZERO,
-            Vec2::ZERO,
-            None,
-            60.0,
-            60.0,
-        );
+        let goal = Vec2::new(9.0, 0.0);
+        let (_, end) = evaluate(&sim, goal, 60.0, &step(Vec2::ZERO, Vec2::ZERO, Vec2::ZERO, 60.0));
         assert_eq!(end, Some(EndCause::Timeout));
-        let (_, end) = evaluate(
-            &sim,
-            Vec2::new(9.0, 0.0),
-            Vec2::ZERO,
-            Vec2::ZERO,
-            Vec2::ZERO,
-            None,
-            59.9,
-            60.0,
-        );
+        let (_, end) = evaluate(&sim, goal, 60.0, &step(Vec2::ZERO, Vec2::ZERO, Vec2::ZERO, 59.9));
         assert_eq!(end, None);
     }
 }

@@ -188,19 +188,27 @@ impl Scenario {
 
     /// Parses and validates scenario JSON; `source_name` is used in errors.
     pub fn parse(text: &str, source_name: &str) -> Result<Scenario, ScenarioError> {
-        let de = &mut serde_json::Deserializer::from_str(text);
-        let scenario: Scenario = serde_path_to_error::deserialize(de).map_err(|e| {
+        let fail = |field: String, problem: String| ScenarioError {
+            source_name: source_name.to_string(),
+            field,
+            problem,
+        };
+        let value: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| fail("(document)".into(), format!("not valid JSON: {e}")))?;
+        if !value.is_object() {
+            return Err(fail(
+                "(document)".into(),
+                "expected a JSON object at the top level".into(),
+            ));
+        }
+        let scenario: Scenario = serde_path_to_error::deserialize(value).map_err(|e| {
             let path = e.path().to_string();
-            let inner = e.into_inner();
-            ScenarioError {
-                source_name: source_name.to_string(),
-                field: if path == "." || path.is_empty() {
-                    "(document)".into()
-                } else {
-                    path
-                },
-                problem: inner.to_string(),
-            }
+            let field = if path == "." || path == "?" || path.is_empty() {
+                "(document)".into()
+            } else {
+                path
+            };
+            fail(field, e.into_inner().to_string())
         })?;
         scenario.validate().map_err(|(field, problem)| ScenarioError {
             source_name: source_name.to_string(),
@@ -337,5 +345,147 @@ mod tests {
         }
         let err = Scenario::named("nope").unwrap_err();
         assert!(err.to_string().contains("known: random"), "{err}");
+    }
+
+    /// Parses `text` and returns (field, problem) of the error.
+    fn error_of(text: &str) -> (String, String) {
+        let e = Scenario::parse(text, "bad.json").expect_err(text);
+        assert_eq!(e.source_name, "bad.json");
+        assert!(e.to_string().starts_with("bad.json: "), "{e}");
+        (e.field, e.problem)
+    }
+
+    const OK: &str = r#"{"name": "t", "arena": {"width": 10, "height": 10}}"#;
+
+    #[test]
+    fn minimal_file_parses_with_defaults() {
+        let s = Scenario::parse(OK, "ok.json").expect("valid");
+        assert_eq!(s.max_robots, 12);
+        assert_eq!(s.random_obstacles, 0);
+        assert_eq!(s.load, None);
+    }
+
+    #[test]
+    fn every_malformed_case_names_file_field_and_problem() {
+        let cases: &[(&str, &str, &str)] = &[
+            // (document, field, words in the problem)
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}"#,
+                "(document)",
+                "EOF",
+            ),
+            (
+                r#"{"arena": {"width": 10, "height": 10}}"#,
+                "(document)",
+                "missing field `name`",
+            ),
+            (r#"{"name": "t"}"#, "(document)", "missing field `arena`"),
+            (
+                r#"{"name": "t", "arena": {"width": 10}}"#,
+                "arena",
+                "missing field `height`",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "obstacle": []}"#,
+                "obstacle",
+                "unknown field",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": "ten", "height": 10}}"#,
+                "arena.width",
+                "invalid type: string",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "obstacles": [{"x": 1, "y": 1, "length": 1, "width": 1}, {"x": 2, "y": "a", "length": 1, "width": 1}]}"#,
+                "obstacles[1].y",
+                "invalid type",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 1e999, "height": 10}}"#,
+                "(document)",
+                "out of range at line 1 column",
+            ),
+            (
+                r#"{"name": " ", "arena": {"width": 10, "height": 10}}"#,
+                "name",
+                "must not be empty",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 0.5, "height": 10}}"#,
+                "arena.width",
+                "outside 2..=100",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "obstacles": [{"x": 1, "y": 1, "length": -1, "width": 1}]}"#,
+                "obstacles[0].length",
+                "positive length",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "obstacles": [{"x": 11, "y": 1, "length": 1, "width": 1}]}"#,
+                "obstacles[0]",
+                "outside the 10 x 10 m arena",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "obstacles": [{"x": 5, "y": 5, "length": 1, "width": 1}], "load": {"x": 5.2, "y": 5}}"#,
+                "load",
+                "of obstacles[0]",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "goal": {"x": -1, "y": 5}}"#,
+                "goal",
+                "outside",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "max_robots": 0}"#,
+                "max_robots",
+                "outside 1..=12",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "max_robots": 13}"#,
+                "max_robots",
+                "outside 1..=12",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "robots": []}"#,
+                "robots",
+                "at least one",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "robots": [{"x": 12, "y": 1}]}"#,
+                "robots[0]",
+                "inside the arena",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "random_obstacles": -1}"#,
+                "random_obstacles",
+                "invalid value",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "random_obstacles": 500}"#,
+                "random_obstacles",
+                "limit of 200",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 10}, "min_goal_distance": -2}"#,
+                "min_goal_distance",
+                "non-negative",
+            ),
+            (r#"[1, 2]"#, "(document)", "JSON object"),
+        ];
+        for (text, field, words) in cases {
+            let (f, problem) = error_of(text);
+            assert_eq!(&f, field, "for {text}: {problem}");
+            assert!(
+                problem.contains(words),
+                "for {text}: problem {problem:?} lacks {words:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn unreadable_file_names_the_path() {
+        let e = Scenario::load(Path::new("/nonexistent/x.json")).unwrap_err();
+        assert_eq!(e.source_name, "/nonexistent/x.json");
+        assert_eq!(e.field, "(file)");
     }
 }

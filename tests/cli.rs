@@ -1,0 +1,89 @@
+//! The command line: render, demo, and errors that name the file and field.
+
+use crate::util::{fresh_dir, text, towline};
+
+#[test]
+fn render_writes_svg_and_png_scenes() {
+    let dir = fresh_dir("render");
+    let out = towline(
+        &dir,
+        &[
+            "render",
+            "--scenario",
+            "u-turn",
+            "--robots",
+            "12",
+            "--seed",
+            "3",
+            "--out",
+            "scene.svg",
+        ],
+    );
+    assert!(out.status.success(), "{:?}", text(&out));
+    let svg = std::fs::read_to_string(dir.join("scene.svg")).expect("svg written");
+    assert!(svg.starts_with("<svg"), "not an SVG");
+    // 4 walls + 1 obstacle + load + 12 robots (body, notch) + star shapes: many polygons.
+    assert!(
+        svg.matches("<polygon").count() >= 4 + 1 + 1 + 2 * 12 + 2,
+        "too few shapes"
+    );
+    let out = towline(&dir, &["render", "--scenario", "narrow-gap", "--out", "scene.png"]);
+    assert!(out.status.success(), "{:?}", text(&out));
+    let png = std::fs::read(dir.join("scene.png")).expect("png written");
+    assert_eq!(&png[1..4], b"PNG");
+    assert!(!dir.join("scene.tmp.png").exists(), "temporary file left behind");
+}
+
+#[test]
+fn demo_runs_an_episode_and_writes_its_pictures() {
+    let dir = fresh_dir("demo");
+    let out = towline(&dir, &["demo", "--grids", "--out", "demo"]);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("outcome: success (Goal)"), "{stdout}");
+    for f in ["trajectory.svg", "trajectory.png", "grids.png"] {
+        assert!(
+            dir.join("demo")
+                .join(f)
+                .metadata()
+                .map(|m| m.len() > 1000)
+                .unwrap_or(false),
+            "{f} missing"
+        );
+    }
+}
+
+#[test]
+fn malformed_scenario_file_fails_naming_file_field_and_problem() {
+    let dir = fresh_dir("bad-scenario");
+    std::fs::write(
+        dir.join("bad.json"),
+        r#"{"name": "bad", "arena": {"width": 10, "height": 10}, "obstacles": [{"x": 3, "y": 3, "length": 1, "width": "wide"}]}"#,
+    )
+    .expect("write");
+    let out = towline(&dir, &["render", "--scenario", "bad.json", "--out", "x.svg"]);
+    assert_eq!(out.status.code(), Some(1));
+    let (_, stderr) = text(&out);
+    assert!(
+        stderr.contains("bad.json: obstacles[0].width: invalid type: string \"wide\""),
+        "{stderr}"
+    );
+    assert!(!dir.join("x.svg").exists());
+}
+
+#[test]
+fn bad_usage_exits_2() {
+    let dir = fresh_dir("usage");
+    let out = towline(&dir, &["render", "--robots", "many"]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn unknown_picture_extension_is_a_clear_error() {
+    let dir = fresh_dir("ext");
+    let out = towline(&dir, &["render", "--out", "scene.gif"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out)
+        .1
+        .contains("scene.gif: picture files must end in .svg or .png"));
+}

@@ -1,0 +1,4 @@
+//! Cross-process tests of the `towline` binary, by topic.
+
+mod cli;
+mod util;
