@@ -53,7 +53,7 @@ pub struct BatchRow {
     pub one_thread: f64,
     /// Agent-steps/s on two threads.
     pub two_threads: f64,
-    /// two_threads / one_thread.
+    /// Median over alternating blocks of two_threads / one_thread.
     pub speedup: f64,
 }
 
@@ -96,38 +96,53 @@ fn commands(e: &SimEpisode) -> Vec<Command> {
 }
 
 /// Steps `robots`-robot episodes of the random scenario for about `seconds`
-/// of stepping time on this thread; episodes that end are replaced (the
-/// replacement is not timed).
+/// of stepping time on this thread, in [`BLOCKS`] blocks; episodes that end
+/// are replaced (the replacement is not timed). Rates are the median block's.
 pub fn stepping(robots: usize, seconds: f64) -> Result<StepRow, EpisodeError> {
     let scenario = random_scenario()?;
     let mut seed = 0u64;
     let mut episode = SimEpisode::new(EpisodeConfig::new(scenario.clone(), robots, seed))?;
-    let (mut steps, mut busy) = (0u64, Duration::ZERO);
-    let (mut physics, mut observe) = (Duration::ZERO, Duration::ZERO);
-    while busy.as_secs_f64() < seconds {
-        let cmds = commands(&episode);
-        let t = Instant::now();
-        episode.step(&cmds)?;
-        busy += t.elapsed();
-        steps += 1;
-        if episode.end().is_some() {
-            physics += episode.stage_times().physics;
-            observe += episode.stage_times().observe;
-            seed += 1;
-            episode = SimEpisode::new(EpisodeConfig::new(scenario.clone(), robots, seed))?;
+    let mut blocks: Vec<(f64, f64, f64)> = Vec::with_capacity(BLOCKS);
+    for _ in 0..BLOCKS {
+        let (mut steps, mut busy) = (0u64, Duration::ZERO);
+        let (mut physics, mut observe) = (Duration::ZERO, Duration::ZERO);
+        let mut base = episode.stage_times();
+        while busy.as_secs_f64() < seconds / BLOCKS as f64 {
+            let cmds = commands(&episode);
+            let t = Instant::now();
+            episode.step(&cmds)?;
+            busy += t.elapsed();
+            steps += 1;
+            if episode.end().is_some() {
+                physics += episode.stage_times().physics - base.physics;
+                observe += episode.stage_times().observe - base.observe;
+                seed += 1;
+                episode = SimEpisode::new(EpisodeConfig::new(scenario.clone(), robots, seed))?;
+                base = episode.stage_times();
+            }
         }
+        physics += episode.stage_times().physics - base.physics;
+        observe += episode.stage_times().observe - base.observe;
+        let n = steps as f64;
+        blocks.push((
+            n / busy.as_secs_f64(),
+            physics.as_secs_f64() * 1e6 / n,
+            observe.as_secs_f64() * 1e6 / n,
+        ));
     }
-    physics += episode.stage_times().physics;
-    observe += episode.stage_times().observe;
-    let sps = steps as f64 / busy.as_secs_f64();
+    blocks.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (sps, physics_us, observe_us) = blocks[BLOCKS / 2];
     Ok(StepRow {
         robots,
         control_steps_per_s: sps,
         agent_steps_per_s: sps * robots as f64,
-        physics_us: physics.as_secs_f64() * 1e6 / steps as f64,
-        observe_us: observe.as_secs_f64() * 1e6 / steps as f64,
+        physics_us,
+        observe_us,
     })
 }
+
+/// Timing blocks per stepping figure; the median block is reported.
+pub const BLOCKS: usize = 5;
 
 /// Times `count` random-scenario map generations for `robots` robots.
 pub fn map_generation(robots: usize, count: usize) -> Result<MapRow, EpisodeError> {
@@ -186,9 +201,20 @@ pub fn world(seconds: f64) -> Result<WorldBench, EpisodeError> {
         .iter()
         .map(|&n| map_generation(n, 200))
         .collect::<Result<Vec<_>, _>>()?;
-    let steps = ((seconds * 40.0) as usize).max(20);
-    let one = batched_rate(64, 4, steps, 1)?;
-    let two = batched_rate(64, 4, steps, 2)?;
+    // Alternate one- and two-thread blocks so drift on a noisy machine hits both
+    // alike; report the median block of each and the median of the pairs' ratios.
+    let steps = ((seconds * 25.0) as usize).max(10);
+    let mut pairs = Vec::with_capacity(BLOCKS);
+    for _ in 0..BLOCKS {
+        pairs.push((batched_rate(64, 4, steps, 1)?, batched_rate(64, 4, steps, 2)?));
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let one = median(pairs.iter().map(|p| p.0).collect());
+    let two = median(pairs.iter().map(|p| p.1).collect());
+    let speedup = median(pairs.iter().map(|p| p.1 / p.0).collect());
     Ok(WorldBench {
         stepping,
         maps,
@@ -197,7 +223,7 @@ pub fn world(seconds: f64) -> Result<WorldBench, EpisodeError> {
             robots: 4,
             one_thread: one,
             two_threads: two,
-            speedup: two / one,
+            speedup,
         },
     })
 }
