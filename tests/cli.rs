@@ -87,3 +87,30 @@ fn unknown_picture_extension_is_a_clear_error() {
         .1
         .contains("scene.gif: picture files must end in .svg or .png"));
 }
+
+#[test]
+fn randomization_file_is_used_and_its_errors_name_the_field() {
+    let dir = fresh_dir("randomization");
+    std::fs::write(
+        dir.join("fixed.json"),
+        r#"{"load_mass": {"lo": 1.0, "hi": 1.0}, "obs_noise": {"lo": 0, "hi": 0}}"#,
+    )
+    .expect("write");
+    let out = towline(&dir, &["render", "--randomization", "fixed.json", "--out", "s.svg"]);
+    assert!(out.status.success(), "{:?}", text(&out));
+    std::fs::write(dir.join("bad.json"), r#"{"friction": {"lo": 0.9, "hi": 0.1}}"#).expect("write");
+    let out = towline(&dir, &["render", "--randomization", "bad.json", "--out", "s.svg"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        text(&out).1.contains("bad.json: friction: lo 0.9 is above hi 0.1"),
+        "{:?}",
+        text(&out)
+    );
+    std::fs::write(dir.join("typo.json"), r#"{"frictoin": {"lo": 0.4, "hi": 0.5}}"#).expect("write");
+    let out = towline(&dir, &["render", "--randomization", "typo.json", "--out", "s.svg"]);
+    assert!(
+        text(&out).1.contains("typo.json: frictoin: unknown field `frictoin`"),
+        "{:?}",
+        text(&out)
+    );
+}

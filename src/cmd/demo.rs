@@ -7,24 +7,15 @@ use clap::Args;
 use towline_agent::baseline::Baseline;
 use towline_agent::rollout::run_episode;
 use towline_server::world::episode::Snapshot;
-use towline_server::world::scenario::Scenario;
-use towline_server::world::{EpisodeConfig, SimEpisode};
+use towline_server::world::SimEpisode;
 
 use crate::picture;
 
 /// Arguments of `towline demo`.
 #[derive(Args, Debug)]
 pub struct DemoArgs {
-    /// Scenario name (random, l-turn, narrow-gap, u-turn) or a scenario file.
-    #[arg(long, default_value = "narrow-gap")]
-    pub scenario: String,
-    /// Team size.
-    #[arg(long, default_value_t = 4)]
-    pub robots: usize,
-    /// Episode seed (the default shows the baseline succeeding; see the
-    /// README for its success rate over seeds).
-    #[arg(long, default_value_t = 8)]
-    pub seed: u64,
+    #[command(flatten)]
+    pub episode: super::EpisodeArgs,
     /// Folder for the pictures.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
@@ -35,13 +26,12 @@ pub struct DemoArgs {
 
 /// Runs the demo.
 pub fn run(args: DemoArgs) -> Result<()> {
-    let scenario = Scenario::resolve(&args.scenario)?;
-    let config = EpisodeConfig::new(scenario, args.robots, args.seed);
+    let config = args.episode.config()?;
     let sim = config.sim.clone();
     let mut episode = SimEpisode::new(config).context("creating the episode")?;
     println!(
         "towline demo: scenario {}, {} robots, seed {}; baseline controller, in-process",
-        args.scenario, args.robots, args.seed
+        args.episode.scenario, args.episode.robots, args.episode.seed
     );
     if args.grids {
         let path = args.out.join("grids.png");

@@ -210,3 +210,56 @@ impl RandomizationParams {
         Ok(())
     }
 }
+
+/// A parameter file could not be used. Displays as `FILE: FIELD: PROBLEM`.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}: {field}: {problem}")]
+pub struct ConfigError {
+    /// The file.
+    pub file: String,
+    /// Path of the offending field, or `(document)`.
+    pub field: String,
+    /// What is wrong.
+    pub problem: String,
+}
+
+/// Reads a JSON parameter file (e.g. [`RandomizationParams`]); unset fields
+/// keep their defaults, unknown fields are errors.
+pub fn load_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T, ConfigError> {
+    let file = path.display().to_string();
+    let fail = |field: &str, problem: String| ConfigError {
+        file: file.clone(),
+        field: field.into(),
+        problem,
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| fail("(file)", format!("cannot read: {e}")))?;
+    let de = &mut serde_json::Deserializer::from_str(&text);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let field = if path == "." || path == "?" {
+            "(document)".to_string()
+        } else {
+            path
+        };
+        fail(&field, e.into_inner().to_string())
+    })
+}
+
+impl RandomizationParams {
+    /// Reads and validates a randomization file.
+    pub fn load(path: &std::path::Path) -> Result<Self, ConfigError> {
+        let p: Self = load_json(path)?;
+        p.validate().map_err(|problem| {
+            let (field, problem) = problem
+                .split_once(": ")
+                .map(|(f, p)| (f.to_string(), p.to_string()))
+                .unwrap_or(("(document)".into(), problem));
+            ConfigError {
+                file: path.display().to_string(),
+                field,
+                problem,
+            }
+        })?;
+        Ok(p)
+    }
+}
