@@ -11,4 +11,6 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod grpc;
+pub mod host;
 pub mod world;

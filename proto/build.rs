@@ -1,0 +1,14 @@
+//! Generates the towline.v1 code with the vendored protoc, so a fresh machine
+//! needs no protoc installed.
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let protoc = protoc_bin_vendored::protoc_bin_path()?;
+    // prost-build runs the protoc named by PROTOC.
+    std::env::set_var("PROTOC", protoc);
+    let out = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
+    tonic_prost_build::configure()
+        .file_descriptor_set_path(out.join("towline_descriptor.bin"))
+        .compile_protos(&["towline/v1/towline.proto"], &["."])?;
+    println!("cargo:rerun-if-changed=towline/v1/towline.proto");
+    Ok(())
+}

@@ -1,0 +1,58 @@
+//! Credentials checked once per request, before any handler runs: the
+//! `authorization: Bearer <token>` metadata names a principal, which must be
+//! the one of the plane called. The principal goes into the request's
+//! extensions for the handler.
+
+use std::sync::Arc;
+
+use tonic::{Request, Status};
+
+use crate::host::credentials::Principal;
+use crate::host::registry::Host;
+
+/// The three planes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Plane {
+    /// Operator credentials.
+    Control,
+    /// Seat credentials.
+    Seat,
+    /// Trainer credentials.
+    Training,
+}
+
+/// The interceptor for one plane.
+pub fn plane(host: Arc<Host>, plane: Plane) -> impl FnMut(Request<()>) -> Result<Request<()>, Status> + Clone {
+    move |mut req: Request<()>| {
+        let token = bearer(&req)?;
+        let principal = host.authenticate(token).map_err(super::to_status)?;
+        let allowed = matches!(
+            (plane, principal),
+            (Plane::Control, Principal::Operator) | (Plane::Training, Principal::Trainer) | (Plane::Seat, Principal::Seat(_))
+        );
+        if !allowed {
+            let who = match principal {
+                Principal::Operator => "an operator credential",
+                Principal::Trainer => "a trainer credential",
+                Principal::Seat(_) => "a seat credential",
+            };
+            return Err(Status::permission_denied(format!("{who} does not open the {plane:?} plane")));
+        }
+        req.extensions_mut().insert(principal);
+        Ok(req)
+    }
+}
+
+fn bearer<T>(req: &Request<T>) -> Result<&str, Status> {
+    let value = req
+        .metadata()
+        .get("authorization")
+        .ok_or_else(|| Status::unauthenticated("missing authorization metadata (Bearer <token>)"))?;
+    let text = value.to_str().map_err(|_| Status::unauthenticated("authorization metadata is not text"))?;
+    text.strip_prefix("Bearer ").ok_or_else(|| Status::unauthenticated("authorization metadata must be `Bearer <token>`"))
+}
+
+/// The principal the interceptor found (always present behind it).
+pub fn principal<T>(req: &Request<T>) -> Result<Principal, Status> {
+    req.extensions().get::<Principal>().copied().ok_or_else(|| Status::unauthenticated("no credential"))
+}

@@ -1,0 +1,220 @@
+//! Conversions between the wire (`towline.v1`) and the domain.
+
+use tonic::Status;
+use towline_proto::v1 as pb;
+
+use crate::host::hosted::{ClockMode, EpisodeInfo, Frame, HostEnd};
+use crate::world::episode::EndCause;
+use crate::world::geometry::{Pose2, Vec2};
+use crate::world::metrics::EpisodeMetrics;
+use crate::world::observe::{Observation, GRID_CELLS, GRID_CHANNELS, GRID_RESOLUTION, GRID_SIZE};
+use crate::world::params::{RandomizationParams, Range};
+use crate::world::physics::{BodyRef, Twist};
+use crate::world::scenario::Scenario;
+
+/// Packs 0/1 cells, 8 per byte, least significant bit first.
+pub fn pack_bits(cells: &[u8]) -> Vec<u8> {
+    let mut out = vec![0u8; cells.len().div_ceil(8)];
+    for (k, &c) in cells.iter().enumerate() {
+        if c != 0 {
+            out[k / 8] |= 1 << (k % 8);
+        }
+    }
+    out
+}
+
+/// Unpacks `n` cells packed by [`pack_bits`].
+pub fn unpack_bits(bytes: &[u8], n: usize) -> Vec<u8> {
+    (0..n).map(|k| bytes.get(k / 8).map_or(0, |b| (b >> (k % 8)) & 1)).collect()
+}
+
+/// An observation on the wire.
+pub fn observation(o: &Observation, tick: u64, time: f32) -> pb::Observation {
+    pb::Observation {
+        robot_id: o.robot.0,
+        tick,
+        time,
+        vector: o.vector.to_vec(),
+        grids: pack_bits(&o.grids),
+        grid_channels: GRID_CHANNELS as u32,
+        grid_size: GRID_SIZE as u32,
+        grid_resolution: GRID_RESOLUTION,
+    }
+}
+
+/// An observation from the wire (checked for size).
+pub fn observation_from(o: &pb::Observation) -> Result<Observation, String> {
+    if o.vector.len() != crate::world::observe::VECTOR_DIM {
+        return Err(format!("observation.vector: {} values, expected {}", o.vector.len(), crate::world::observe::VECTOR_DIM));
+    }
+    let n = GRID_CHANNELS * GRID_CELLS;
+    if o.grids.len() != n.div_ceil(8) {
+        return Err(format!("observation.grids: {} bytes, expected {}", o.grids.len(), n.div_ceil(8)));
+    }
+    let mut vector = [0.0; crate::world::observe::VECTOR_DIM];
+    vector.copy_from_slice(&o.vector);
+    Ok(Observation {
+        robot: crate::world::RobotId(o.robot_id),
+        vector,
+        grids: unpack_bits(&o.grids, n),
+    })
+}
+
+/// A twist from the wire (unset = zero).
+pub fn twist_from(t: Option<&pb::Twist>) -> Twist {
+    t.map(|t| Twist { forward: t.forward, lateral: t.lateral, yaw_rate: t.yaw_rate }).unwrap_or_default()
+}
+
+/// A twist on the wire.
+pub fn twist(t: &Twist) -> pb::Twist {
+    pb::Twist { forward: t.forward, lateral: t.lateral, yaw_rate: t.yaw_rate }
+}
+
+fn pose(p: &Pose2) -> pb::Pose2 {
+    pb::Pose2 { x: p.x, y: p.y, yaw: p.yaw }
+}
+
+fn vec2(v: Vec2) -> pb::Vec2 {
+    pb::Vec2 { x: v.x, y: v.y }
+}
+
+fn body(b: BodyRef) -> pb::BodyRef {
+    use pb::body_ref::Kind;
+    let (kind, index) = match b {
+        BodyRef::Robot(r) => (Kind::Robot, r.0),
+        BodyRef::Load => (Kind::Load, 0),
+        BodyRef::Obstacle(i) => (Kind::Obstacle, i),
+        BodyRef::Wall(i) => (Kind::Wall, i),
+    };
+    pb::BodyRef { kind: kind as i32, index }
+}
+
+/// An end on the wire.
+pub fn end(e: &HostEnd) -> pb::EpisodeEnd {
+    use pb::EndCause as C;
+    let (cause, pair) = match e {
+        HostEnd::Episode(EndCause::Goal) => (C::Goal, None),
+        HostEnd::Episode(EndCause::Timeout) => (C::Timeout, None),
+        HostEnd::Episode(EndCause::Collision { contact }) => (C::Collision, Some(*contact)),
+        HostEnd::Episode(EndCause::Aborted) => (C::Aborted, None),
+        HostEnd::Closed => (C::Closed, None),
+        HostEnd::RobotRemoved => (C::RobotRemoved, None),
+        HostEnd::Failed(_) => (C::Failed, None),
+    };
+    pb::EpisodeEnd {
+        cause: cause as i32,
+        body_a: pair.map(|c| body(c.a)),
+        body_b: pair.map(|c| body(c.b)),
+    }
+}
+
+/// An episode end cause on the wire, for the training plane.
+pub fn end_cause(e: &EndCause) -> pb::EpisodeEnd {
+    end(&HostEnd::Episode(*e))
+}
+
+/// Metrics on the wire.
+pub fn metrics(m: &EpisodeMetrics) -> pb::Metrics {
+    pb::Metrics {
+        success: m.success,
+        duration: m.duration,
+        steps: m.steps,
+        avg_load_speed: m.avg_load_speed,
+        heading_cosine: m.heading_cosine,
+    }
+}
+
+/// A clock mode on the wire.
+pub fn clock(c: ClockMode) -> pb::ClockMode {
+    match c {
+        ClockMode::Lockstep => pb::ClockMode::Lockstep,
+        ClockMode::RealTime => pb::ClockMode::RealTime,
+    }
+}
+
+/// Episode info on the wire.
+pub fn info(i: &EpisodeInfo) -> pb::EpisodeInfo {
+    pb::EpisodeInfo {
+        episode_id: i.id.to_string(),
+        scenario: i.scenario.clone(),
+        clock: clock(i.clock) as i32,
+        tick: i.tick,
+        time: i.time,
+        robot_ids: i.robots.iter().map(|r| r.0).collect(),
+        connected: i.connected.iter().map(|r| r.0).collect(),
+        end: i.end.as_ref().map(end),
+        metrics: Some(metrics(&i.metrics)),
+    }
+}
+
+/// A watch frame on the wire.
+pub fn frame(f: &Frame) -> pb::WatchFrame {
+    pb::WatchFrame {
+        tick: f.tick,
+        time: f.state.time,
+        load: Some(pose(&f.state.load)),
+        robots: f
+            .state
+            .robots
+            .iter()
+            .map(|r| pb::RobotFrame {
+                robot_id: r.id.0,
+                pose: Some(pose(&r.pose)),
+                attachment: Some(vec2(r.attachment)),
+                taut: r.taut,
+                command: Some(twist(&f.commands.iter().find(|c| c.robot == r.id).map(|c| c.twist).unwrap_or_default())),
+                connected: f.connected.contains(&r.id),
+            })
+            .collect(),
+        local_goal: Some(vec2(f.state.local_goal)),
+        reward: f.reward,
+        end: f.end.as_ref().map(end),
+        metrics: Some(metrics(&f.metrics)),
+        events: f.events.iter().filter_map(|e| serde_json::to_string(e).ok()).collect(),
+    }
+}
+
+/// The scenario a request names (by name or inline JSON).
+pub fn scenario(name: Option<&str>, json: Option<&str>) -> Result<Scenario, Status> {
+    match (name, json) {
+        (Some(n), _) => Scenario::named(n).map_err(|e| Status::invalid_argument(format!("scenario_name: {}", e.problem))),
+        (None, Some(j)) => Scenario::parse(j, "scenario_json").map_err(|e| Status::invalid_argument(e.to_string())),
+        (None, None) => Err(Status::invalid_argument("scenario: set scenario_name or scenario_json")),
+    }
+}
+
+/// Randomization overrides applied to the defaults, then validated.
+pub fn randomization(r: Option<&pb::Randomization>) -> Result<RandomizationParams, Status> {
+    let mut p = RandomizationParams::default();
+    if let Some(r) = r {
+        let set = |target: &mut Range, v: &Option<pb::Range>| {
+            if let Some(v) = v {
+                *target = Range::new(v.lo, v.hi);
+            }
+        };
+        set(&mut p.kp_linear, &r.kp_linear);
+        set(&mut p.kd_linear, &r.kd_linear);
+        set(&mut p.kp_yaw, &r.kp_yaw);
+        set(&mut p.kd_yaw, &r.kd_yaw);
+        set(&mut p.friction, &r.friction);
+        set(&mut p.load_mass, &r.load_mass);
+        set(&mut p.cable_length, &r.cable_length);
+        set(&mut p.obs_noise, &r.obs_noise);
+    }
+    p.validate().map_err(|e| Status::invalid_argument(format!("randomization.{e}")))?;
+    Ok(p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bit_packing_round_trips() {
+        let cells: Vec<u8> = (0..GRID_CHANNELS * GRID_CELLS).map(|k| ((k * 7) % 5 == 0) as u8).collect();
+        let packed = pack_bits(&cells);
+        assert_eq!(packed.len(), 1219);
+        assert_eq!(unpack_bits(&packed, cells.len()), cells);
+        assert_eq!(pack_bits(&[1, 0, 0, 0, 0, 0, 0, 1, 1]), vec![0b1000_0001, 1]);
+    }
+}

@@ -1,0 +1,95 @@
+//! The gRPC services of `towline.v1` over the host: thin handlers that
+//! decode, validate, call [`crate::host`] and map errors to statuses.
+//! Credentials are checked once, in [`auth`]; handlers read the
+//! [`Principal`](crate::host::credentials::Principal) from the request.
+
+pub mod auth;
+pub mod control;
+pub mod convert;
+pub mod seat;
+pub mod training;
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::Server;
+use towline_proto::v1::control_server::ControlServer;
+use towline_proto::v1::seat_server::SeatServer;
+use towline_proto::v1::training_server::TrainingServer;
+
+use crate::host::registry::Host;
+use crate::host::HostError;
+
+/// Maps a host error to its gRPC status (one place sets every code).
+pub fn to_status(e: HostError) -> tonic::Status {
+    use tonic::Status;
+    match e {
+        HostError::InvalidArgument { field, problem } => Status::invalid_argument(format!("{field}: {problem}")),
+        HostError::NotFound(m) => Status::not_found(m),
+        HostError::PermissionDenied(m) => Status::permission_denied(m),
+        HostError::Unauthenticated(m) => Status::unauthenticated(m),
+        HostError::AlreadyConnected(m) => Status::already_exists(m),
+        HostError::ResourceExhausted(m) => Status::resource_exhausted(m),
+        HostError::FailedPrecondition(m) => Status::failed_precondition(m),
+        HostError::Internal(m) => Status::internal(m),
+    }
+}
+
+/// Serves every plane, health and reflection on `listener` until `shutdown`
+/// resolves; then every episode is closed (seats get their end, watchers
+/// the final frame) before the server stops.
+pub async fn serve(
+    host: Arc<Host>,
+    listener: tokio::net::TcpListener,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<(), tonic::transport::Error> {
+    let max = host.limits().max_message_bytes;
+    let control = ControlServer::new(control::ControlService::new(Arc::clone(&host)))
+        .max_decoding_message_size(max)
+        .max_encoding_message_size(max);
+    let seat = SeatServer::new(seat::SeatService::new(Arc::clone(&host)))
+        .max_decoding_message_size(max)
+        .max_encoding_message_size(max);
+    let training = TrainingServer::new(training::TrainingService::new(Arc::clone(&host)))
+        .max_decoding_message_size(max)
+        .max_encoding_message_size(max);
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_serving::<ControlServer<control::ControlService>>().await;
+    health.set_serving::<SeatServer<seat::SeatService>>().await;
+    health.set_serving::<TrainingServer<training::TrainingService>>().await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(towline_proto::v1::FILE_DESCRIPTOR_SET)
+        .build_v1();
+    let closing = Arc::clone(&host);
+    let shutdown = async move {
+        shutdown.await;
+        closing.close_all();
+        // Let the clocks send the final updates before connections close.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    };
+    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+    let mut builder = Server::builder();
+    let router = builder
+        .add_service(InterceptedService::new(control, auth::plane(Arc::clone(&host), auth::Plane::Control)))
+        .add_service(InterceptedService::new(seat, auth::plane(Arc::clone(&host), auth::Plane::Seat)))
+        .add_service(InterceptedService::new(training, auth::plane(Arc::clone(&host), auth::Plane::Training)))
+        .add_service(health_service);
+    let router = match reflection {
+        Ok(r) => router.add_service(r),
+        Err(e) => {
+            eprintln!("towline: reflection disabled: {e}");
+            router
+        }
+    };
+    router.serve_with_incoming_shutdown(incoming, shutdown).await
+}
+
+/// Binds `addr` (port 0 picks a free one) and returns the listener and the
+/// address actually bound.
+pub async fn bind(addr: SocketAddr) -> std::io::Result<(tokio::net::TcpListener, SocketAddr)> {
+    let l = tokio::net::TcpListener::bind(addr).await?;
+    let a = l.local_addr()?;
+    Ok((l, a))
+}

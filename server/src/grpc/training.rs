@@ -1,0 +1,124 @@
+//! The training plane: batched reset and step of many episodes per call.
+//! Stepping runs on a blocking thread so the server's other streams keep
+//! their latency.
+
+use std::sync::Arc;
+
+use tonic::{Request, Response, Status};
+use towline_proto::v1 as pb;
+use towline_proto::v1::training_server::Training;
+
+use super::{convert, to_status};
+use crate::host::registry::Host;
+use crate::host::training::{StepResult, TrainingBatch};
+use crate::host::BatchId;
+use crate::world::scenario::MAX_TEAM;
+use crate::world::EpisodeConfig;
+
+/// The training service.
+pub struct TrainingService {
+    host: Arc<Host>,
+}
+
+impl TrainingService {
+    /// Over `host`.
+    pub fn new(host: Arc<Host>) -> Self {
+        Self { host }
+    }
+}
+
+fn batch_id(s: &str) -> Result<BatchId, Status> {
+    s.parse().map_err(to_status)
+}
+
+/// Every episode's state after a reset or step.
+fn state(batch: &TrainingBatch, results: Option<&[StepResult]>) -> pb::BatchState {
+    let episodes = batch
+        .sim
+        .episodes
+        .iter()
+        .enumerate()
+        .map(|(i, e)| {
+            let g = e.global_state();
+            let r = results.and_then(|r| r.get(i));
+            pb::EpisodeStep {
+                observations: e.observations().iter().map(|o| convert::observation(o, e.metrics().steps, e.time())).collect(),
+                global_vector: g.vector,
+                global_grids: convert::pack_bits(&g.grids),
+                reward: r.map_or(0.0, |r| r.reward),
+                terminated: r.and_then(|r| r.end).is_some_and(|c| !matches!(c, crate::world::EndCause::Timeout)),
+                truncated: r.and_then(|r| r.end).is_some_and(|c| matches!(c, crate::world::EndCause::Timeout)),
+                end: r.and_then(|r| r.end.as_ref().map(convert::end_cause)),
+                final_metrics: r.and_then(|r| r.final_metrics.as_ref().map(convert::metrics)),
+                seed: batch.seeds[i],
+            }
+        })
+        .collect();
+    pb::BatchState { episodes }
+}
+
+#[tonic::async_trait]
+impl Training for TrainingService {
+    async fn create_batch(&self, req: Request<pb::CreateBatchRequest>) -> Result<Response<pb::CreateBatchResponse>, Status> {
+        let r = req.into_inner();
+        let (name, json) = match &r.scenario {
+            Some(pb::create_batch_request::Scenario::ScenarioName(n)) => (Some(n.as_str()), None),
+            Some(pb::create_batch_request::Scenario::ScenarioJson(j)) => (None, Some(j.as_str())),
+            None => (None, None),
+        };
+        let scenario = convert::scenario(name, json)?;
+        if r.robots == 0 || r.robots > MAX_TEAM {
+            return Err(Status::invalid_argument(format!("robots: {} is outside 1..={MAX_TEAM}", r.robots)));
+        }
+        let max = self.host.limits().max_batch_episodes;
+        if r.episodes == 0 {
+            return Err(Status::invalid_argument("episodes: must be at least 1"));
+        }
+        if r.episodes as usize > max {
+            return Err(Status::resource_exhausted(format!("episodes: {} is above this server's limit of {max}", r.episodes)));
+        }
+        let mut template = EpisodeConfig::new(scenario, r.robots as usize, 0);
+        template.randomization = convert::randomization(r.randomization.as_ref())?;
+        let threads = if r.threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { r.threads as usize };
+        let (episodes, seed_base) = (r.episodes as usize, r.seed_base);
+        let batch = tokio::task::spawn_blocking(move || TrainingBatch::new(template, episodes, seed_base, threads))
+            .await
+            .map_err(|e| Status::internal(format!("creating the batch failed: {e}")))?
+            .map_err(to_status)?;
+        let initial = state(&batch, None);
+        let id = self.host.create_batch(batch).map_err(to_status)?;
+        Ok(Response::new(pb::CreateBatchResponse { batch_id: id.to_string(), state: Some(initial) }))
+    }
+
+    async fn reset_batch(&self, req: Request<pb::ResetBatchRequest>) -> Result<Response<pb::BatchState>, Status> {
+        let r = req.into_inner();
+        let batch = self.host.batch(batch_id(&r.batch_id)?).map_err(to_status)?;
+        let mut guard = batch.lock_owned().await;
+        let out = tokio::task::spawn_blocking(move || -> Result<pb::BatchState, Status> {
+            guard.reset(&r.seeds).map_err(to_status)?;
+            Ok(state(&guard, None))
+        })
+        .await
+        .map_err(|e| Status::internal(format!("reset failed: {e}")))??;
+        Ok(Response::new(out))
+    }
+
+    async fn step_batch(&self, req: Request<pb::StepBatchRequest>) -> Result<Response<pb::BatchState>, Status> {
+        let r = req.into_inner();
+        let batch = self.host.batch(batch_id(&r.batch_id)?).map_err(to_status)?;
+        let actions: Vec<_> = r.actions.iter().map(|a| convert::twist_from(Some(a))).collect();
+        let mut guard = batch.lock_owned().await;
+        let out = tokio::task::spawn_blocking(move || -> Result<pb::BatchState, Status> {
+            let results = guard.step(&actions).map_err(to_status)?;
+            Ok(state(&guard, Some(&results)))
+        })
+        .await
+        .map_err(|e| Status::internal(format!("step failed: {e}")))??;
+        Ok(Response::new(out))
+    }
+
+    async fn close_batch(&self, req: Request<pb::CloseBatchRequest>) -> Result<Response<pb::CloseBatchResponse>, Status> {
+        self.host.close_batch(batch_id(&req.get_ref().batch_id)?).map_err(to_status)?;
+        Ok(Response::new(pb::CloseBatchResponse {}))
+    }
+}

@@ -1,0 +1,206 @@
+//! The registry of a server's episodes and training batches, with the
+//! credentials that open them and the limits that protect the server.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use super::credentials::{new_token, tokens_equal, Principal, SeatIdentity};
+use super::hosted::{EpisodeOptions, HostedEpisode};
+use super::training::TrainingBatch;
+use super::{BatchId, EpisodeId, HostError};
+use crate::world::EpisodeConfig;
+
+/// Limits on what one server holds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Limits {
+    /// Episodes at once (default 512).
+    pub max_episodes: usize,
+    /// Training batches at once (default 16).
+    pub max_batches: usize,
+    /// Episodes in one batch (default 1024).
+    pub max_batch_episodes: usize,
+    /// Largest gRPC message (bytes, default 64 MiB).
+    pub max_message_bytes: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_episodes: 512,
+            max_batches: 16,
+            max_batch_episodes: 1024,
+            max_message_bytes: 64 << 20,
+        }
+    }
+}
+
+/// The operator's and the trainer's tokens.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ServerTokens {
+    /// Opens the control plane.
+    pub operator: String,
+    /// Opens the training plane.
+    pub trainer: String,
+}
+
+impl ServerTokens {
+    /// Fresh random tokens for both.
+    pub fn generate() -> Self {
+        Self {
+            operator: new_token(),
+            trainer: new_token(),
+        }
+    }
+}
+
+#[derive(Default)]
+struct Inner {
+    episodes: HashMap<EpisodeId, Arc<HostedEpisode>>,
+    seats: HashMap<String, SeatIdentity>,
+    batches: HashMap<BatchId, Arc<tokio::sync::Mutex<TrainingBatch>>>,
+    next_episode: u64,
+    next_batch: u64,
+}
+
+/// Everything one server hosts.
+pub struct Host {
+    tokens: ServerTokens,
+    limits: Limits,
+    record_dir: Option<PathBuf>,
+    inner: Mutex<Inner>,
+}
+
+impl Host {
+    /// A host with these credentials and limits; replays go to `record_dir`.
+    pub fn new(tokens: ServerTokens, limits: Limits, record_dir: Option<PathBuf>) -> Self {
+        Self {
+            tokens,
+            limits,
+            record_dir,
+            inner: Mutex::new(Inner::default()),
+        }
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Inner> {
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The limits in force.
+    pub fn limits(&self) -> &Limits {
+        &self.limits
+    }
+
+    /// Who a bearer token belongs to.
+    pub fn authenticate(&self, token: &str) -> Result<Principal, HostError> {
+        if tokens_equal(token, &self.tokens.operator) {
+            return Ok(Principal::Operator);
+        }
+        if tokens_equal(token, &self.tokens.trainer) {
+            return Ok(Principal::Trainer);
+        }
+        self.lock()
+            .seats
+            .get(token)
+            .map(|s| Principal::Seat(*s))
+            .ok_or_else(|| HostError::Unauthenticated("unknown or expired credential".into()))
+    }
+
+    /// Creates and starts an episode; returns its id, the seat tokens and
+    /// the replay path if recording.
+    pub fn create_episode(
+        &self,
+        config: EpisodeConfig,
+        mut options: EpisodeOptions,
+        record: bool,
+    ) -> Result<(EpisodeId, Vec<(crate::world::RobotId, String)>, Option<PathBuf>), HostError> {
+        let id = {
+            let mut inner = self.lock();
+            if inner.episodes.len() >= self.limits.max_episodes {
+                return Err(HostError::ResourceExhausted(format!(
+                    "this server already hosts {} episodes (limit {})",
+                    inner.episodes.len(),
+                    self.limits.max_episodes
+                )));
+            }
+            inner.next_episode += 1;
+            EpisodeId(inner.next_episode)
+        };
+        if record {
+            let dir = self.record_dir.clone().unwrap_or_else(|| PathBuf::from("replays"));
+            options.record = Some(dir.join(format!("{id}.jsonl")));
+        }
+        let replay = options.record.clone();
+        let hosted = HostedEpisode::new(id, config, options)?;
+        let seats = hosted.seat_tokens();
+        {
+            let mut inner = self.lock();
+            for (robot, token) in &seats {
+                inner.seats.insert(token.clone(), SeatIdentity { episode: id, robot: *robot });
+            }
+            inner.episodes.insert(id, Arc::clone(&hosted));
+        }
+        hosted.start();
+        Ok((id, seats, replay))
+    }
+
+    /// The episode `id`.
+    pub fn episode(&self, id: EpisodeId) -> Result<Arc<HostedEpisode>, HostError> {
+        self.lock().episodes.get(&id).cloned().ok_or_else(|| HostError::NotFound(format!("episode_id: {id} not found")))
+    }
+
+    /// Every episode, by id.
+    pub fn episodes(&self) -> Vec<Arc<HostedEpisode>> {
+        let mut v: Vec<_> = self.lock().episodes.values().cloned().collect();
+        v.sort_by_key(|e| e.id);
+        v
+    }
+
+    /// Registers a seat token for a robot added to `episode`.
+    pub fn add_seat(&self, episode: EpisodeId, robot: crate::world::RobotId, token: String) {
+        self.lock().seats.insert(token, SeatIdentity { episode, robot });
+    }
+
+    /// Ends and forgets an episode; its seat tokens stop working.
+    pub fn close_episode(&self, id: EpisodeId) -> Result<Arc<HostedEpisode>, HostError> {
+        let mut inner = self.lock();
+        let hosted = inner.episodes.remove(&id).ok_or_else(|| HostError::NotFound(format!("episode_id: {id} not found")))?;
+        inner.seats.retain(|_, s| s.episode != id);
+        drop(inner);
+        hosted.close();
+        Ok(hosted)
+    }
+
+    /// Ends every episode (server shutdown).
+    pub fn close_all(&self) {
+        for e in self.episodes() {
+            e.close();
+        }
+    }
+
+    /// Creates a training batch.
+    pub fn create_batch(&self, batch: TrainingBatch) -> Result<BatchId, HostError> {
+        let mut inner = self.lock();
+        if inner.batches.len() >= self.limits.max_batches {
+            return Err(HostError::ResourceExhausted(format!(
+                "this server already holds {} training batches (limit {})",
+                inner.batches.len(),
+                self.limits.max_batches
+            )));
+        }
+        inner.next_batch += 1;
+        let id = BatchId(inner.next_batch);
+        inner.batches.insert(id, Arc::new(tokio::sync::Mutex::new(batch)));
+        Ok(id)
+    }
+
+    /// The batch `id`.
+    pub fn batch(&self, id: BatchId) -> Result<Arc<tokio::sync::Mutex<TrainingBatch>>, HostError> {
+        self.lock().batches.get(&id).cloned().ok_or_else(|| HostError::NotFound(format!("batch_id: {id} not found")))
+    }
+
+    /// Frees a batch.
+    pub fn close_batch(&self, id: BatchId) -> Result<(), HostError> {
+        self.lock().batches.remove(&id).map(|_| ()).ok_or_else(|| HostError::NotFound(format!("batch_id: {id} not found")))
+    }
+}

@@ -1,0 +1,127 @@
+//! Training batches: many independent episodes of one scenario and team size
+//! stepped together, with auto-reset to fresh seeds.
+
+use crate::world::batch::BatchSim;
+use crate::world::metrics::EpisodeMetrics;
+use crate::world::physics::Twist;
+use crate::world::{Command, EndCause, EpisodeConfig, EpisodeError, SimEpisode};
+
+use super::HostError;
+
+/// One episode's result of a batched step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepResult {
+    /// Team reward.
+    pub reward: f32,
+    /// Why the episode ended at this step (then it was reset).
+    pub end: Option<EndCause>,
+    /// The ended episode's metrics.
+    pub final_metrics: Option<EpisodeMetrics>,
+}
+
+/// A batch of training episodes.
+pub struct TrainingBatch {
+    template: EpisodeConfig,
+    /// The episodes.
+    pub sim: BatchSim,
+    /// The seed each episode is running.
+    pub seeds: Vec<u64>,
+    next_seed: u64,
+}
+
+fn invalid(e: EpisodeError) -> HostError {
+    HostError::InvalidArgument { field: "scenario".into(), problem: e.to_string() }
+}
+
+impl TrainingBatch {
+    /// `episodes` episodes of `template`, seeds `seed_base + i`.
+    pub fn new(template: EpisodeConfig, episodes: usize, seed_base: u64, threads: usize) -> Result<Self, HostError> {
+        let seeds: Vec<u64> = (0..episodes as u64).map(|i| seed_base + i).collect();
+        let eps = seeds
+            .iter()
+            .map(|&seed| SimEpisode::new(EpisodeConfig { seed, ..template.clone() }))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(invalid)?;
+        Ok(Self {
+            template,
+            sim: BatchSim::new(eps, threads),
+            next_seed: seed_base + episodes as u64,
+            seeds,
+        })
+    }
+
+    /// Robots per episode.
+    pub fn robots(&self) -> usize {
+        self.template.robots
+    }
+
+    /// Resets every episode to `seeds` (one each).
+    pub fn reset(&mut self, seeds: &[u64]) -> Result<(), HostError> {
+        if seeds.len() != self.sim.episodes.len() {
+            return Err(HostError::InvalidArgument {
+                field: "seeds".into(),
+                problem: format!("{} seeds for {} episodes", seeds.len(), self.sim.episodes.len()),
+            });
+        }
+        for (k, &seed) in seeds.iter().enumerate() {
+            self.sim.episodes[k] = SimEpisode::new(EpisodeConfig { seed, ..self.template.clone() }).map_err(invalid)?;
+        }
+        self.seeds = seeds.to_vec();
+        Ok(())
+    }
+
+    /// Steps every episode with `actions` (episodes × robots, episode-major,
+    /// robots in observation order); ended episodes are reset to the next
+    /// seed. Every action is checked first: one bad value rejects the whole
+    /// call, naming it, and no episode moves.
+    pub fn step(&mut self, actions: &[Twist]) -> Result<Vec<StepResult>, HostError> {
+        let expect = self.sim.episodes.iter().map(|e| e.observations().len()).sum::<usize>();
+        if actions.len() != expect {
+            return Err(HostError::InvalidArgument {
+                field: "actions".into(),
+                problem: format!("{} actions for {expect} robots in {} episodes", actions.len(), self.sim.episodes.len()),
+            });
+        }
+        for (k, a) in actions.iter().enumerate() {
+            for (name, v) in [("forward", a.forward), ("lateral", a.lateral), ("yaw_rate", a.yaw_rate)] {
+                if !v.is_finite() {
+                    return Err(HostError::InvalidArgument {
+                        field: format!("actions[{k}].{name}"),
+                        problem: format!("{v} is not a finite number"),
+                    });
+                }
+            }
+        }
+        let mut offset = 0;
+        let commands: Vec<Vec<Command>> = self
+            .sim
+            .episodes
+            .iter()
+            .map(|e| {
+                let c: Vec<Command> = e
+                    .observations()
+                    .iter()
+                    .zip(&actions[offset..])
+                    .map(|(o, &twist)| Command { robot: o.robot, twist })
+                    .collect();
+                offset += c.len();
+                c
+            })
+            .collect();
+        let outcomes = self.sim.step(&commands);
+        let mut results = Vec::with_capacity(outcomes.len());
+        for (i, outcome) in outcomes.into_iter().enumerate() {
+            let outcome = outcome.map_err(|e| HostError::Internal(format!("episode {i}: {e}")))?;
+            let mut r = StepResult { reward: outcome.reward, end: outcome.end, final_metrics: None };
+            if outcome.end.is_some() {
+                r.final_metrics = Some(self.sim.episodes[i].metrics());
+                let seed = self.next_seed;
+                self.next_seed += 1;
+                self.sim.episodes[i] = SimEpisode::new(EpisodeConfig { seed, ..self.template.clone() }).map_err(invalid)?;
+                self.seeds[i] = seed;
+            }
+            results.push(r);
+        }
+        Ok(results)
+    }
+}
