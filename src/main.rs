@@ -21,8 +21,14 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Run one episode end to end with the baseline controller and write its pictures.
+    /// Run one episode end to end: a server, one agent process per robot, pictures and a replay.
     Demo(cmd::demo::DemoArgs),
+    /// Serve episodes over gRPC (control, seat and training planes).
+    Serve(towline_server::serve_cli::ServeArgs),
+    /// Drive one robot seat of a served episode with a policy.
+    Agent(towline_agent::agent_cli::AgentArgs),
+    /// Re-run a replay file and check it reproduces exactly.
+    Replay(cmd::replay::ReplayArgs),
     /// Draw a scenario's start state (or a trajectory) as SVG or PNG.
     Render(cmd::render::RenderArgs),
     /// Evaluate a policy on unseen random maps (the paper's Table I).
@@ -35,6 +41,9 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(args) => cmd::demo::run(args),
+        Command::Serve(args) => towline_server::serve_cli::run(args).map_err(|e| anyhow::anyhow!(e)),
+        Command::Agent(args) => towline_agent::agent_cli::run(args).map_err(|e| anyhow::anyhow!(e)),
+        Command::Replay(args) => cmd::replay::run(args),
         Command::Render(args) => cmd::render::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Bench(args) => cmd::bench::run(args),

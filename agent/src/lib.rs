@@ -3,6 +3,8 @@
 //! [`baseline::Baseline`] controller ships as the first policy.
 #![warn(missing_docs)]
 
+pub mod agent_cli;
 pub mod baseline;
 pub mod policy;
 pub mod rollout;
+pub mod seat_client;

@@ -13,4 +13,5 @@
 pub mod bench;
 pub mod grpc;
 pub mod host;
+pub mod serve_cli;
 pub mod world;

@@ -1,12 +1,21 @@
-//! `towline demo`: one episode, end to end, on embedded defaults.
+//! `towline demo`: the whole system on one machine. It starts a server,
+//! creates an episode, spawns one agent OS process per robot (this same
+//! binary, `towline agent`), watches the episode to its end, applies any
+//! scheduled events, and writes the trajectory picture and the replay.
 
 use std::path::PathBuf;
+use std::process::{Child, Stdio};
+use std::sync::Arc;
+use std::time::Duration;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
-use towline_agent::baseline::Baseline;
-use towline_agent::rollout::run_episode;
-use towline_server::world::episode::Snapshot;
+use tonic::transport::Channel;
+use towline_proto::v1 as pb;
+use towline_proto::v1::control_client::ControlClient;
+use towline_server::grpc::{self, convert};
+use towline_server::host::registry::{Host, Limits, ServerTokens};
+use towline_server::host::replay;
 use towline_server::world::SimEpisode;
 
 use crate::picture;
@@ -16,7 +25,18 @@ use crate::picture;
 pub struct DemoArgs {
     #[command(flatten)]
     pub episode: super::EpisodeArgs,
-    /// Folder for the pictures.
+    /// Policy every agent runs: `baseline`.
+    #[arg(long, default_value = "baseline")]
+    pub policy: String,
+    /// Lockstep instead of real time at 10 Hz: as fast as the agents answer.
+    #[arg(long)]
+    pub fast: bool,
+    /// Scheduled events, e.g. `remove:3@15` (remove robot 3 at 15 s),
+    /// `mass:3.6@10` (+3.6 kg at 10 s), `push:1@5` (push robot 1 by 0.36 m
+    /// along +x within 1.5 s), `push:1:90@5` (the same, toward 90°), `add@20`.
+    #[arg(long = "event", value_name = "EVENT@SECONDS")]
+    pub events: Vec<String>,
+    /// Folder for the pictures and the replay.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
     /// Also write robot 0's three ego grids at the start as a picture.
@@ -24,44 +44,293 @@ pub struct DemoArgs {
     pub grids: bool,
 }
 
+/// A scheduled event.
+#[derive(Clone, Debug, PartialEq)]
+struct Scheduled {
+    at: f32,
+    event: pb::inject_event_request::Event,
+    text: String,
+}
+
+fn parse_event(s: &str) -> Result<Scheduled> {
+    use pb::inject_event_request::Event as E;
+    let (what, at) = s
+        .rsplit_once('@')
+        .with_context(|| format!("--event {s}: expected EVENT@SECONDS"))?;
+    let at: f32 = at
+        .parse()
+        .ok()
+        .filter(|t: &f32| t.is_finite() && *t >= 0.0)
+        .with_context(|| format!("--event {s}: {at:?} is not a time in seconds"))?;
+    let parts: Vec<&str> = what.split(':').collect();
+    let num = |k: usize| -> Result<f32> {
+        parts
+            .get(k)
+            .and_then(|v| v.parse::<f32>().ok())
+            .filter(|v| v.is_finite())
+            .with_context(|| format!("--event {s}: missing or bad number"))
+    };
+    let event = match parts[0] {
+        "remove" => E::RemoveRobot(pb::RemoveRobot {
+            robot_id: num(1)? as u32,
+        }),
+        "mass" => E::AddLoadMass(pb::AddLoadMass { kg: num(1)? }),
+        "push" => {
+            let angle = if parts.len() > 2 { num(2)?.to_radians() } else { 0.0 };
+            E::Push(pb::Push {
+                robot_id: num(1)? as u32,
+                dx: 0.36 * angle.cos(),
+                dy: 0.36 * angle.sin(),
+                duration_s: 1.5,
+            })
+        }
+        "add" => E::AddRobot(pb::AddRobot {}),
+        other => bail!("--event {s}: unknown event {other:?} (remove, mass, push, add)"),
+    };
+    Ok(Scheduled {
+        at,
+        event,
+        text: s.to_string(),
+    })
+}
+
+type Operator = ControlClient<tonic::service::interceptor::InterceptedService<Channel, BearerAuth>>;
+
+/// Adds `authorization: Bearer <token>` to every request.
+#[derive(Clone)]
+pub struct BearerAuth(tonic::metadata::MetadataValue<tonic::metadata::Ascii>);
+
+impl tonic::service::Interceptor for BearerAuth {
+    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        req.metadata_mut().insert("authorization", self.0.clone());
+        Ok(req)
+    }
+}
+
+impl BearerAuth {
+    /// For `token`.
+    pub fn new(token: &str) -> Result<Self> {
+        Ok(Self(
+            format!("Bearer {token}")
+                .parse()
+                .context("token is not valid metadata")?,
+        ))
+    }
+}
+
 /// Runs the demo.
 pub fn run(args: DemoArgs) -> Result<()> {
+    let schedule = args.events.iter().map(|e| parse_event(e)).collect::<Result<Vec<_>>>()?;
     let config = args.episode.config()?;
-    let sim = config.sim.clone();
-    let mut episode = SimEpisode::new(config).context("creating the episode")?;
-    println!(
-        "towline demo: scenario {}, {} robots, seed {}; baseline controller, in-process",
-        args.episode.scenario, args.episode.robots, args.episode.seed
-    );
-    if args.grids {
-        let path = args.out.join("grids.png");
-        picture::write_grids(&path, &episode.observations()[0])?;
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(async move {
+        // 1. A server on a free loopback port, recording into the output folder.
+        let tokens = ServerTokens::generate();
+        let host = Arc::new(Host::new(tokens.clone(), Limits::default(), Some(args.out.clone())));
+        let (listener, addr) = grpc::bind("127.0.0.1:0".parse()?).await?;
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(grpc::serve(host, listener, async {
+            let _ = stopped.await;
+        }));
+        let url = format!("http://{addr}");
+        let channel = Channel::from_shared(url.clone())?
+            .connect()
+            .await
+            .context("connecting to the demo server")?;
+        let mut control: Operator = ControlClient::with_interceptor(channel, BearerAuth::new(&tokens.operator)?);
+
+        // 2. The episode.
+        let scenario = if towline_server::world::scenario::NAMED.contains(&args.episode.scenario.as_str()) {
+            pb::create_episode_request::Scenario::ScenarioName(args.episode.scenario.clone())
+        } else {
+            pb::create_episode_request::Scenario::ScenarioJson(std::fs::read_to_string(&args.episode.scenario)?)
+        };
+        let clock = if args.fast {
+            pb::ClockMode::Lockstep
+        } else {
+            pb::ClockMode::RealTime
+        };
+        let created = control
+            .create_episode(pb::CreateEpisodeRequest {
+                scenario: Some(scenario),
+                robots: config.robots as u32,
+                seed: config.seed,
+                clock: clock as i32,
+                randomization: Some(convert::randomization_to_pb(&config.randomization)),
+                record: true,
+                ..Default::default()
+            })
+            .await
+            .context("creating the episode")?
+            .into_inner();
         println!(
-            "ego grids of robot 0 (load | obstacles | teammates): {}",
-            path.display()
+            "towline demo: {} on {url}: scenario {}, {} robots, seed {}, {} clock, policy {}",
+            created.episode_id,
+            args.episode.scenario,
+            config.robots,
+            config.seed,
+            if args.fast { "lockstep" } else { "real-time 10 Hz" },
+            args.policy
         );
-    }
-    let mut frames: Vec<Snapshot> = Vec::new();
-    let metrics = run_episode(&mut episode, &|| Box::new(Baseline::default()), |e| {
-        frames.push(e.snapshot())
-    })?;
-    let end = metrics.end.map(|e| format!("{e:?}")).unwrap_or_default();
-    println!(
-        "outcome: {} ({end})",
-        if metrics.success { "success" } else { "failure" }
-    );
-    println!(
-        "duration {:.1} s, {} steps, average load speed {:.3} m/s, heading cosine similarity {:.3}",
-        metrics.duration, metrics.steps, metrics.avg_load_speed, metrics.heading_cosine
-    );
-    let picked = picture::pick_frames(&frames, 8);
-    for name in ["trajectory.svg", "trajectory.png"] {
-        let path = args.out.join(name);
-        picture::write_trajectory(&path, episode.map(), &picked, &sim)?;
+        if args.grids {
+            let local = SimEpisode::new(config.clone())?;
+            let path = args.out.join("grids.png");
+            picture::write_grids(&path, &local.observations()[0])?;
+            println!(
+                "ego grids of robot 0 (load | obstacles | teammates): {}",
+                path.display()
+            );
+        }
+        let mut watch = control
+            .watch(pb::WatchRequest {
+                episode_id: created.episode_id.clone(),
+            })
+            .await?
+            .into_inner();
+
+        // 3. One agent process per robot.
+        let exe = std::env::current_exe().context("finding this program")?;
+        let mut agents: Vec<(u32, Child)> = Vec::new();
+        for seat in &created.seats {
+            agents.push((seat.robot_id, spawn_agent(&exe, &url, &seat.token, &args.policy)?));
+        }
         println!(
-            "trajectory (overlaid snapshots, later ones fainter): {}",
-            path.display()
+            "spawned {} agent processes: {:?}",
+            agents.len(),
+            agents.iter().map(|(_, c)| c.id()).collect::<Vec<_>>()
         );
+
+        // 4. Watch to the end, firing scheduled events on time.
+        let mut pending = schedule;
+        let mut last: Option<pb::WatchFrame> = None;
+        while let Some(frame) = watch.message().await? {
+            let due: Vec<Scheduled> = pending.iter().filter(|s| s.at <= frame.time).cloned().collect();
+            pending.retain(|s| s.at > frame.time);
+            for s in due {
+                let req = pb::InjectEventRequest {
+                    episode_id: created.episode_id.clone(),
+                    event: Some(s.event.clone()),
+                };
+                match control.inject_event(req).await {
+                    Ok(r) => {
+                        println!("t = {:.1} s: {} applied", frame.time, s.text);
+                        if let Some(seat) = r.into_inner().added_seat {
+                            agents.push((seat.robot_id, spawn_agent(&exe, &url, &seat.token, &args.policy)?));
+                        }
+                    }
+                    Err(e) => println!("t = {:.1} s: {} refused: {}", frame.time, s.text, e.message()),
+                }
+            }
+            let done = frame.end.is_some();
+            last = Some(frame);
+            if done {
+                break;
+            }
+        }
+        let last = last.context("the watch stream ended before the first frame")?;
+
+        // 5. Agents exit by themselves when the episode ends.
+        let mut failed = Vec::new();
+        for (robot, mut child) in agents {
+            let status = wait_child(&mut child, Duration::from_secs(10));
+            if !status.is_some_and(|s| s.success()) {
+                failed.push((robot, status));
+            }
+        }
+        let _ = stop.send(());
+        let _ = server.await;
+
+        // 6. Outcome, metrics and pictures.
+        let end = last.end.clone().unwrap_or_default();
+        let cause = pb::EndCause::try_from(end.cause)
+            .map(|c| c.as_str_name())
+            .unwrap_or("?");
+        let m = last.metrics.clone().unwrap_or_default();
+        println!("outcome: {} ({cause})", if m.success { "success" } else { "failure" });
+        if let (Some(a), Some(b)) = (&end.body_a, &end.body_b) {
+            println!(
+                "collision between {:?} {} and {:?} {}",
+                kind(a),
+                a.index,
+                kind(b),
+                b.index
+            );
+        }
+        println!(
+            "duration {:.1} s, {} steps, average load speed {:.3} m/s, heading cosine similarity {:.3}",
+            m.duration, m.steps, m.avg_load_speed, m.heading_cosine
+        );
+        if !failed.is_empty() {
+            bail!("agents did not exit cleanly: {failed:?}");
+        }
+        let replay_path = PathBuf::from(&created.replay_path);
+        let rec = replay::read(&replay_path)?;
+        let local = SimEpisode::new(rec.header.config.clone())?;
+        let mut frames = vec![rec.header.start.clone()];
+        frames.extend(rec.ticks.iter().map(|t| t.state.clone()));
+        let picked = picture::pick_frames(&frames, 8);
+        for name in ["trajectory.svg", "trajectory.png"] {
+            let path = args.out.join(name);
+            picture::write_trajectory(&path, local.map(), &picked, &local.config().sim)?;
+            println!(
+                "trajectory (overlaid snapshots, later ones fainter): {}",
+                path.display()
+            );
+        }
+        println!("replay ({} ticks): {}", rec.ticks.len(), replay_path.display());
+        Ok(())
+    })
+}
+
+fn kind(b: &pb::BodyRef) -> pb::body_ref::Kind {
+    pb::body_ref::Kind::try_from(b.kind).unwrap_or(pb::body_ref::Kind::Unspecified)
+}
+
+fn spawn_agent(exe: &std::path::Path, url: &str, token: &str, policy: &str) -> Result<Child> {
+    std::process::Command::new(exe)
+        .args(["agent", "--server", url, "--policy", policy])
+        .env("TOWLINE_SEAT_TOKEN", token)
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .context("spawning an agent process")
+}
+
+/// Waits for `child` up to `limit`, then kills it. The exit status, if any.
+fn wait_child(child: &mut Child, limit: Duration) -> Option<std::process::ExitStatus> {
+    let deadline = std::time::Instant::now() + limit;
+    loop {
+        match child.try_wait() {
+            Ok(Some(s)) => return Some(s),
+            Ok(None) if std::time::Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+            _ => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return None;
+            }
+        }
     }
-    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn event_schedule_parses_and_names_bad_input() {
+        let e = parse_event("remove:3@15").expect("remove");
+        assert_eq!(e.at, 15.0);
+        assert_eq!(
+            e.event,
+            pb::inject_event_request::Event::RemoveRobot(pb::RemoveRobot { robot_id: 3 })
+        );
+        let e = parse_event("push:1:90@5").expect("push");
+        match e.event {
+            pb::inject_event_request::Event::Push(p) => assert!(p.dx.abs() < 1e-6 && (p.dy - 0.36).abs() < 1e-6),
+            other => panic!("{other:?}"),
+        }
+        assert!(parse_event("mass:x@1").unwrap_err().to_string().contains("bad number"));
+        assert!(parse_event("fly@1").unwrap_err().to_string().contains("unknown event"));
+        assert!(parse_event("add").unwrap_err().to_string().contains("EVENT@SECONDS"));
+    }
 }

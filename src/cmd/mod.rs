@@ -5,6 +5,7 @@ pub mod bench;
 pub mod demo;
 pub mod eval;
 pub mod render;
+pub mod replay;
 
 use std::path::PathBuf;
 

@@ -13,6 +13,10 @@ use crate::picture;
 pub struct RenderArgs {
     #[command(flatten)]
     pub episode: super::EpisodeArgs,
+    /// Draw a recorded episode from its replay file instead (overlaid
+    /// snapshots, later ones fainter).
+    #[arg(long)]
+    pub replay: Option<PathBuf>,
     /// Output file, .svg or .png.
     #[arg(long, default_value = "out/scene.svg")]
     pub out: PathBuf,
@@ -21,6 +25,16 @@ pub struct RenderArgs {
 /// Renders the start state: walls, obstacles, load, robots, cables (taut dark,
 /// slack grey), the A* path, the local goal and the goal.
 pub fn run(args: RenderArgs) -> Result<()> {
+    if let Some(path) = &args.replay {
+        let rec = towline_server::host::replay::read(path)?;
+        let episode = SimEpisode::new(rec.header.config.clone())?;
+        let mut frames = vec![rec.header.start.clone()];
+        frames.extend(rec.ticks.iter().map(|t| t.state.clone()));
+        let sim = &episode.config().sim;
+        picture::write_trajectory(&args.out, episode.map(), &picture::pick_frames(&frames, 8), sim)?;
+        println!("{}", args.out.display());
+        return Ok(());
+    }
     let config = args.episode.config()?;
     let sim = config.sim.clone();
     let episode = SimEpisode::new(config)?;

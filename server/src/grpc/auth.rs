@@ -28,7 +28,9 @@ pub fn plane(host: Arc<Host>, plane: Plane) -> impl FnMut(Request<()>) -> Result
         let principal = host.authenticate(token).map_err(super::to_status)?;
         let allowed = matches!(
             (plane, principal),
-            (Plane::Control, Principal::Operator) | (Plane::Training, Principal::Trainer) | (Plane::Seat, Principal::Seat(_))
+            (Plane::Control, Principal::Operator)
+                | (Plane::Training, Principal::Trainer)
+                | (Plane::Seat, Principal::Seat(_))
         );
         if !allowed {
             let who = match principal {
@@ -36,7 +38,9 @@ pub fn plane(host: Arc<Host>, plane: Plane) -> impl FnMut(Request<()>) -> Result
                 Principal::Trainer => "a trainer credential",
                 Principal::Seat(_) => "a seat credential",
             };
-            return Err(Status::permission_denied(format!("{who} does not open the {plane:?} plane")));
+            return Err(Status::permission_denied(format!(
+                "{who} does not open the {plane:?} plane"
+            )));
         }
         req.extensions_mut().insert(principal);
         Ok(req)
@@ -48,11 +52,17 @@ fn bearer<T>(req: &Request<T>) -> Result<&str, Status> {
         .metadata()
         .get("authorization")
         .ok_or_else(|| Status::unauthenticated("missing authorization metadata (Bearer <token>)"))?;
-    let text = value.to_str().map_err(|_| Status::unauthenticated("authorization metadata is not text"))?;
-    text.strip_prefix("Bearer ").ok_or_else(|| Status::unauthenticated("authorization metadata must be `Bearer <token>`"))
+    let text = value
+        .to_str()
+        .map_err(|_| Status::unauthenticated("authorization metadata is not text"))?;
+    text.strip_prefix("Bearer ")
+        .ok_or_else(|| Status::unauthenticated("authorization metadata must be `Bearer <token>`"))
 }
 
 /// The principal the interceptor found (always present behind it).
 pub fn principal<T>(req: &Request<T>) -> Result<Principal, Status> {
-    req.extensions().get::<Principal>().copied().ok_or_else(|| Status::unauthenticated("no credential"))
+    req.extensions()
+        .get::<Principal>()
+        .copied()
+        .ok_or_else(|| Status::unauthenticated("no credential"))
 }

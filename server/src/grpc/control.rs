@@ -37,7 +37,9 @@ fn episode_id(s: &str) -> Result<EpisodeId, Status> {
 fn seconds(field: &str, v: f32, default: f32, lo: f32, hi: f32) -> Result<Duration, Status> {
     let v = if v == 0.0 { default } else { v };
     if !v.is_finite() || v < lo || v > hi {
-        return Err(Status::invalid_argument(format!("{field}: {v} is outside [{lo}, {hi}]")));
+        return Err(Status::invalid_argument(format!(
+            "{field}: {v} is outside [{lo}, {hi}]"
+        )));
     }
     Ok(Duration::from_secs_f32(v))
 }
@@ -46,7 +48,10 @@ type WatchStream = Pin<Box<dyn Stream<Item = Result<pb::WatchFrame, Status>> + S
 
 #[tonic::async_trait]
 impl Control for ControlService {
-    async fn create_episode(&self, req: Request<pb::CreateEpisodeRequest>) -> Result<Response<pb::CreateEpisodeResponse>, Status> {
+    async fn create_episode(
+        &self,
+        req: Request<pb::CreateEpisodeRequest>,
+    ) -> Result<Response<pb::CreateEpisodeResponse>, Status> {
         let r = req.into_inner();
         let (name, json) = match &r.scenario {
             Some(pb::create_episode_request::Scenario::ScenarioName(n)) => (Some(n.as_str()), None),
@@ -55,18 +60,32 @@ impl Control for ControlService {
         };
         let scenario = convert::scenario(name, json)?;
         if r.robots == 0 || r.robots > MAX_TEAM {
-            return Err(Status::invalid_argument(format!("robots: {} is outside 1..={MAX_TEAM}", r.robots)));
+            return Err(Status::invalid_argument(format!(
+                "robots: {} is outside 1..={MAX_TEAM}",
+                r.robots
+            )));
         }
         let mut config = EpisodeConfig::new(scenario, r.robots as usize, r.seed);
         config.randomization = convert::randomization(r.randomization.as_ref())?;
         let clock = match pb::ClockMode::try_from(r.clock) {
             Ok(pb::ClockMode::RealTime) => ClockMode::RealTime,
             Ok(_) => ClockMode::Lockstep,
-            Err(_) => return Err(Status::invalid_argument(format!("clock: {} is not a ClockMode", r.clock))),
+            Err(_) => {
+                return Err(Status::invalid_argument(format!(
+                    "clock: {} is not a ClockMode",
+                    r.clock
+                )))
+            }
         };
-        let rate = if r.control_rate_hz == 0.0 { 10.0 } else { r.control_rate_hz };
+        let rate = if r.control_rate_hz == 0.0 {
+            10.0
+        } else {
+            r.control_rate_hz
+        };
         if !rate.is_finite() || !(1.0..=50.0).contains(&rate) {
-            return Err(Status::invalid_argument(format!("control_rate_hz: {rate} is outside [1, 50]")));
+            return Err(Status::invalid_argument(format!(
+                "control_rate_hz: {rate} is outside [1, 50]"
+            )));
         }
         let options = EpisodeOptions {
             clock,
@@ -78,44 +97,80 @@ impl Control for ControlService {
         let (id, seats, replay) = self.host.create_episode(config, options, r.record).map_err(to_status)?;
         Ok(Response::new(pb::CreateEpisodeResponse {
             episode_id: id.to_string(),
-            seats: seats.into_iter().map(|(robot, token)| pb::SeatCredential { robot_id: robot.0, token }).collect(),
+            seats: seats
+                .into_iter()
+                .map(|(robot, token)| pb::SeatCredential {
+                    robot_id: robot.0,
+                    token,
+                })
+                .collect(),
             replay_path: replay.map(|p| p.display().to_string()).unwrap_or_default(),
         }))
     }
 
-    async fn get_episode(&self, req: Request<pb::GetEpisodeRequest>) -> Result<Response<pb::GetEpisodeResponse>, Status> {
+    async fn get_episode(
+        &self,
+        req: Request<pb::GetEpisodeRequest>,
+    ) -> Result<Response<pb::GetEpisodeResponse>, Status> {
         let id = episode_id(&req.get_ref().episode_id)?;
         let e = self.host.episode(id).map_err(to_status)?;
-        Ok(Response::new(pb::GetEpisodeResponse { episode: Some(convert::info(&e.info())) }))
+        Ok(Response::new(pb::GetEpisodeResponse {
+            episode: Some(convert::info(&e.info())),
+        }))
     }
 
-    async fn list_episodes(&self, _req: Request<pb::ListEpisodesRequest>) -> Result<Response<pb::ListEpisodesResponse>, Status> {
+    async fn list_episodes(
+        &self,
+        _req: Request<pb::ListEpisodesRequest>,
+    ) -> Result<Response<pb::ListEpisodesResponse>, Status> {
         let episodes = self.host.episodes().iter().map(|e| convert::info(&e.info())).collect();
         Ok(Response::new(pb::ListEpisodesResponse { episodes }))
     }
 
-    async fn close_episode(&self, req: Request<pb::CloseEpisodeRequest>) -> Result<Response<pb::CloseEpisodeResponse>, Status> {
+    async fn close_episode(
+        &self,
+        req: Request<pb::CloseEpisodeRequest>,
+    ) -> Result<Response<pb::CloseEpisodeResponse>, Status> {
         let id = episode_id(&req.get_ref().episode_id)?;
         let e = self.host.close_episode(id).map_err(to_status)?;
-        Ok(Response::new(pb::CloseEpisodeResponse { metrics: Some(convert::metrics(&e.info().metrics)) }))
+        Ok(Response::new(pb::CloseEpisodeResponse {
+            metrics: Some(convert::metrics(&e.info().metrics)),
+        }))
     }
 
-    async fn inject_event(&self, req: Request<pb::InjectEventRequest>) -> Result<Response<pb::InjectEventResponse>, Status> {
+    async fn inject_event(
+        &self,
+        req: Request<pb::InjectEventRequest>,
+    ) -> Result<Response<pb::InjectEventResponse>, Status> {
         let r = req.into_inner();
         let id = episode_id(&r.episode_id)?;
         use pb::inject_event_request::Event as E;
         let event = match r.event {
-            Some(E::Push(p)) => Event::Push { robot: RobotId(p.robot_id), dx: p.dx, dy: p.dy, duration: p.duration_s },
+            Some(E::Push(p)) => Event::Push {
+                robot: RobotId(p.robot_id),
+                dx: p.dx,
+                dy: p.dy,
+                duration: p.duration_s,
+            },
             Some(E::AddLoadMass(m)) => Event::AddLoadMass { kg: m.kg },
-            Some(E::RemoveRobot(r)) => Event::RemoveRobot { robot: RobotId(r.robot_id) },
+            Some(E::RemoveRobot(r)) => Event::RemoveRobot {
+                robot: RobotId(r.robot_id),
+            },
             Some(E::AddRobot(_)) => Event::AddRobot,
-            None => return Err(Status::invalid_argument("event: set one of push, add_load_mass, remove_robot, add_robot")),
+            None => {
+                return Err(Status::invalid_argument(
+                    "event: set one of push, add_load_mass, remove_robot, add_robot",
+                ))
+            }
         };
         let e = self.host.episode(id).map_err(to_status)?;
         let added = e.inject(event).map_err(to_status)?;
         let added_seat = added.map(|(robot, token)| {
             self.host.add_seat(id, robot, token.clone());
-            pb::SeatCredential { robot_id: robot.0, token }
+            pb::SeatCredential {
+                robot_id: robot.0,
+                token,
+            }
         });
         Ok(Response::new(pb::InjectEventResponse { added_seat }))
     }
@@ -153,6 +208,8 @@ impl Control for ControlService {
                 }
             }
         });
-        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(out))))
+        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(
+            out,
+        ))))
     }
 }

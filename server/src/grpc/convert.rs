@@ -25,7 +25,9 @@ pub fn pack_bits(cells: &[u8]) -> Vec<u8> {
 
 /// Unpacks `n` cells packed by [`pack_bits`].
 pub fn unpack_bits(bytes: &[u8], n: usize) -> Vec<u8> {
-    (0..n).map(|k| bytes.get(k / 8).map_or(0, |b| (b >> (k % 8)) & 1)).collect()
+    (0..n)
+        .map(|k| bytes.get(k / 8).map_or(0, |b| (b >> (k % 8)) & 1))
+        .collect()
 }
 
 /// An observation on the wire.
@@ -45,11 +47,19 @@ pub fn observation(o: &Observation, tick: u64, time: f32) -> pb::Observation {
 /// An observation from the wire (checked for size).
 pub fn observation_from(o: &pb::Observation) -> Result<Observation, String> {
     if o.vector.len() != crate::world::observe::VECTOR_DIM {
-        return Err(format!("observation.vector: {} values, expected {}", o.vector.len(), crate::world::observe::VECTOR_DIM));
+        return Err(format!(
+            "observation.vector: {} values, expected {}",
+            o.vector.len(),
+            crate::world::observe::VECTOR_DIM
+        ));
     }
     let n = GRID_CHANNELS * GRID_CELLS;
     if o.grids.len() != n.div_ceil(8) {
-        return Err(format!("observation.grids: {} bytes, expected {}", o.grids.len(), n.div_ceil(8)));
+        return Err(format!(
+            "observation.grids: {} bytes, expected {}",
+            o.grids.len(),
+            n.div_ceil(8)
+        ));
     }
     let mut vector = [0.0; crate::world::observe::VECTOR_DIM];
     vector.copy_from_slice(&o.vector);
@@ -62,16 +72,29 @@ pub fn observation_from(o: &pb::Observation) -> Result<Observation, String> {
 
 /// A twist from the wire (unset = zero).
 pub fn twist_from(t: Option<&pb::Twist>) -> Twist {
-    t.map(|t| Twist { forward: t.forward, lateral: t.lateral, yaw_rate: t.yaw_rate }).unwrap_or_default()
+    t.map(|t| Twist {
+        forward: t.forward,
+        lateral: t.lateral,
+        yaw_rate: t.yaw_rate,
+    })
+    .unwrap_or_default()
 }
 
 /// A twist on the wire.
 pub fn twist(t: &Twist) -> pb::Twist {
-    pb::Twist { forward: t.forward, lateral: t.lateral, yaw_rate: t.yaw_rate }
+    pb::Twist {
+        forward: t.forward,
+        lateral: t.lateral,
+        yaw_rate: t.yaw_rate,
+    }
 }
 
 fn pose(p: &Pose2) -> pb::Pose2 {
-    pb::Pose2 { x: p.x, y: p.y, yaw: p.yaw }
+    pb::Pose2 {
+        x: p.x,
+        y: p.y,
+        yaw: p.yaw,
+    }
 }
 
 fn vec2(v: Vec2) -> pb::Vec2 {
@@ -86,7 +109,10 @@ fn body(b: BodyRef) -> pb::BodyRef {
         BodyRef::Obstacle(i) => (Kind::Obstacle, i),
         BodyRef::Wall(i) => (Kind::Wall, i),
     };
-    pb::BodyRef { kind: kind as i32, index }
+    pb::BodyRef {
+        kind: kind as i32,
+        index,
+    }
 }
 
 /// An end on the wire.
@@ -162,7 +188,13 @@ pub fn frame(f: &Frame) -> pb::WatchFrame {
                 pose: Some(pose(&r.pose)),
                 attachment: Some(vec2(r.attachment)),
                 taut: r.taut,
-                command: Some(twist(&f.commands.iter().find(|c| c.robot == r.id).map(|c| c.twist).unwrap_or_default())),
+                command: Some(twist(
+                    &f.commands
+                        .iter()
+                        .find(|c| c.robot == r.id)
+                        .map(|c| c.twist)
+                        .unwrap_or_default(),
+                )),
                 connected: f.connected.contains(&r.id),
             })
             .collect(),
@@ -177,9 +209,26 @@ pub fn frame(f: &Frame) -> pb::WatchFrame {
 /// The scenario a request names (by name or inline JSON).
 pub fn scenario(name: Option<&str>, json: Option<&str>) -> Result<Scenario, Status> {
     match (name, json) {
-        (Some(n), _) => Scenario::named(n).map_err(|e| Status::invalid_argument(format!("scenario_name: {}", e.problem))),
+        (Some(n), _) => {
+            Scenario::named(n).map_err(|e| Status::invalid_argument(format!("scenario_name: {}", e.problem)))
+        }
         (None, Some(j)) => Scenario::parse(j, "scenario_json").map_err(|e| Status::invalid_argument(e.to_string())),
         (None, None) => Err(Status::invalid_argument("scenario: set scenario_name or scenario_json")),
+    }
+}
+
+/// Randomization ranges on the wire (every range set).
+pub fn randomization_to_pb(p: &RandomizationParams) -> pb::Randomization {
+    let r = |r: Range| Some(pb::Range { lo: r.lo, hi: r.hi });
+    pb::Randomization {
+        kp_linear: r(p.kp_linear),
+        kd_linear: r(p.kd_linear),
+        kp_yaw: r(p.kp_yaw),
+        kd_yaw: r(p.kd_yaw),
+        friction: r(p.friction),
+        load_mass: r(p.load_mass),
+        cable_length: r(p.cable_length),
+        obs_noise: r(p.obs_noise),
     }
 }
 
@@ -201,7 +250,8 @@ pub fn randomization(r: Option<&pb::Randomization>) -> Result<RandomizationParam
         set(&mut p.cable_length, &r.cable_length);
         set(&mut p.obs_noise, &r.obs_noise);
     }
-    p.validate().map_err(|e| Status::invalid_argument(format!("randomization.{e}")))?;
+    p.validate()
+        .map_err(|e| Status::invalid_argument(format!("randomization.{e}")))?;
     Ok(p)
 }
 
@@ -211,7 +261,9 @@ mod tests {
 
     #[test]
     fn bit_packing_round_trips() {
-        let cells: Vec<u8> = (0..GRID_CHANNELS * GRID_CELLS).map(|k| ((k * 7) % 5 == 0) as u8).collect();
+        let cells: Vec<u8> = (0..GRID_CHANNELS * GRID_CELLS)
+            .map(|k| ((k * 7) % 5 == 0) as u8)
+            .collect();
         let packed = pack_bits(&cells);
         assert_eq!(packed.len(), 1219);
         assert_eq!(unpack_bits(&packed, cells.len()), cells);

@@ -72,9 +72,18 @@ pub async fn serve(
     let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
     let mut builder = Server::builder();
     let router = builder
-        .add_service(InterceptedService::new(control, auth::plane(Arc::clone(&host), auth::Plane::Control)))
-        .add_service(InterceptedService::new(seat, auth::plane(Arc::clone(&host), auth::Plane::Seat)))
-        .add_service(InterceptedService::new(training, auth::plane(Arc::clone(&host), auth::Plane::Training)))
+        .add_service(InterceptedService::new(
+            control,
+            auth::plane(Arc::clone(&host), auth::Plane::Control),
+        ))
+        .add_service(InterceptedService::new(
+            seat,
+            auth::plane(Arc::clone(&host), auth::Plane::Seat),
+        ))
+        .add_service(InterceptedService::new(
+            training,
+            auth::plane(Arc::clone(&host), auth::Plane::Training),
+        ))
         .add_service(health_service);
     let router = match reflection {
         Ok(r) => router.add_service(r),

@@ -39,7 +39,11 @@ fn update(u: &SeatUpdate) -> pb::SeatUpdate {
     use pb::seat_update::Update;
     pb::SeatUpdate {
         update: Some(match u {
-            SeatUpdate::Observation { tick, time, observation } => Update::Observation(convert::observation(observation, *tick, *time)),
+            SeatUpdate::Observation {
+                tick,
+                time,
+                observation,
+            } => Update::Observation(convert::observation(observation, *tick, *time)),
             SeatUpdate::End(e) => Update::End(convert::end(e)),
         }),
     }
@@ -102,6 +106,8 @@ impl Seat for SeatService {
             }
             hosted.disconnect(seat.robot);
         });
-        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(out))))
+        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(
+            out,
+        ))))
     }
 }

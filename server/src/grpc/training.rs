@@ -42,12 +42,20 @@ fn state(batch: &TrainingBatch, results: Option<&[StepResult]>) -> pb::BatchStat
             let g = e.global_state();
             let r = results.and_then(|r| r.get(i));
             pb::EpisodeStep {
-                observations: e.observations().iter().map(|o| convert::observation(o, e.metrics().steps, e.time())).collect(),
+                observations: e
+                    .observations()
+                    .iter()
+                    .map(|o| convert::observation(o, e.metrics().steps, e.time()))
+                    .collect(),
                 global_vector: g.vector,
                 global_grids: convert::pack_bits(&g.grids),
                 reward: r.map_or(0.0, |r| r.reward),
-                terminated: r.and_then(|r| r.end).is_some_and(|c| !matches!(c, crate::world::EndCause::Timeout)),
-                truncated: r.and_then(|r| r.end).is_some_and(|c| matches!(c, crate::world::EndCause::Timeout)),
+                terminated: r
+                    .and_then(|r| r.end)
+                    .is_some_and(|c| !matches!(c, crate::world::EndCause::Timeout)),
+                truncated: r
+                    .and_then(|r| r.end)
+                    .is_some_and(|c| matches!(c, crate::world::EndCause::Timeout)),
                 end: r.and_then(|r| r.end.as_ref().map(convert::end_cause)),
                 final_metrics: r.and_then(|r| r.final_metrics.as_ref().map(convert::metrics)),
                 seed: batch.seeds[i],
@@ -59,7 +67,10 @@ fn state(batch: &TrainingBatch, results: Option<&[StepResult]>) -> pb::BatchStat
 
 #[tonic::async_trait]
 impl Training for TrainingService {
-    async fn create_batch(&self, req: Request<pb::CreateBatchRequest>) -> Result<Response<pb::CreateBatchResponse>, Status> {
+    async fn create_batch(
+        &self,
+        req: Request<pb::CreateBatchRequest>,
+    ) -> Result<Response<pb::CreateBatchResponse>, Status> {
         let r = req.into_inner();
         let (name, json) = match &r.scenario {
             Some(pb::create_batch_request::Scenario::ScenarioName(n)) => (Some(n.as_str()), None),
@@ -68,18 +79,28 @@ impl Training for TrainingService {
         };
         let scenario = convert::scenario(name, json)?;
         if r.robots == 0 || r.robots > MAX_TEAM {
-            return Err(Status::invalid_argument(format!("robots: {} is outside 1..={MAX_TEAM}", r.robots)));
+            return Err(Status::invalid_argument(format!(
+                "robots: {} is outside 1..={MAX_TEAM}",
+                r.robots
+            )));
         }
         let max = self.host.limits().max_batch_episodes;
         if r.episodes == 0 {
             return Err(Status::invalid_argument("episodes: must be at least 1"));
         }
         if r.episodes as usize > max {
-            return Err(Status::resource_exhausted(format!("episodes: {} is above this server's limit of {max}", r.episodes)));
+            return Err(Status::resource_exhausted(format!(
+                "episodes: {} is above this server's limit of {max}",
+                r.episodes
+            )));
         }
         let mut template = EpisodeConfig::new(scenario, r.robots as usize, 0);
         template.randomization = convert::randomization(r.randomization.as_ref())?;
-        let threads = if r.threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { r.threads as usize };
+        let threads = if r.threads == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            r.threads as usize
+        };
         let (episodes, seed_base) = (r.episodes as usize, r.seed_base);
         let batch = tokio::task::spawn_blocking(move || TrainingBatch::new(template, episodes, seed_base, threads))
             .await
@@ -87,7 +108,10 @@ impl Training for TrainingService {
             .map_err(to_status)?;
         let initial = state(&batch, None);
         let id = self.host.create_batch(batch).map_err(to_status)?;
-        Ok(Response::new(pb::CreateBatchResponse { batch_id: id.to_string(), state: Some(initial) }))
+        Ok(Response::new(pb::CreateBatchResponse {
+            batch_id: id.to_string(),
+            state: Some(initial),
+        }))
     }
 
     async fn reset_batch(&self, req: Request<pb::ResetBatchRequest>) -> Result<Response<pb::BatchState>, Status> {
@@ -117,8 +141,13 @@ impl Training for TrainingService {
         Ok(Response::new(out))
     }
 
-    async fn close_batch(&self, req: Request<pb::CloseBatchRequest>) -> Result<Response<pb::CloseBatchResponse>, Status> {
-        self.host.close_batch(batch_id(&req.get_ref().batch_id)?).map_err(to_status)?;
+    async fn close_batch(
+        &self,
+        req: Request<pb::CloseBatchRequest>,
+    ) -> Result<Response<pb::CloseBatchResponse>, Status> {
+        self.host
+            .close_batch(batch_id(&req.get_ref().batch_id)?)
+            .map_err(to_status)?;
         Ok(Response::new(pb::CloseBatchResponse {}))
     }
 }

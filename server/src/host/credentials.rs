@@ -16,7 +16,12 @@ pub fn new_token() -> String {
     if getrandom::fill(&mut bytes).is_err() {
         use std::hash::{BuildHasher, Hasher};
         let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-        h.write_u128(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0));
+        h.write_u128(
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos())
+                .unwrap_or(0),
+        );
         let a = h.finish();
         h.write_u64(a);
         bytes[..8].copy_from_slice(&a.to_le_bytes());

@@ -203,7 +203,10 @@ impl HostedEpisode {
                     version: 1,
                     episode: id.to_string(),
                     config,
-                    clock: serde_json::to_value(options.clock).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
+                    clock: serde_json::to_value(options.clock)
+                        .ok()
+                        .and_then(|v| v.as_str().map(String::from))
+                        .unwrap_or_default(),
                     control_dt: episode.config().sim.control_dt,
                     start: episode.snapshot(),
                 };
@@ -211,7 +214,11 @@ impl HostedEpisode {
             }
             None => None,
         };
-        let seats = episode.observations().iter().map(|o| new_seat(o.robot, 0, 0.0, o)).collect();
+        let seats = episode
+            .observations()
+            .iter()
+            .map(|o| new_seat(o.robot, 0, 0.0, o))
+            .collect();
         let (frames, _) = broadcast::channel(64);
         let hosted = Arc::new(Self {
             id,
@@ -260,7 +267,10 @@ impl HostedEpisode {
     pub fn connect(&self, robot: RobotId) -> Result<watch::Receiver<Option<SeatUpdate>>, HostError> {
         let mut s = self.lock();
         if let Some(end) = &s.end {
-            return Err(HostError::FailedPrecondition(format!("{}: episode has ended ({end:?})", self.id)));
+            return Err(HostError::FailedPrecondition(format!(
+                "{}: episode has ended ({end:?})",
+                self.id
+            )));
         }
         let seat = s
             .seats
@@ -268,7 +278,10 @@ impl HostedEpisode {
             .find(|x| x.robot == robot)
             .ok_or_else(|| HostError::NotFound(format!("{}: {robot} is not in this episode", self.id)))?;
         if seat.connected {
-            return Err(HostError::AlreadyConnected(format!("{}: seat of {robot} is already connected", self.id)));
+            return Err(HostError::AlreadyConnected(format!(
+                "{}: seat of {robot} is already connected",
+                self.id
+            )));
         }
         seat.connected = true;
         seat.ever_connected = true;
@@ -314,7 +327,11 @@ impl HostedEpisode {
                 problem: format!("{tick} is ahead of the episode's tick {current}"),
             });
         }
-        seat.last = Some(LastCommand { twist, at: Instant::now(), tick });
+        seat.last = Some(LastCommand {
+            twist,
+            at: Instant::now(),
+            tick,
+        });
         drop(s);
         self.wake.notify_waiters();
         Ok(())
@@ -327,8 +344,12 @@ impl HostedEpisode {
             return Err(HostError::FailedPrecondition(format!("{}: episode has ended", self.id)));
         }
         let outcome = s.episode.apply(event).map_err(|e| match e {
-            crate::world::events::EventError::UnknownRobot(r) => HostError::NotFound(format!("robot_id: {r} is not in this episode")),
-            crate::world::events::EventError::InvalidField { field, problem } => HostError::InvalidArgument { field, problem },
+            crate::world::events::EventError::UnknownRobot(r) => {
+                HostError::NotFound(format!("robot_id: {r} is not in this episode"))
+            }
+            crate::world::events::EventError::InvalidField { field, problem } => {
+                HostError::InvalidArgument { field, problem }
+            }
             crate::world::events::EventError::TeamFull => HostError::ResourceExhausted(e.to_string()),
             other => HostError::FailedPrecondition(other.to_string()),
         })?;
@@ -385,7 +406,13 @@ impl HostedEpisode {
         let s = self.lock();
         let mut l = s.lateness_ms.clone();
         l.sort_by(f32::total_cmp);
-        let q = |f: f32| if l.is_empty() { 0.0 } else { l[((l.len() - 1) as f32 * f) as usize] };
+        let q = |f: f32| {
+            if l.is_empty() {
+                0.0
+            } else {
+                l[((l.len() - 1) as f32 * f) as usize]
+            }
+        };
         EpisodeInfo {
             id: self.id,
             scenario: self.scenario.clone(),
@@ -444,7 +471,11 @@ impl HostedEpisode {
             {
                 let s = self.lock();
                 let tick = s.tick;
-                let answered = s.seats.iter().filter(|x| x.connected).all(|x| x.last.as_ref().is_some_and(|c| c.tick == tick));
+                let answered = s
+                    .seats
+                    .iter()
+                    .filter(|x| x.connected)
+                    .all(|x| x.last.as_ref().is_some_and(|c| c.tick == tick));
                 if s.end.is_some() || answered {
                     return;
                 }
@@ -469,7 +500,11 @@ impl HostedEpisode {
                     lateness = Some(now.saturating_duration_since(next));
                     // Never try to catch up with a burst of ticks: a late tick
                     // moves the schedule.
-                    next = if now > next + period { now + period } else { next + period };
+                    next = if now > next + period {
+                        now + period
+                    } else {
+                        next + period
+                    };
                 }
             }
             if self.tick_once(lateness) {
@@ -494,7 +529,10 @@ impl HostedEpisode {
                         ClockMode::Lockstep => c.tick == tick,
                         ClockMode::RealTime => now.saturating_duration_since(c.at) <= watchdog,
                     };
-                    fresh.then_some(Command { robot: x.robot, twist: c.twist })
+                    fresh.then_some(Command {
+                        robot: x.robot,
+                        twist: c.twist,
+                    })
                 })
                 .collect();
             let result = catch_unwind(AssertUnwindSafe(|| s.episode.step(&commands)));
@@ -563,7 +601,11 @@ impl HostedEpisode {
 }
 
 fn new_seat(robot: RobotId, tick: u64, time: f32, o: &Observation) -> Seat {
-    let (updates, _) = watch::channel(Some(SeatUpdate::Observation { tick, time, observation: Arc::new(o.clone()) }));
+    let (updates, _) = watch::channel(Some(SeatUpdate::Observation {
+        tick,
+        time,
+        observation: Arc::new(o.clone()),
+    }));
     Seat {
         robot,
         token: new_token(),
@@ -578,7 +620,11 @@ fn publish_observations(episode: &SimEpisode, seats: &mut [Seat], tick: u64) {
     let time = episode.time();
     for o in episode.observations() {
         if let Some(seat) = seats.iter().find(|x| x.robot == o.robot) {
-            seat.updates.send_replace(Some(SeatUpdate::Observation { tick, time, observation: Arc::new(o.clone()) }));
+            seat.updates.send_replace(Some(SeatUpdate::Observation {
+                tick,
+                time,
+                observation: Arc::new(o.clone()),
+            }));
         }
     }
 }

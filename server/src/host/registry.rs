@@ -136,7 +136,13 @@ impl Host {
         {
             let mut inner = self.lock();
             for (robot, token) in &seats {
-                inner.seats.insert(token.clone(), SeatIdentity { episode: id, robot: *robot });
+                inner.seats.insert(
+                    token.clone(),
+                    SeatIdentity {
+                        episode: id,
+                        robot: *robot,
+                    },
+                );
             }
             inner.episodes.insert(id, Arc::clone(&hosted));
         }
@@ -146,7 +152,11 @@ impl Host {
 
     /// The episode `id`.
     pub fn episode(&self, id: EpisodeId) -> Result<Arc<HostedEpisode>, HostError> {
-        self.lock().episodes.get(&id).cloned().ok_or_else(|| HostError::NotFound(format!("episode_id: {id} not found")))
+        self.lock()
+            .episodes
+            .get(&id)
+            .cloned()
+            .ok_or_else(|| HostError::NotFound(format!("episode_id: {id} not found")))
     }
 
     /// Every episode, by id.
@@ -164,7 +174,10 @@ impl Host {
     /// Ends and forgets an episode; its seat tokens stop working.
     pub fn close_episode(&self, id: EpisodeId) -> Result<Arc<HostedEpisode>, HostError> {
         let mut inner = self.lock();
-        let hosted = inner.episodes.remove(&id).ok_or_else(|| HostError::NotFound(format!("episode_id: {id} not found")))?;
+        let hosted = inner
+            .episodes
+            .remove(&id)
+            .ok_or_else(|| HostError::NotFound(format!("episode_id: {id} not found")))?;
         inner.seats.retain(|_, s| s.episode != id);
         drop(inner);
         hosted.close();
@@ -196,11 +209,19 @@ impl Host {
 
     /// The batch `id`.
     pub fn batch(&self, id: BatchId) -> Result<Arc<tokio::sync::Mutex<TrainingBatch>>, HostError> {
-        self.lock().batches.get(&id).cloned().ok_or_else(|| HostError::NotFound(format!("batch_id: {id} not found")))
+        self.lock()
+            .batches
+            .get(&id)
+            .cloned()
+            .ok_or_else(|| HostError::NotFound(format!("batch_id: {id} not found")))
     }
 
     /// Frees a batch.
     pub fn close_batch(&self, id: BatchId) -> Result<(), HostError> {
-        self.lock().batches.remove(&id).map(|_| ()).ok_or_else(|| HostError::NotFound(format!("batch_id: {id} not found")))
+        self.lock()
+            .batches
+            .remove(&id)
+            .map(|_| ())
+            .ok_or_else(|| HostError::NotFound(format!("batch_id: {id} not found")))
     }
 }

@@ -95,18 +95,28 @@ impl Recorder {
     /// Starts writing `path` (through `path.part`) with its header.
     pub fn create(path: &Path, header: &Header) -> Result<Self, ReplayError> {
         let part = path.with_extension("jsonl.part");
-        let io = |source| ReplayError::Io { path: part.display().to_string(), source };
+        let io = |source| ReplayError::Io {
+            path: part.display().to_string(),
+            source,
+        };
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(io)?;
         }
         let file = std::fs::File::create(&part).map_err(io)?;
-        let mut r = Self { out: BufWriter::new(file), part: part.clone(), path: path.to_path_buf() };
+        let mut r = Self {
+            out: BufWriter::new(file),
+            part: part.clone(),
+            path: path.to_path_buf(),
+        };
         r.line(header)?;
         Ok(r)
     }
 
     fn line<T: Serialize>(&mut self, value: &T) -> Result<(), ReplayError> {
-        let io = |source| ReplayError::Io { path: self.part.display().to_string(), source };
+        let io = |source| ReplayError::Io {
+            path: self.part.display().to_string(),
+            source,
+        };
         let text = serde_json::to_string(value).map_err(|e| io(std::io::Error::other(e)))?;
         writeln!(self.out, "{text}").map_err(io)
     }
@@ -118,7 +128,10 @@ impl Recorder {
 
     /// Flushes and moves the file to its final name.
     pub fn finish(mut self) -> Result<PathBuf, ReplayError> {
-        let io = |source| ReplayError::Io { path: self.part.display().to_string(), source };
+        let io = |source| ReplayError::Io {
+            path: self.part.display().to_string(),
+            source,
+        };
         self.out.flush().map_err(io)?;
         std::fs::rename(&self.part, &self.path).map_err(io)?;
         Ok(self.path)
@@ -137,19 +150,35 @@ pub struct Replay {
 /// Reads a replay file.
 pub fn read(path: &Path) -> Result<Replay, ReplayError> {
     let name = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|source| ReplayError::Io { path: name.clone(), source })?;
+    let file = std::fs::File::open(path).map_err(|source| ReplayError::Io {
+        path: name.clone(),
+        source,
+    })?;
     let mut header = None;
     let mut ticks = Vec::new();
     for (k, line) in std::io::BufReader::new(file).lines().enumerate() {
-        let line = line.map_err(|source| ReplayError::Io { path: name.clone(), source })?;
-        let malformed = |problem: String| ReplayError::Malformed { path: name.clone(), line: k + 1, problem };
+        let line = line.map_err(|source| ReplayError::Io {
+            path: name.clone(),
+            source,
+        })?;
+        let malformed = |problem: String| ReplayError::Malformed {
+            path: name.clone(),
+            line: k + 1,
+            problem,
+        };
         if k == 0 {
-            header = Some(serde_json::from_str::<Header>(&line).map_err(|e| malformed(format!("not a replay header: {e}")))?);
+            header = Some(
+                serde_json::from_str::<Header>(&line).map_err(|e| malformed(format!("not a replay header: {e}")))?,
+            );
         } else if !line.trim().is_empty() {
             ticks.push(serde_json::from_str::<TickRecord>(&line).map_err(|e| malformed(format!("not a tick: {e}")))?);
         }
     }
-    let header = header.ok_or(ReplayError::Malformed { path: name, line: 1, problem: "empty file".into() })?;
+    let header = header.ok_or(ReplayError::Malformed {
+        path: name,
+        line: 1,
+        problem: "empty file".into(),
+    })?;
     Ok(Replay { header, ticks })
 }
 
@@ -158,8 +187,11 @@ pub fn read(path: &Path) -> Result<Replay, ReplayError> {
 pub fn verify(path: &Path) -> Result<usize, ReplayError> {
     let replay = read(path)?;
     let name = path.display().to_string();
-    let mut episode = SimEpisode::new(replay.header.config.clone())
-        .map_err(|e| ReplayError::Malformed { path: name.clone(), line: 1, problem: e.to_string() })?;
+    let mut episode = SimEpisode::new(replay.header.config.clone()).map_err(|e| ReplayError::Malformed {
+        path: name.clone(),
+        line: 1,
+        problem: e.to_string(),
+    })?;
     if episode.snapshot() != replay.header.start {
         return Err(ReplayError::Diverged { path: name, tick: 0 });
     }
@@ -167,15 +199,23 @@ pub fn verify(path: &Path) -> Result<usize, ReplayError> {
         for e in &t.events {
             // Only events that were applied are recorded: each must apply again.
             if episode.apply(*e).is_err() {
-                return Err(ReplayError::Diverged { path: name, tick: t.tick });
+                return Err(ReplayError::Diverged {
+                    path: name,
+                    tick: t.tick,
+                });
             }
         }
         let line = k + 2;
-        episode
-            .step(&t.commands)
-            .map_err(|e| ReplayError::Malformed { path: name.clone(), line, problem: e.to_string() })?;
+        episode.step(&t.commands).map_err(|e| ReplayError::Malformed {
+            path: name.clone(),
+            line,
+            problem: e.to_string(),
+        })?;
         if episode.snapshot() != t.state {
-            return Err(ReplayError::Diverged { path: name, tick: t.tick });
+            return Err(ReplayError::Diverged {
+                path: name,
+                tick: t.tick,
+            });
         }
     }
     Ok(replay.ticks.len())

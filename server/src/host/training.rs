@@ -30,7 +30,10 @@ pub struct TrainingBatch {
 }
 
 fn invalid(e: EpisodeError) -> HostError {
-    HostError::InvalidArgument { field: "scenario".into(), problem: e.to_string() }
+    HostError::InvalidArgument {
+        field: "scenario".into(),
+        problem: e.to_string(),
+    }
 }
 
 impl TrainingBatch {
@@ -39,7 +42,12 @@ impl TrainingBatch {
         let seeds: Vec<u64> = (0..episodes as u64).map(|i| seed_base + i).collect();
         let eps = seeds
             .iter()
-            .map(|&seed| SimEpisode::new(EpisodeConfig { seed, ..template.clone() }))
+            .map(|&seed| {
+                SimEpisode::new(EpisodeConfig {
+                    seed,
+                    ..template.clone()
+                })
+            })
             .collect::<Result<Vec<_>, _>>()
             .map_err(invalid)?;
         Ok(Self {
@@ -64,7 +72,11 @@ impl TrainingBatch {
             });
         }
         for (k, &seed) in seeds.iter().enumerate() {
-            self.sim.episodes[k] = SimEpisode::new(EpisodeConfig { seed, ..self.template.clone() }).map_err(invalid)?;
+            self.sim.episodes[k] = SimEpisode::new(EpisodeConfig {
+                seed,
+                ..self.template.clone()
+            })
+            .map_err(invalid)?;
         }
         self.seeds = seeds.to_vec();
         Ok(())
@@ -79,7 +91,11 @@ impl TrainingBatch {
         if actions.len() != expect {
             return Err(HostError::InvalidArgument {
                 field: "actions".into(),
-                problem: format!("{} actions for {expect} robots in {} episodes", actions.len(), self.sim.episodes.len()),
+                problem: format!(
+                    "{} actions for {expect} robots in {} episodes",
+                    actions.len(),
+                    self.sim.episodes.len()
+                ),
             });
         }
         for (k, a) in actions.iter().enumerate() {
@@ -112,12 +128,20 @@ impl TrainingBatch {
         let mut results = Vec::with_capacity(outcomes.len());
         for (i, outcome) in outcomes.into_iter().enumerate() {
             let outcome = outcome.map_err(|e| HostError::Internal(format!("episode {i}: {e}")))?;
-            let mut r = StepResult { reward: outcome.reward, end: outcome.end, final_metrics: None };
+            let mut r = StepResult {
+                reward: outcome.reward,
+                end: outcome.end,
+                final_metrics: None,
+            };
             if outcome.end.is_some() {
                 r.final_metrics = Some(self.sim.episodes[i].metrics());
                 let seed = self.next_seed;
                 self.next_seed += 1;
-                self.sim.episodes[i] = SimEpisode::new(EpisodeConfig { seed, ..self.template.clone() }).map_err(invalid)?;
+                self.sim.episodes[i] = SimEpisode::new(EpisodeConfig {
+                    seed,
+                    ..self.template.clone()
+                })
+                .map_err(invalid)?;
                 self.seeds[i] = seed;
             }
             results.push(r);

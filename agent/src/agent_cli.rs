@@ -1,0 +1,56 @@
+//! `towline agent` / `towline-agent`: one robot's process.
+
+use std::time::Duration;
+
+use clap::Args;
+
+use crate::baseline::Baseline;
+use crate::policy::Policy;
+use crate::seat_client::{run_seat, SeatConfig};
+
+/// Arguments of `towline agent`.
+#[derive(Args, Debug, Clone)]
+pub struct AgentArgs {
+    /// Server URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    pub server: String,
+    /// The seat credential (from CreateEpisode).
+    #[arg(long, env = "TOWLINE_SEAT_TOKEN", hide_env_values = true)]
+    pub seat: String,
+    /// Policy: `baseline` (the non-learned controller).
+    #[arg(long, default_value = "baseline")]
+    pub policy: String,
+    /// Do not reconnect when the connection drops.
+    #[arg(long)]
+    pub no_reconnect: bool,
+    /// Give up after this many seconds without a connection.
+    #[arg(long, default_value_t = 10.0)]
+    pub give_up_after: f32,
+}
+
+/// Runs one agent until its episode ends. Prints how it ended.
+pub fn run(args: AgentArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let mut policy: Box<dyn Policy> = match args.policy.as_str() {
+        "baseline" => Box::new(Baseline::default()),
+        other => return Err(format!("--policy: unknown policy {other:?}; available: baseline").into()),
+    };
+    if !args.give_up_after.is_finite() || args.give_up_after < 0.0 {
+        return Err(format!("--give-up-after: {} is not a duration", args.give_up_after).into());
+    }
+    let config = SeatConfig {
+        server: args.server,
+        token: args.seat,
+        reconnect: !args.no_reconnect,
+        give_up_after: Duration::from_secs_f32(args.give_up_after),
+    };
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let outcome = rt.block_on(run_seat(&config, policy.as_mut()))?;
+    let cause = towline_proto::v1::EndCause::try_from(outcome.end.cause)
+        .map(|c| c.as_str_name())
+        .unwrap_or("?");
+    println!(
+        "agent: episode ended ({cause}) after {} commands, {} connection(s)",
+        outcome.steps, outcome.connections
+    );
+    Ok(())
+}

@@ -1,0 +1,82 @@
+//! `towline serve` / `towline-server`: run a server until SIGINT or SIGTERM.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use clap::Args;
+
+use crate::grpc;
+use crate::host::registry::{Host, Limits, ServerTokens};
+
+/// Arguments of `towline serve`.
+#[derive(Args, Debug, Clone)]
+pub struct ServeArgs {
+    /// Address to listen on (port 0 picks a free port).
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    pub listen: SocketAddr,
+    /// Operator token (control plane); generated and printed when unset.
+    #[arg(long, env = "TOWLINE_OPERATOR_TOKEN", hide_env_values = true)]
+    pub operator_token: Option<String>,
+    /// Trainer token (training plane); generated and printed when unset.
+    #[arg(long, env = "TOWLINE_TRAINER_TOKEN", hide_env_values = true)]
+    pub trainer_token: Option<String>,
+    /// Folder for replay files of recorded episodes.
+    #[arg(long, default_value = "replays")]
+    pub record_dir: PathBuf,
+    /// Most episodes at once.
+    #[arg(long, default_value_t = 512)]
+    pub max_episodes: usize,
+}
+
+/// Resolves once SIGINT or SIGTERM arrives.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! { _ = ctrl_c => {}, _ = term => {} }
+}
+
+/// Runs the server; prints the address and any generated tokens first.
+pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(async move {
+        let generated = ServerTokens::generate();
+        let tokens = ServerTokens {
+            operator: args
+                .operator_token
+                .clone()
+                .unwrap_or_else(|| generated.operator.clone()),
+            trainer: args.trainer_token.clone().unwrap_or_else(|| generated.trainer.clone()),
+        };
+        let limits = Limits {
+            max_episodes: args.max_episodes,
+            ..Limits::default()
+        };
+        let host = Arc::new(Host::new(tokens.clone(), limits, Some(args.record_dir.clone())));
+        let (listener, addr) = grpc::bind(args.listen)
+            .await
+            .map_err(|e| format!("--listen {}: {e}", args.listen))?;
+        println!("towline server listening on {addr}");
+        if args.operator_token.is_none() {
+            println!("operator token: {}", tokens.operator);
+        }
+        if args.trainer_token.is_none() {
+            println!("trainer token: {}", tokens.trainer);
+        }
+        grpc::serve(host, listener, shutdown_signal()).await?;
+        println!("towline server stopped");
+        Ok(())
+    })
+}
