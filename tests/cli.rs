@@ -37,11 +37,20 @@ fn render_writes_svg_and_png_scenes() {
 #[test]
 fn demo_runs_an_episode_and_writes_its_pictures() {
     let dir = fresh_dir("demo");
-    let out = towline(&dir, &["demo", "--grids", "--out", "demo"]);
+    let out = towline(&dir, &["demo", "--fast", "--grids", "--out", "demo"]);
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stdout}\n{stderr}");
-    assert!(stdout.contains("outcome: success (Goal)"), "{stdout}");
-    for f in ["trajectory.svg", "trajectory.png", "grids.png"] {
+    assert!(stdout.contains("spawned 4 agent processes"), "{stdout}");
+    assert!(stdout.contains("outcome: success (END_CAUSE_GOAL)"), "{stdout}");
+    let replay = towline(&dir, &["replay", "demo/ep-1.jsonl"]);
+    assert!(
+        text(&replay).0.contains("ticks reproduced exactly"),
+        "{:?}",
+        text(&replay)
+    );
+    let pic = towline(&dir, &["render", "--replay", "demo/ep-1.jsonl", "--out", "again.svg"]);
+    assert!(pic.status.success(), "{:?}", text(&pic));
+    for f in ["trajectory.svg", "trajectory.png", "grids.png", "ep-1.jsonl"] {
         assert!(
             dir.join("demo")
                 .join(f)

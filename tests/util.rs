@@ -31,3 +31,91 @@ pub fn text(o: &Output) -> (String, String) {
         String::from_utf8_lossy(&o.stderr).into_owned(),
     )
 }
+
+/// A `towline serve` child process on a free loopback port, killed on drop.
+pub struct ServerProcess {
+    child: std::process::Child,
+    /// `http://127.0.0.1:PORT`.
+    pub url: String,
+    /// Its operator token.
+    pub operator: String,
+    /// Its trainer token.
+    pub trainer: String,
+    /// Its folder (replays land in `replays/`).
+    pub dir: PathBuf,
+}
+
+impl ServerProcess {
+    /// Starts a server in a fresh folder and waits until it listens.
+    pub fn start(name: &str) -> Self {
+        use std::io::BufRead;
+        let dir = fresh_dir(name);
+        let operator = format!("op-{name}-{}", std::process::id());
+        let trainer = format!("tr-{name}-{}", std::process::id());
+        let mut child = Command::new(env!("CARGO_BIN_EXE_towline"))
+            .args(["serve", "--listen", "127.0.0.1:0", "--record-dir", "replays"])
+            .env("TOWLINE_OPERATOR_TOKEN", &operator)
+            .env("TOWLINE_TRAINER_TOKEN", &trainer)
+            .current_dir(&dir)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("start towline serve");
+        let stdout = child.stdout.take().expect("stdout");
+        let mut lines = std::io::BufReader::new(stdout).lines();
+        let first = lines.next().expect("a line").expect("text");
+        let addr = first.rsplit(' ').next().expect("address").to_string();
+        assert!(first.starts_with("towline server listening on"), "{first}");
+        // Keep draining stdout so the server never blocks on a full pipe.
+        std::thread::spawn(move || for _ in lines {});
+        Self {
+            child,
+            url: format!("http://{addr}"),
+            operator,
+            trainer,
+            dir,
+        }
+    }
+
+    /// Sends SIGTERM and waits for the exit status.
+    pub fn terminate(mut self) -> std::process::ExitStatus {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        self.child.wait().expect("wait server")
+    }
+}
+
+impl Drop for ServerProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Starts `towline agent` for one seat.
+pub fn spawn_agent(url: &str, token: &str, extra: &[&str]) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_towline"))
+        .args(["agent", "--server", url])
+        .args(extra)
+        .env("TOWLINE_SEAT_TOKEN", token)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start towline agent")
+}
+
+/// Waits for a child up to `secs`, killing it after; its exit status if it exited.
+pub fn wait_for(child: &mut std::process::Child, secs: f32) -> Option<std::process::ExitStatus> {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs_f32(secs);
+    loop {
+        if let Ok(Some(s)) = child.try_wait() {
+            return Some(s);
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            return None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}

@@ -209,7 +209,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
             for s in due {
                 let req = pb::InjectEventRequest {
                     episode_id: created.episode_id.clone(),
-                    event: Some(s.event.clone()),
+                    event: Some(s.event),
                 };
                 match control.inject_event(req).await {
                     Ok(r) => {
@@ -241,11 +241,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
         let _ = server.await;
 
         // 6. Outcome, metrics and pictures.
-        let end = last.end.clone().unwrap_or_default();
+        let end = last.end.unwrap_or_default();
         let cause = pb::EndCause::try_from(end.cause)
             .map(|c| c.as_str_name())
             .unwrap_or("?");
-        let m = last.metrics.clone().unwrap_or_default();
+        let m = last.metrics.unwrap_or_default();
         println!("outcome: {} ({cause})", if m.success { "success" } else { "failure" });
         if let (Some(a), Some(b)) = (&end.body_a, &end.body_b) {
             println!(

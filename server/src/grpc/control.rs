@@ -94,17 +94,18 @@ impl Control for ControlService {
             lockstep_deadline: seconds("lockstep_deadline_s", r.lockstep_deadline_s, 2.0, 0.01, 60.0)?,
             record: None,
         };
-        let (id, seats, replay) = self.host.create_episode(config, options, r.record).map_err(to_status)?;
+        let created = self.host.create_episode(config, options, r.record).map_err(to_status)?;
         Ok(Response::new(pb::CreateEpisodeResponse {
-            episode_id: id.to_string(),
-            seats: seats
+            episode_id: created.id.to_string(),
+            seats: created
+                .seats
                 .into_iter()
                 .map(|(robot, token)| pb::SeatCredential {
                     robot_id: robot.0,
                     token,
                 })
                 .collect(),
-            replay_path: replay.map(|p| p.display().to_string()).unwrap_or_default(),
+            replay_path: created.replay.map(|p| p.display().to_string()).unwrap_or_default(),
         }))
     }
 

@@ -63,6 +63,18 @@ struct Inner {
     next_batch: u64,
 }
 
+/// A created episode: its id, one token per robot seat and the replay path
+/// when recording.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CreatedEpisode {
+    /// The id.
+    pub id: EpisodeId,
+    /// Seat tokens, robot by robot.
+    pub seats: Vec<(crate::world::RobotId, String)>,
+    /// Where the replay is written.
+    pub replay: Option<PathBuf>,
+}
+
 /// Everything one server hosts.
 pub struct Host {
     tokens: ServerTokens,
@@ -106,14 +118,13 @@ impl Host {
             .ok_or_else(|| HostError::Unauthenticated("unknown or expired credential".into()))
     }
 
-    /// Creates and starts an episode; returns its id, the seat tokens and
-    /// the replay path if recording.
+    /// Creates and starts an episode.
     pub fn create_episode(
         &self,
         config: EpisodeConfig,
         mut options: EpisodeOptions,
         record: bool,
-    ) -> Result<(EpisodeId, Vec<(crate::world::RobotId, String)>, Option<PathBuf>), HostError> {
+    ) -> Result<CreatedEpisode, HostError> {
         let id = {
             let mut inner = self.lock();
             if inner.episodes.len() >= self.limits.max_episodes {
@@ -147,7 +158,7 @@ impl Host {
             inner.episodes.insert(id, Arc::clone(&hosted));
         }
         hosted.start();
-        Ok((id, seats, replay))
+        Ok(CreatedEpisode { id, seats, replay })
     }
 
     /// The episode `id`.

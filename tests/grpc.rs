@@ -1,0 +1,83 @@
+//! gRPC clients for the tests: the real wire, real sockets.
+
+use tonic::metadata::MetadataValue;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::Channel;
+use tonic::{Request, Status};
+use towline_proto::v1 as pb;
+use towline_proto::v1::control_client::ControlClient;
+use towline_proto::v1::seat_client::SeatClient;
+use towline_proto::v1::training_client::TrainingClient;
+
+/// Adds a bearer token.
+#[derive(Clone)]
+pub struct Bearer(pub Option<MetadataValue<tonic::metadata::Ascii>>);
+
+impl tonic::service::Interceptor for Bearer {
+    fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
+        if let Some(v) = &self.0 {
+            req.metadata_mut().insert("authorization", v.clone());
+        }
+        Ok(req)
+    }
+}
+
+fn bearer(token: Option<&str>) -> Bearer {
+    Bearer(token.map(|t| format!("Bearer {t}").parse().expect("metadata")))
+}
+
+async fn channel(url: &str) -> Channel {
+    Channel::from_shared(url.to_string())
+        .expect("url")
+        .connect()
+        .await
+        .expect("connect")
+}
+
+/// A control-plane client with `token` (None: no credential).
+pub async fn control(url: &str, token: Option<&str>) -> ControlClient<InterceptedService<Channel, Bearer>> {
+    ControlClient::with_interceptor(channel(url).await, bearer(token))
+}
+
+/// A seat-plane client with `token`.
+pub async fn seat(url: &str, token: Option<&str>) -> SeatClient<InterceptedService<Channel, Bearer>> {
+    SeatClient::with_interceptor(channel(url).await, bearer(token))
+}
+
+/// A training-plane client with `token`.
+pub async fn training(url: &str, token: Option<&str>) -> TrainingClient<InterceptedService<Channel, Bearer>> {
+    TrainingClient::with_interceptor(channel(url).await, bearer(token))
+}
+
+/// A create request for `robots` robots of `scenario`.
+pub fn create(scenario: &str, robots: u32, seed: u64, clock: pb::ClockMode) -> pb::CreateEpisodeRequest {
+    pb::CreateEpisodeRequest {
+        scenario: Some(pb::create_episode_request::Scenario::ScenarioName(scenario.into())),
+        robots,
+        seed,
+        clock: clock as i32,
+        ..Default::default()
+    }
+}
+
+/// Opens a seat stream; returns the command sender and the update stream.
+pub async fn open_seat(
+    url: &str,
+    token: &str,
+    robot_header: Option<&str>,
+) -> Result<
+    (
+        tokio::sync::mpsc::Sender<pb::SeatCommand>,
+        tonic::Streaming<pb::SeatUpdate>,
+    ),
+    Status,
+> {
+    let (tx, rx) = tokio::sync::mpsc::channel(8);
+    let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
+    if let Some(r) = robot_header {
+        req.metadata_mut()
+            .insert("x-towline-robot-id", r.parse().expect("metadata"));
+    }
+    let stream = seat(url, Some(token)).await.drive(req).await?.into_inner();
+    Ok((tx, stream))
+}

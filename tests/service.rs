@@ -1,0 +1,548 @@
+//! The episode service across processes: a `towline serve` process, agent
+//! processes, and gRPC clients in the test, over loopback sockets.
+
+// Ok values of streaming calls are not Debug, so `expect_err` cannot be used.
+#![allow(clippy::err_expect)]
+
+use std::time::Duration;
+
+use tonic::Code;
+use towline_agent::baseline::Baseline;
+use towline_agent::rollout::run_episode;
+use towline_proto::v1 as pb;
+use towline_server::host::replay;
+use towline_server::world::scenario::Scenario;
+use towline_server::world::{EpisodeConfig, SimEpisode};
+
+use crate::grpc::{self, create, open_seat};
+use crate::util::{spawn_agent, wait_for, ServerProcess};
+
+fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Runtime::new().expect("runtime")
+}
+
+async fn info(url: &str, op: &str, id: &str) -> pb::EpisodeInfo {
+    let mut c = grpc::control(url, Some(op)).await;
+    c.get_episode(pb::GetEpisodeRequest { episode_id: id.into() })
+        .await
+        .expect("get")
+        .into_inner()
+        .episode
+        .expect("info")
+}
+
+#[test]
+fn four_agent_processes_finish_an_episode_and_lockstep_matches_in_process() {
+    let server = ServerProcess::start("four-agents");
+    rt().block_on(async {
+        let mut control = grpc::control(&server.url, Some(&server.operator)).await;
+        let mut req = create("narrow-gap", 4, 8, pb::ClockMode::Lockstep);
+        req.record = true;
+        let created = control.create_episode(req).await.expect("create").into_inner();
+        assert_eq!(created.seats.len(), 4);
+        assert!(created.seats.iter().all(|s| s.token.len() == 32), "128-bit tokens");
+        let mut agents: Vec<_> = created
+            .seats
+            .iter()
+            .map(|s| spawn_agent(&server.url, &s.token, &[]))
+            .collect();
+        for a in &mut agents {
+            let status = wait_for(a, 60.0).expect("agent exits by itself");
+            assert!(status.success(), "agent exit {status:?}");
+        }
+        let i = info(&server.url, &server.operator, &created.episode_id).await;
+        let end = i.end.expect("ended");
+        assert_ne!(end.cause, pb::EndCause::Unspecified as i32);
+        assert!(i.tick > 10, "ran {} ticks", i.tick);
+
+        // The replay written by the server reproduces exactly …
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let path = server.dir.join(&created.replay_path);
+        let ticks = replay::verify(&path).expect("replay reproduces");
+        assert_eq!(ticks as u64, i.tick);
+        // … and equals the same episode run in-process with the same policy.
+        let rec = replay::read(&path).expect("read replay");
+        let config = EpisodeConfig::new(Scenario::named("narrow-gap").expect("scenario"), 4, 8);
+        let mut local = SimEpisode::new(config).expect("episode");
+        let mut states = Vec::new();
+        run_episode(&mut local, &|| Box::new(Baseline::default()), |e| {
+            states.push(e.snapshot())
+        })
+        .expect("run");
+        let served: Vec<_> = std::iter::once(rec.header.start.clone())
+            .chain(rec.ticks.iter().map(|t| t.state.clone()))
+            .collect();
+        assert_eq!(served.len(), states.len(), "same number of ticks");
+        assert_eq!(served, states, "lockstep over gRPC must give the in-process trajectory");
+    });
+}
+
+#[test]
+fn seat_credentials_open_their_own_seat_and_nothing_else() {
+    let server = ServerProcess::start("seat-auth");
+    rt().block_on(async {
+        let mut control = grpc::control(&server.url, Some(&server.operator)).await;
+        let created = control
+            .create_episode(create("random", 2, 1, pb::ClockMode::Lockstep))
+            .await
+            .expect("create")
+            .into_inner();
+        let seat0 = &created.seats[0].token;
+        // Another robot's observation: refused.
+        let err = open_seat(&server.url, seat0, Some("1")).await.err().expect("refused");
+        assert_eq!(err.code(), Code::PermissionDenied, "{err}");
+        // The watch stream and the rest of the control plane: refused.
+        let mut as_seat = grpc::control(&server.url, Some(seat0)).await;
+        let err = as_seat
+            .watch(pb::WatchRequest {
+                episode_id: created.episode_id.clone(),
+            })
+            .await
+            .err()
+            .expect("refused");
+        assert_eq!(err.code(), Code::PermissionDenied);
+        let err = as_seat
+            .list_episodes(pb::ListEpisodesRequest {})
+            .await
+            .err()
+            .expect("refused");
+        assert_eq!(err.code(), Code::PermissionDenied);
+        let mut train = grpc::training(&server.url, Some(seat0)).await;
+        let err = train
+            .close_batch(pb::CloseBatchRequest {
+                batch_id: "batch-1".into(),
+            })
+            .await
+            .err()
+            .expect("refused");
+        assert_eq!(err.code(), Code::PermissionDenied);
+        // The operator token opens no seat; no token or a made-up one: unauthenticated.
+        let err = open_seat(&server.url, &server.operator, None)
+            .await
+            .err()
+            .expect("refused");
+        assert_eq!(err.code(), Code::PermissionDenied);
+        let err = open_seat(&server.url, "00000000000000000000000000000000", None)
+            .await
+            .err()
+            .expect("refused");
+        assert_eq!(err.code(), Code::Unauthenticated);
+        let mut anonymous = grpc::control(&server.url, None).await;
+        assert_eq!(
+            anonymous
+                .list_episodes(pb::ListEpisodesRequest {})
+                .await
+                .err()
+                .expect("refused")
+                .code(),
+            Code::Unauthenticated
+        );
+        // Its own seat opens, with its own observation first; a second connection is refused.
+        let (_tx, mut updates) = open_seat(&server.url, seat0, Some("0")).await.expect("own seat");
+        let first = updates.message().await.expect("update").expect("some");
+        match first.update {
+            Some(pb::seat_update::Update::Observation(o)) => {
+                assert_eq!(o.robot_id, 0);
+                assert_eq!(o.vector.len(), 10);
+                assert_eq!(o.grids.len(), 1219, "3 x 57 x 57 cells packed as bits");
+            }
+            other => panic!("expected an observation, got {other:?}"),
+        }
+        let err = open_seat(&server.url, seat0, None)
+            .await
+            .err()
+            .expect("second connection");
+        assert_eq!(err.code(), Code::AlreadyExists);
+        // Unknown episode: NOT_FOUND; malformed id: INVALID_ARGUMENT naming the field.
+        let err = control
+            .get_episode(pb::GetEpisodeRequest {
+                episode_id: "ep-999".into(),
+            })
+            .await
+            .err()
+            .expect("nf");
+        assert_eq!(err.code(), Code::NotFound);
+        let err = control
+            .get_episode(pb::GetEpisodeRequest { episode_id: "x".into() })
+            .await
+            .err()
+            .expect("bad");
+        assert_eq!(err.code(), Code::InvalidArgument);
+        assert!(err.message().starts_with("episode_id:"), "{}", err.message());
+        // A closed episode's tokens stop working.
+        control
+            .close_episode(pb::CloseEpisodeRequest {
+                episode_id: created.episode_id.clone(),
+            })
+            .await
+            .expect("close");
+        let err = open_seat(&server.url, &created.seats[1].token, None)
+            .await
+            .err()
+            .expect("stale");
+        assert_eq!(err.code(), Code::Unauthenticated);
+    });
+}
+
+#[test]
+fn bad_commands_are_rejected_naming_the_field_and_the_episode_goes_on() {
+    let server = ServerProcess::start("bad-commands");
+    rt().block_on(async {
+        let mut control = grpc::control(&server.url, Some(&server.operator)).await;
+        let created = control
+            .create_episode(create("random", 2, 4, pb::ClockMode::Lockstep))
+            .await
+            .expect("create")
+            .into_inner();
+        let (tx, mut updates) = open_seat(&server.url, &created.seats[0].token, None)
+            .await
+            .expect("seat 0");
+        let _ = updates.message().await.expect("first");
+        tx.send(pb::SeatCommand {
+            tick: 0,
+            twist: Some(pb::Twist {
+                forward: f32::NAN,
+                lateral: 0.0,
+                yaw_rate: 0.0,
+            }),
+        })
+        .await
+        .expect("send");
+        let err = loop {
+            match updates.message().await {
+                Ok(Some(_)) => continue,
+                Ok(None) => panic!("stream ended without a status"),
+                Err(e) => break e,
+            }
+        };
+        assert_eq!(err.code(), Code::InvalidArgument);
+        assert_eq!(err.message(), "twist.forward: NaN is not a finite number");
+        // The episode is untouched and another seat still drives it.
+        let i = info(&server.url, &server.operator, &created.episode_id).await;
+        assert!(i.end.is_none());
+        assert_eq!(i.tick, 0);
+        let mut agent = spawn_agent(&server.url, &created.seats[1].token, &[]);
+        // Robot 0 reconnects with a good agent: the episode runs to its end.
+        let mut agent0 = spawn_agent(&server.url, &created.seats[0].token, &[]);
+        assert!(wait_for(&mut agent, 60.0).expect("exits").success());
+        assert!(wait_for(&mut agent0, 60.0).expect("exits").success());
+        let i = info(&server.url, &server.operator, &created.episode_id).await;
+        assert!(i.end.is_some() && i.tick > 0);
+    });
+}
+
+#[test]
+fn a_killed_agent_stops_its_robot_within_the_watchdog_and_the_others_go_on() {
+    let server = ServerProcess::start("killed-agent");
+    rt().block_on(async {
+        let mut control = grpc::control(&server.url, Some(&server.operator)).await;
+        let created = control
+            .create_episode(create("random", 3, 21, pb::ClockMode::RealTime))
+            .await
+            .expect("create")
+            .into_inner();
+        let mut watch = control
+            .watch(pb::WatchRequest {
+                episode_id: created.episode_id.clone(),
+            })
+            .await
+            .expect("watch")
+            .into_inner();
+        let mut agents: Vec<_> = created
+            .seats
+            .iter()
+            .map(|s| spawn_agent(&server.url, &s.token, &[]))
+            .collect();
+        // Let it run ~1 s, then SIGKILL robot 2's agent.
+        let mut killed_at = None;
+        let mut stopped_after = None;
+        while let Some(f) = watch.message().await.expect("frame") {
+            if f.end.is_some() {
+                break;
+            }
+            if killed_at.is_none() && f.time >= 1.0 {
+                agents[2].kill().expect("kill");
+                killed_at = Some(f.time);
+            }
+            if let Some(t0) = killed_at {
+                let r2 = f.robots.iter().find(|r| r.robot_id == 2).expect("robot 2");
+                let cmd = r2.command.unwrap_or_default();
+                if stopped_after.is_none() && cmd.forward == 0.0 && cmd.lateral == 0.0 && cmd.yaw_rate == 0.0 {
+                    stopped_after = Some(f.time - t0);
+                }
+                if f.time > t0 + 1.5 {
+                    // The others still drive.
+                    let others = f
+                        .robots
+                        .iter()
+                        .filter(|r| r.robot_id != 2)
+                        .filter(|r| {
+                            r.command
+                                .as_ref()
+                                .is_some_and(|c| c.forward != 0.0 || c.yaw_rate != 0.0)
+                        })
+                        .count();
+                    assert!(others >= 1, "the other robots stopped too");
+                    assert!(!r2.connected);
+                    break;
+                }
+            }
+        }
+        let stopped = stopped_after.expect("robot 2 got a zero command");
+        assert!(
+            stopped <= 0.3 + 0.15,
+            "robot 2 kept moving {stopped} s after its agent died"
+        );
+        let i = info(&server.url, &server.operator, &created.episode_id).await;
+        assert!(i.end.is_none() || i.tick > 15, "episode went on");
+        control
+            .close_episode(pb::CloseEpisodeRequest {
+                episode_id: created.episode_id.clone(),
+            })
+            .await
+            .expect("close");
+        for a in agents.iter_mut().take(2) {
+            assert!(wait_for(a, 10.0).expect("exits").success(), "agents exit 0 on close");
+        }
+    });
+}
+
+#[test]
+fn removing_a_robot_mid_episode_ends_its_seat_and_the_team_goes_on() {
+    let server = ServerProcess::start("remove-robot");
+    rt().block_on(async {
+        let mut control = grpc::control(&server.url, Some(&server.operator)).await;
+        let created = control
+            .create_episode(create("narrow-gap", 4, 8, pb::ClockMode::Lockstep))
+            .await
+            .expect("create")
+            .into_inner();
+        let mut watch = control
+            .watch(pb::WatchRequest {
+                episode_id: created.episode_id.clone(),
+            })
+            .await
+            .expect("watch")
+            .into_inner();
+        let mut agents: Vec<_> = created
+            .seats
+            .iter()
+            .map(|s| spawn_agent(&server.url, &s.token, &[]))
+            .collect();
+        let mut removed = false;
+        let mut last = None;
+        while let Some(f) = watch.message().await.expect("frame") {
+            if !removed && f.tick >= 20 {
+                let event = pb::inject_event_request::Event::RemoveRobot(pb::RemoveRobot { robot_id: 3 });
+                control
+                    .inject_event(pb::InjectEventRequest {
+                        episode_id: created.episode_id.clone(),
+                        event: Some(event),
+                    })
+                    .await
+                    .expect("remove");
+                removed = true;
+            }
+            if f.end.is_some() {
+                last = Some(f);
+                break;
+            }
+        }
+        let last = last.expect("final frame");
+        assert_eq!(last.robots.len(), 3);
+        assert!(last.robots.iter().all(|r| r.robot_id != 3));
+        let out = agents.remove(3).wait_with_output().expect("agent 3");
+        assert!(out.status.success());
+        assert!(
+            String::from_utf8_lossy(&out.stdout).contains("END_CAUSE_ROBOT_REMOVED"),
+            "{}",
+            String::from_utf8_lossy(&out.stdout)
+        );
+        for a in &mut agents {
+            assert!(wait_for(a, 30.0).expect("exits").success());
+        }
+        assert!(last.tick > 21, "the team went on after the removal");
+        // Unknown robot: NOT_FOUND naming the field.
+        let event = pb::inject_event_request::Event::RemoveRobot(pb::RemoveRobot { robot_id: 3 });
+        let err = control
+            .inject_event(pb::InjectEventRequest {
+                episode_id: created.episode_id.clone(),
+                event: Some(event),
+            })
+            .await
+            .err()
+            .expect("gone");
+        assert!(matches!(err.code(), Code::NotFound | Code::FailedPrecondition), "{err}");
+    });
+}
+
+#[test]
+fn two_episodes_at_once_do_not_interfere() {
+    let server = ServerProcess::start("two-episodes");
+    rt().block_on(async {
+        let mut control = grpc::control(&server.url, Some(&server.operator)).await;
+        let mut ids = Vec::new();
+        let mut agents = Vec::new();
+        for _ in 0..2 {
+            let mut req = create("random", 2, 77, pb::ClockMode::Lockstep);
+            req.record = true;
+            let c = control.create_episode(req).await.expect("create").into_inner();
+            agents.extend(c.seats.iter().map(|s| spawn_agent(&server.url, &s.token, &[])));
+            ids.push(c);
+        }
+        // A third episode gets garbage and is closed midway: the two are unaffected.
+        let third = control
+            .create_episode(create("random", 1, 5, pb::ClockMode::Lockstep))
+            .await
+            .expect("create")
+            .into_inner();
+        if let Ok((tx, _u)) = open_seat(&server.url, &third.seats[0].token, None).await {
+            let _ = tx.send(pb::SeatCommand { tick: 99, twist: None }).await;
+        }
+        control
+            .close_episode(pb::CloseEpisodeRequest {
+                episode_id: third.episode_id.clone(),
+            })
+            .await
+            .expect("close");
+        for a in &mut agents {
+            assert!(wait_for(a, 60.0).expect("exits").success());
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let a = replay::read(&server.dir.join(&ids[0].replay_path)).expect("a");
+        let b = replay::read(&server.dir.join(&ids[1].replay_path)).expect("b");
+        assert!(!a.ticks.is_empty());
+        assert_eq!(a.ticks.len(), b.ticks.len());
+        let states = |r: &replay::Replay| r.ticks.iter().map(|t| t.state.clone()).collect::<Vec<_>>();
+        assert_eq!(
+            states(&a),
+            states(&b),
+            "same seed, same policy, concurrently: same trajectory"
+        );
+    });
+}
+
+#[test]
+fn training_plane_steps_batches_and_rejects_bad_actions() {
+    let server = ServerProcess::start("training");
+    rt().block_on(async {
+        let mut t = grpc::training(&server.url, Some(&server.trainer)).await;
+        let req = pb::CreateBatchRequest {
+            scenario: Some(pb::create_batch_request::Scenario::ScenarioName("random".into())),
+            robots: 2,
+            episodes: 4,
+            seed_base: 1000,
+            ..Default::default()
+        };
+        let created = t.create_batch(req).await.expect("batch").into_inner();
+        let state = created.state.expect("state");
+        assert_eq!(state.episodes.len(), 4);
+        let e0 = &state.episodes[0];
+        assert_eq!(e0.observations.len(), 2);
+        assert_eq!(e0.global_vector.len(), 2 * 10 + 4 + 2 * 5);
+        assert_eq!(e0.seed, 1000);
+        let go = pb::Twist {
+            forward: 0.3,
+            lateral: 0.0,
+            yaw_rate: 0.1,
+        };
+        let mut steps = 0;
+        for _ in 0..30 {
+            let s = t
+                .step_batch(pb::StepBatchRequest {
+                    batch_id: created.batch_id.clone(),
+                    actions: vec![go; 8],
+                })
+                .await
+                .expect("step")
+                .into_inner();
+            assert_eq!(s.episodes.len(), 4);
+            steps += 1;
+        }
+        assert_eq!(steps, 30);
+        let mut bad = vec![go; 8];
+        bad[5].yaw_rate = f32::INFINITY;
+        let err = t
+            .step_batch(pb::StepBatchRequest {
+                batch_id: created.batch_id.clone(),
+                actions: bad,
+            })
+            .await
+            .err()
+            .expect("bad");
+        assert_eq!(err.code(), Code::InvalidArgument);
+        assert_eq!(err.message(), "actions[5].yaw_rate: inf is not a finite number");
+        let err = t
+            .step_batch(pb::StepBatchRequest {
+                batch_id: created.batch_id.clone(),
+                actions: vec![go; 3],
+            })
+            .await
+            .err()
+            .expect("short");
+        assert!(err.message().starts_with("actions: 3 actions"), "{}", err.message());
+        let mut op_as_trainer = grpc::training(&server.url, Some(&server.operator)).await;
+        assert_eq!(
+            op_as_trainer
+                .close_batch(pb::CloseBatchRequest {
+                    batch_id: created.batch_id.clone()
+                })
+                .await
+                .err()
+                .expect("pd")
+                .code(),
+            Code::PermissionDenied
+        );
+        let too_big = pb::CreateBatchRequest {
+            robots: 1,
+            episodes: 5000,
+            scenario: Some(pb::create_batch_request::Scenario::ScenarioName("random".into())),
+            ..Default::default()
+        };
+        assert_eq!(
+            t.create_batch(too_big).await.err().expect("limit").code(),
+            Code::ResourceExhausted
+        );
+    });
+}
+
+#[test]
+fn sigterm_ends_streams_with_a_final_frame_and_the_server_exits_0() {
+    let server = ServerProcess::start("shutdown");
+    let url = server.url.clone();
+    let op = server.operator.clone();
+    let (final_frame, agent_ok) = rt().block_on(async {
+        let mut control = grpc::control(&url, Some(&op)).await;
+        let created = control
+            .create_episode(create("random", 1, 3, pb::ClockMode::RealTime))
+            .await
+            .expect("create")
+            .into_inner();
+        let mut watch = control
+            .watch(pb::WatchRequest {
+                episode_id: created.episode_id.clone(),
+            })
+            .await
+            .expect("watch")
+            .into_inner();
+        let mut agent = spawn_agent(&url, &created.seats[0].token, &["--no-reconnect"]);
+        // Wait for a few ticks, then stop the server.
+        loop {
+            let f = watch.message().await.expect("frame").expect("some");
+            if f.tick >= 5 {
+                break;
+            }
+        }
+        let status = server.terminate();
+        assert!(status.success(), "server exit {status:?}");
+        let mut last = None;
+        while let Ok(Some(f)) = watch.message().await {
+            last = Some(f);
+        }
+        let ok = wait_for(&mut agent, 10.0).is_some_and(|s| s.success());
+        (last, ok)
+    });
+    let f = final_frame.expect("a final frame");
+    assert_eq!(f.end.expect("end").cause, pb::EndCause::Closed as i32);
+    assert!(agent_ok, "the agent exits 0 when the server closes its episode");
+}
