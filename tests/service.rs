@@ -546,3 +546,186 @@ fn sigterm_ends_streams_with_a_final_frame_and_the_server_exits_0() {
     assert_eq!(f.end.expect("end").cause, pb::EndCause::Closed as i32);
     assert!(agent_ok, "the agent exits 0 when the server closes its episode");
 }
+
+/// A CA and a server certificate for localhost / 127.0.0.1 signed by it.
+fn make_certs(dir: &std::path::Path) {
+    let run = |args: &[&str]| {
+        let s = std::process::Command::new("openssl")
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .expect("openssl");
+        assert!(
+            s.status.success(),
+            "openssl {args:?}: {}",
+            String::from_utf8_lossy(&s.stderr)
+        );
+    };
+    run(&[
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=towline test CA",
+    ]);
+    run(&[
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "server.key",
+        "-out",
+        "server.csr",
+        "-subj",
+        "/CN=localhost",
+    ]);
+    std::fs::write(
+        dir.join("ext.cnf"),
+        "basicConstraints=CA:FALSE\nsubjectAltName=DNS:localhost,IP:127.0.0.1\n",
+    )
+    .expect("ext");
+    run(&[
+        "x509",
+        "-req",
+        "-in",
+        "server.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-out",
+        "server.pem",
+        "-days",
+        "2",
+        "-extfile",
+        "ext.cnf",
+    ]);
+}
+
+#[test]
+fn tls_only_server_refuses_plaintext_and_serves_tls_agents() {
+    let dir = crate::util::fresh_dir("tls");
+    make_certs(&dir);
+    let server = ServerProcess::start_in(
+        dir.clone(),
+        "tls",
+        &["--tls-cert", "server.pem", "--tls-key", "server.key"],
+    );
+    assert!(server.url.starts_with("https://"));
+    rt().block_on(async {
+        // Plaintext to a TLS-only server fails.
+        let plain = server.url.replace("https://", "http://");
+        let channel = tonic::transport::Channel::from_shared(plain)
+            .expect("url")
+            .connect()
+            .await;
+        if let Ok(ch) = channel {
+            let mut c = towline_proto::v1::control_client::ControlClient::new(ch);
+            assert!(
+                c.list_episodes(pb::ListEpisodesRequest {}).await.is_err(),
+                "plaintext must not be served"
+            );
+        }
+        // TLS with the CA: works end to end, agent included.
+        let ca = std::fs::read(dir.join("ca.pem")).expect("ca");
+        let tls = tonic::transport::ClientTlsConfig::new().ca_certificate(tonic::transport::Certificate::from_pem(&ca));
+        let ch = tonic::transport::Channel::from_shared(server.url.clone())
+            .expect("url")
+            .tls_config(tls)
+            .expect("tls")
+            .connect()
+            .await
+            .expect("tls connect");
+        let auth = crate::grpc::Bearer(Some(format!("Bearer {}", server.operator).parse().expect("md")));
+        let mut c = towline_proto::v1::control_client::ControlClient::with_interceptor(ch, auth);
+        let created = c
+            .create_episode(create("random", 1, 2, pb::ClockMode::Lockstep))
+            .await
+            .expect("create")
+            .into_inner();
+        let ca_path = dir.join("ca.pem");
+        let mut agent = spawn_agent(
+            &server.url,
+            &created.seats[0].token,
+            &["--tls-ca", ca_path.to_str().expect("path")],
+        );
+        assert!(wait_for(&mut agent, 60.0).expect("exits").success());
+    });
+}
+
+#[test]
+fn agent_errors_exit_non_zero_with_a_clear_message() {
+    let server = ServerProcess::start("agent-errors");
+    let out = spawn_agent(&server.url, "0123456789abcdef0123456789abcdef", &[])
+        .wait_with_output()
+        .expect("agent");
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("the server refused the seat") && err.contains("unknown or expired credential"),
+        "{err}"
+    );
+    drop(server);
+    let out = spawn_agent("http://127.0.0.1:9", "x", &["--give-up-after", "0.3"])
+        .wait_with_output()
+        .expect("agent");
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("no connection to http://127.0.0.1:9"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn over_limit_episode_creation_is_resource_exhausted() {
+    let server = ServerProcess::start_in(crate::util::fresh_dir("limits"), "limits", &["--max-episodes", "2"]);
+    rt().block_on(async {
+        let mut c = grpc::control(&server.url, Some(&server.operator)).await;
+        for _ in 0..2 {
+            c.create_episode(create("random", 1, 1, pb::ClockMode::Lockstep))
+                .await
+                .expect("create");
+        }
+        let err = c
+            .create_episode(create("random", 1, 1, pb::ClockMode::Lockstep))
+            .await
+            .expect_err("third");
+        assert_eq!(err.code(), Code::ResourceExhausted);
+        let err = c
+            .create_episode(create("random", 13, 1, pb::ClockMode::Lockstep))
+            .await
+            .expect_err("13 robots");
+        assert_eq!(
+            (err.code(), err.message()),
+            (Code::InvalidArgument, "robots: 13 is outside 1..=12")
+        );
+        let mut bad = create("random", 1, 1, pb::ClockMode::Lockstep);
+        bad.watchdog_s = f32::NAN;
+        let err = c.create_episode(bad).await.expect_err("nan");
+        assert!(err.message().starts_with("watchdog_s: NaN"), "{}", err.message());
+        let bad = pb::CreateEpisodeRequest {
+            scenario: Some(pb::create_episode_request::Scenario::ScenarioJson(
+                "{\"name\": 1}".into(),
+            )),
+            robots: 1,
+            ..Default::default()
+        };
+        let err = c.create_episode(bad).await.expect_err("bad json");
+        assert!(
+            err.message().starts_with("scenario_json: name: invalid type"),
+            "{}",
+            err.message()
+        );
+    });
+}

@@ -48,12 +48,17 @@ pub struct ServerProcess {
 impl ServerProcess {
     /// Starts a server in a fresh folder and waits until it listens.
     pub fn start(name: &str) -> Self {
+        Self::start_in(fresh_dir(name), name, &[])
+    }
+
+    /// Starts a server in `dir` with extra `towline serve` arguments.
+    pub fn start_in(dir: PathBuf, name: &str, extra: &[&str]) -> Self {
         use std::io::BufRead;
-        let dir = fresh_dir(name);
         let operator = format!("op-{name}-{}", std::process::id());
         let trainer = format!("tr-{name}-{}", std::process::id());
         let mut child = Command::new(env!("CARGO_BIN_EXE_towline"))
             .args(["serve", "--listen", "127.0.0.1:0", "--record-dir", "replays"])
+            .args(extra)
             .env("TOWLINE_OPERATOR_TOKEN", &operator)
             .env("TOWLINE_TRAINER_TOKEN", &trainer)
             .current_dir(&dir)
@@ -63,13 +68,16 @@ impl ServerProcess {
         let stdout = child.stdout.take().expect("stdout");
         let mut lines = std::io::BufReader::new(stdout).lines();
         let first = lines.next().expect("a line").expect("text");
-        let addr = first.rsplit(' ').next().expect("address").to_string();
+        let addr = first.split_whitespace().nth(4).expect("address").to_string();
         assert!(first.starts_with("towline server listening on"), "{first}");
         // Keep draining stdout so the server never blocks on a full pipe.
         std::thread::spawn(move || for _ in lines {});
         Self {
             child,
-            url: format!("http://{addr}"),
+            url: format!(
+                "{}://{addr}",
+                if extra.contains(&"--tls-cert") { "https" } else { "http" }
+            ),
             operator,
             trainer,
             dir,

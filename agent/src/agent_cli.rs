@@ -26,6 +26,9 @@ pub struct AgentArgs {
     /// Give up after this many seconds without a connection.
     #[arg(long, default_value_t = 10.0)]
     pub give_up_after: f32,
+    /// PEM certificate authority to trust for an https:// server.
+    #[arg(long)]
+    pub tls_ca: Option<std::path::PathBuf>,
 }
 
 /// Runs one agent until its episode ends. Prints how it ended.
@@ -37,7 +40,12 @@ pub fn run(args: AgentArgs) -> Result<(), Box<dyn std::error::Error + Send + Syn
     if !args.give_up_after.is_finite() || args.give_up_after < 0.0 {
         return Err(format!("--give-up-after: {} is not a duration", args.give_up_after).into());
     }
+    let tls_ca = match &args.tls_ca {
+        Some(p) => Some(std::fs::read(p).map_err(|e| format!("--tls-ca {}: {e}", p.display()))?),
+        None => None,
+    };
     let config = SeatConfig {
+        tls_ca,
         server: args.server,
         token: args.seat,
         reconnect: !args.no_reconnect,

@@ -29,6 +29,8 @@ pub struct SeatConfig {
     pub reconnect: bool,
     /// Give up after this long without a connection (s).
     pub give_up_after: Duration,
+    /// PEM certificate of the authority to trust for an `https://` server.
+    pub tls_ca: Option<Vec<u8>>,
 }
 
 /// How a seat's run ended.
@@ -73,7 +75,13 @@ enum Attempt {
 
 /// Runs the seat with `policy` until the episode ends.
 pub async fn run_seat(config: &SeatConfig, policy: &mut dyn Policy) -> Result<SeatOutcome, AgentError> {
-    let endpoint = Endpoint::from_shared(config.server.clone()).map_err(|e| AgentError::BadUrl(e.to_string()))?;
+    let mut endpoint = Endpoint::from_shared(config.server.clone()).map_err(|e| AgentError::BadUrl(e.to_string()))?;
+    if let Some(ca) = &config.tls_ca {
+        let tls = tonic::transport::ClientTlsConfig::new().ca_certificate(tonic::transport::Certificate::from_pem(ca));
+        endpoint = endpoint
+            .tls_config(tls)
+            .map_err(|e| AgentError::BadUrl(e.to_string()))?;
+    }
     let auth: MetadataValue<_> = format!("Bearer {}", config.token)
         .parse()
         .map_err(|_| AgentError::BadUrl("the seat token is not valid metadata".into()))?;

@@ -27,6 +27,22 @@ pub struct ServeArgs {
     /// Most episodes at once.
     #[arg(long, default_value_t = 512)]
     pub max_episodes: usize,
+    /// TLS certificate chain (PEM); with --tls-key, the server accepts TLS only.
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM).
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+}
+
+/// The TLS configuration the flags name, if any.
+fn tls(args: &ServeArgs) -> Result<Option<tonic::transport::ServerTlsConfig>, String> {
+    let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) else {
+        return Ok(None);
+    };
+    let read = |flag: &str, p: &PathBuf| std::fs::read(p).map_err(|e| format!("{flag} {}: {e}", p.display()));
+    let identity = tonic::transport::Identity::from_pem(read("--tls-cert", cert)?, read("--tls-key", key)?);
+    Ok(Some(tonic::transport::ServerTlsConfig::new().identity(identity)))
 }
 
 /// Resolves once SIGINT or SIGTERM arrives.
@@ -50,6 +66,7 @@ pub async fn shutdown_signal() {
 
 /// Runs the server; prints the address and any generated tokens first.
 pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let tls = tls(&args)?;
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
         let generated = ServerTokens::generate();
@@ -68,14 +85,17 @@ pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Syn
         let (listener, addr) = grpc::bind(args.listen)
             .await
             .map_err(|e| format!("--listen {}: {e}", args.listen))?;
-        println!("towline server listening on {addr}");
+        println!(
+            "towline server listening on {addr}{}",
+            if tls.is_some() { " (TLS only)" } else { "" }
+        );
         if args.operator_token.is_none() {
             println!("operator token: {}", tokens.operator);
         }
         if args.trainer_token.is_none() {
             println!("trainer token: {}", tokens.trainer);
         }
-        grpc::serve(host, listener, shutdown_signal()).await?;
+        grpc::serve(host, listener, tls, shutdown_signal()).await?;
         println!("towline server stopped");
         Ok(())
     })

@@ -129,7 +129,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         let host = Arc::new(Host::new(tokens.clone(), Limits::default(), Some(args.out.clone())));
         let (listener, addr) = grpc::bind("127.0.0.1:0".parse()?).await?;
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(grpc::serve(host, listener, async {
+        let server = tokio::spawn(grpc::serve(host, listener, None, async {
             let _ = stopped.await;
         }));
         let url = format!("http://{addr}");

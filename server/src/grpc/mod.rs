@@ -40,9 +40,11 @@ pub fn to_status(e: HostError) -> tonic::Status {
 /// Serves every plane, health and reflection on `listener` until `shutdown`
 /// resolves; then every episode is closed (seats get their end, watchers
 /// the final frame) before the server stops.
+/// With `tls`, only TLS connections are accepted.
 pub async fn serve(
     host: Arc<Host>,
     listener: tokio::net::TcpListener,
+    tls: Option<tonic::transport::ServerTlsConfig>,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<(), tonic::transport::Error> {
     let max = host.limits().max_message_bytes;
@@ -70,7 +72,10 @@ pub async fn serve(
         tokio::time::sleep(Duration::from_millis(300)).await;
     };
     let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
-    let mut builder = Server::builder();
+    let mut builder = match tls {
+        Some(tls) => Server::builder().tls_config(tls)?,
+        None => Server::builder(),
+    };
     let router = builder
         .add_service(InterceptedService::new(
             control,
