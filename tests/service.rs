@@ -439,7 +439,7 @@ fn training_plane_steps_batches_and_rejects_bad_actions() {
         assert_eq!(state.episodes.len(), 4);
         let e0 = &state.episodes[0];
         assert_eq!(e0.observations.len(), 2);
-        assert_eq!(e0.global_vector.len(), 2 * 10 + 4 + 2 * 5);
+        assert_eq!(e0.privileged.len(), 4 + 2 * 5);
         assert_eq!(e0.seed, 1000);
         let go = pb::Twist {
             forward: 0.3,

@@ -8,3 +8,4 @@ pub mod baseline;
 pub mod policy;
 pub mod rollout;
 pub mod seat_client;
+pub mod service_bench;

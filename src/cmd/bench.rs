@@ -13,6 +13,18 @@ pub struct BenchArgs {
 /// Which benchmark.
 #[derive(Subcommand, Debug)]
 pub enum BenchKind {
+    /// Seat round trip, real-time capacity and training-plane throughput.
+    Service {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Seconds per real-time load step.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f32,
+        /// Episode counts to try for the real-time capacity, in order.
+        #[arg(long, value_delimiter = ',', default_value = "25,50,100,150,200")]
+        episodes: Vec<usize>,
+    },
     /// World stepping, observations, map generation and batched stepping.
     World {
         /// Print JSON instead of a table.
@@ -27,6 +39,33 @@ pub enum BenchKind {
 /// Runs a benchmark.
 pub fn run(args: BenchArgs) -> Result<()> {
     match args.which {
+        BenchKind::Service {
+            json,
+            seconds,
+            episodes,
+        } => {
+            let b = towline_agent::service_bench::run(seconds, &episodes).map_err(|e| anyhow::anyhow!(e))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&b)?);
+                return Ok(());
+            }
+            println!(
+                "seat round trip (command sent -> next observation, lockstep, 1 robot): p50 {:.0} µs, p99 {:.0} µs",
+                b.seat_rtt_p50_us, b.seat_rtt_p99_us
+            );
+            println!("\n| real-time 4-robot episodes at 10 Hz | p99 tick lateness ms | max ms |\n|---|---|---|");
+            for (n, p99, max) in &b.realtime {
+                println!("| {n} | {p99:.2} | {max:.2} |");
+            }
+            println!("capacity with p99 lateness < 10 ms: {} episodes", b.realtime_capacity);
+            println!(
+                "\ntraining plane, 64 episodes x 4 robots: {:.0} agent-steps/s over gRPC, {:.0} in-process ({:.0} %)",
+                b.training_grpc,
+                b.training_in_process,
+                100.0 * b.training_ratio
+            );
+            Ok(())
+        }
         BenchKind::World { json, seconds } => {
             let b = towline_server::bench::world(seconds)?;
             if json {

@@ -12,13 +12,20 @@ use crate::world::params::{RandomizationParams, Range};
 use crate::world::physics::{BodyRef, Twist};
 use crate::world::scenario::Scenario;
 
-/// Packs 0/1 cells, 8 per byte, least significant bit first.
+/// Packs 0/1 cells, 8 per byte, least significant bit first. Eight cells
+/// at a time: a multiply gathers the low bit of each byte of a word.
 pub fn pack_bits(cells: &[u8]) -> Vec<u8> {
-    let mut out = vec![0u8; cells.len().div_ceil(8)];
-    for (k, &c) in cells.iter().enumerate() {
-        if c != 0 {
-            out[k / 8] |= 1 << (k % 8);
-        }
+    let mut out = Vec::with_capacity(cells.len().div_ceil(8));
+    let mut chunks = cells.chunks_exact(8);
+    for c in &mut chunks {
+        let mut word = [0u8; 8];
+        word.copy_from_slice(c);
+        let w = u64::from_le_bytes(word) & 0x0101_0101_0101_0101;
+        out.push((w.wrapping_mul(0x0102_0408_1020_4080) >> 56) as u8);
+    }
+    let rest = chunks.remainder();
+    if !rest.is_empty() {
+        out.push(rest.iter().enumerate().fold(0u8, |b, (k, &c)| b | ((c & 1) << k)));
     }
     out
 }

@@ -22,6 +22,12 @@ use towline_proto::v1::training_server::TrainingServer;
 use crate::host::registry::Host;
 use crate::host::HostError;
 
+/// HTTP/2 flow-control window per stream (bytes); clients should use it too.
+pub const WINDOW_BYTES: u32 = 8 << 20;
+
+/// Largest HTTP/2 frame the server accepts (bytes).
+pub const MAX_FRAME_BYTES: u32 = 1 << 20;
+
 /// Maps a host error to its gRPC status (one place sets every code).
 pub fn to_status(e: HostError) -> tonic::Status {
     use tonic::Status;
@@ -71,10 +77,24 @@ pub async fn serve(
         // Let the clocks send the final updates before connections close.
         tokio::time::sleep(Duration::from_millis(300)).await;
     };
-    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+    // With our own listener, socket options are ours to set: without
+    // TCP_NODELAY a large response waits ~40 ms for a delayed ACK.
+    let incoming = tokio_stream::StreamExt::map(tokio_stream::wrappers::TcpListenerStream::new(listener), |conn| {
+        conn.and_then(|s| {
+            s.set_nodelay(true)?;
+            Ok(s)
+        })
+    });
+    // Batched training responses are hundreds of KB: wide flow-control
+    // windows keep them from stalling on loopback.
+    let base = Server::builder()
+        .initial_stream_window_size(Some(WINDOW_BYTES))
+        .initial_connection_window_size(Some(2 * WINDOW_BYTES))
+        .max_frame_size(Some(MAX_FRAME_BYTES))
+        .http2_adaptive_window(Some(true));
     let mut builder = match tls {
-        Some(tls) => Server::builder().tls_config(tls)?,
-        None => Server::builder(),
+        Some(tls) => base.tls_config(tls)?,
+        None => base,
     };
     let router = builder
         .add_service(InterceptedService::new(

@@ -13,7 +13,7 @@ use crate::host::registry::Host;
 use crate::host::training::{StepResult, TrainingBatch};
 use crate::host::BatchId;
 use crate::world::scenario::MAX_TEAM;
-use crate::world::EpisodeConfig;
+use crate::world::{EndCause, EpisodeConfig, SimEpisode};
 
 /// The training service.
 pub struct TrainingService {
@@ -31,37 +31,52 @@ fn batch_id(s: &str) -> Result<BatchId, Status> {
     s.parse().map_err(to_status)
 }
 
-/// Every episode's state after a reset or step.
+/// One episode's state on the wire.
+fn episode_step(e: &SimEpisode, seed: u64, r: Option<&StepResult>) -> pb::EpisodeStep {
+    let end = r.and_then(|r| r.end);
+    let tick = e.metrics().steps;
+    pb::EpisodeStep {
+        observations: e
+            .observations()
+            .iter()
+            .map(|o| convert::observation(o, tick, e.time()))
+            .collect(),
+        privileged: e.privileged(),
+        reward: r.map_or(0.0, |r| r.reward),
+        terminated: end.is_some_and(|c| !matches!(c, EndCause::Timeout)),
+        truncated: end.is_some_and(|c| matches!(c, EndCause::Timeout)),
+        end: end.as_ref().map(convert::end_cause),
+        final_metrics: r.and_then(|r| r.final_metrics.as_ref().map(convert::metrics)),
+        seed,
+    }
+}
+
+/// Every episode's state after a reset or step, encoded on the batch's
+/// threads (packing the grids is most of the work).
 fn state(batch: &TrainingBatch, results: Option<&[StepResult]>) -> pb::BatchState {
-    let episodes = batch
-        .sim
-        .episodes
-        .iter()
-        .enumerate()
-        .map(|(i, e)| {
-            let g = e.global_state();
-            let r = results.and_then(|r| r.get(i));
-            pb::EpisodeStep {
-                observations: e
-                    .observations()
-                    .iter()
-                    .map(|o| convert::observation(o, e.metrics().steps, e.time()))
-                    .collect(),
-                global_vector: g.vector,
-                global_grids: convert::pack_bits(&g.grids),
-                reward: r.map_or(0.0, |r| r.reward),
-                terminated: r
-                    .and_then(|r| r.end)
-                    .is_some_and(|c| !matches!(c, crate::world::EndCause::Timeout)),
-                truncated: r
-                    .and_then(|r| r.end)
-                    .is_some_and(|c| matches!(c, crate::world::EndCause::Timeout)),
-                end: r.and_then(|r| r.end.as_ref().map(convert::end_cause)),
-                final_metrics: r.and_then(|r| r.final_metrics.as_ref().map(convert::metrics)),
-                seed: batch.seeds[i],
-            }
-        })
-        .collect();
+    let eps = &batch.sim.episodes;
+    let chunk = eps.len().div_ceil(batch.sim.threads()).max(1);
+    let mut episodes: Vec<pb::EpisodeStep> = Vec::with_capacity(eps.len());
+    std::thread::scope(|s| {
+        let parts: Vec<_> = eps
+            .chunks(chunk)
+            .enumerate()
+            .map(|(c, part)| {
+                s.spawn(move || {
+                    part.iter()
+                        .enumerate()
+                        .map(|(k, e)| {
+                            let i = c * chunk + k;
+                            episode_step(e, batch.seeds[i], results.and_then(|r| r.get(i)))
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        for p in parts {
+            episodes.extend(p.join().unwrap_or_default());
+        }
+    });
     pb::BatchState { episodes }
 }
 

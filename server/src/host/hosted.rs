@@ -173,6 +173,8 @@ struct State {
     latest: Option<Arc<Frame>>,
 }
 
+/// Ticks after the start whose lateness is not counted (warm-up).
+const WARM_UP_TICKS: u64 = 10;
 /// Most real-time lateness samples kept per episode.
 const LATENESS_SAMPLES: usize = 100_000;
 
@@ -427,6 +429,11 @@ impl HostedEpisode {
         }
     }
 
+    /// Every real-time tick lateness sample so far (ms), warm-up excluded.
+    pub fn lateness_samples(&self) -> Vec<f32> {
+        self.lock().lateness_ms.clone()
+    }
+
     /// Whether the episode has ended.
     pub fn ended(&self) -> bool {
         self.lock().end.is_some()
@@ -552,7 +559,8 @@ impl HostedEpisode {
             };
             s.tick += 1;
             if let Some(l) = lateness {
-                if s.lateness_ms.len() < LATENESS_SAMPLES {
+                // The first ticks after start include connection set-up.
+                if s.tick > WARM_UP_TICKS && s.lateness_ms.len() < LATENESS_SAMPLES {
                     s.lateness_ms.push(l.as_secs_f32() * 1e3);
                 }
             }

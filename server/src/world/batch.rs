@@ -20,6 +20,11 @@ impl BatchSim {
         }
     }
 
+    /// Worker threads used per step.
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
     /// Steps episode i with `commands[i]` for every i. Each result is that
     /// episode's alone: one episode's error never touches another.
     pub fn step(&mut self, commands: &[Vec<Command>]) -> Vec<Result<StepOutcome, EpisodeError>> {

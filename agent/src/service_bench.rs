@@ -1,0 +1,276 @@
+//! `towline bench service`: the service's figures, measured from the client
+//! side over real loopback sockets against an in-process server.
+//!
+//! * seat round trip: command sent → next observation received, one robot,
+//!   lockstep (the step itself is inside the figure);
+//! * real-time capacity: how many 4-robot real-time episodes at 10 Hz, each
+//!   driven by four baseline seat clients, one server holds with p99 tick
+//!   lateness under 10 ms;
+//! * training-plane throughput: 64 episodes × 4 robots stepped through
+//!   StepBatch, against stepping the same batch in-process.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::transport::Channel;
+use tonic::Request;
+use towline_proto::v1 as pb;
+use towline_server::grpc;
+use towline_server::host::hosted::{ClockMode, EpisodeOptions};
+use towline_server::host::registry::{Host, Limits, ServerTokens};
+use towline_server::host::training::TrainingBatch;
+use towline_server::world::physics::Twist;
+use towline_server::world::scenario::Scenario;
+use towline_server::world::EpisodeConfig;
+
+use crate::baseline::Baseline;
+use crate::seat_client::{run_seat, SeatConfig};
+
+/// The service figures.
+#[derive(Clone, Debug, Serialize)]
+pub struct ServiceBench {
+    /// Seat round trip p50 (µs).
+    pub seat_rtt_p50_us: f64,
+    /// Seat round trip p99 (µs).
+    pub seat_rtt_p99_us: f64,
+    /// (episodes, p99 lateness ms, max lateness ms) per capacity step tried.
+    pub realtime: Vec<(usize, f32, f32)>,
+    /// Most episodes held with p99 lateness < 10 ms.
+    pub realtime_capacity: usize,
+    /// Training plane agent-steps/s over gRPC.
+    pub training_grpc: f64,
+    /// The same batch stepped in-process, agent-steps/s.
+    pub training_in_process: f64,
+    /// training_grpc / training_in_process.
+    pub training_ratio: f64,
+}
+
+type Err = Box<dyn std::error::Error + Send + Sync>;
+
+struct Server {
+    host: Arc<Host>,
+    url: String,
+    tokens: ServerTokens,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+}
+
+async fn start_server() -> Result<Server, Err> {
+    let tokens = ServerTokens::generate();
+    let limits = Limits {
+        max_episodes: 4096,
+        ..Limits::default()
+    };
+    let host = Arc::new(Host::new(tokens.clone(), limits, None));
+    let (listener, addr) = grpc::bind("127.0.0.1:0".parse()?).await?;
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(grpc::serve(Arc::clone(&host), listener, None, async {
+        let _ = stopped.await;
+    }));
+    Ok(Server {
+        host,
+        url: format!("http://{addr}"),
+        tokens,
+        stop: Some(stop),
+    })
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        if let Some(s) = self.stop.take() {
+            let _ = s.send(());
+        }
+    }
+}
+
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q) as usize]
+}
+
+async fn seat_round_trip(server: &Server, ticks: usize) -> Result<(f64, f64), Err> {
+    let config = EpisodeConfig::new(Scenario::named("random")?, 1, 5);
+    let options = EpisodeOptions {
+        clock: ClockMode::Lockstep,
+        ..EpisodeOptions::default()
+    };
+    let created = server.host.create_episode(config, options, false)?;
+    let token = created.seats[0].1.clone();
+    let channel = Channel::from_shared(server.url.clone())?.connect().await?;
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let mut req = Request::new(ReceiverStream::new(rx));
+    req.metadata_mut()
+        .insert("authorization", format!("Bearer {token}").parse()?);
+    let mut updates = pb::seat_client::SeatClient::new(channel).drive(req).await?.into_inner();
+    let mut rtts = Vec::with_capacity(ticks);
+    let mut sent: Option<Instant> = None;
+    while let Some(u) = updates.message().await? {
+        let Some(pb::seat_update::Update::Observation(o)) = u.update else {
+            break;
+        };
+        if let Some(t) = sent {
+            rtts.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        if rtts.len() >= ticks {
+            break;
+        }
+        sent = Some(Instant::now());
+        // Turn on the spot: keeps the episode alive for long.
+        tx.send(pb::SeatCommand {
+            tick: o.tick,
+            twist: Some(pb::Twist {
+                forward: 0.0,
+                lateral: 0.0,
+                yaw_rate: 0.2,
+            }),
+        })
+        .await?;
+    }
+    server.host.close_episode(created.id)?;
+    Ok((quantile(&mut rtts, 0.5), quantile(&mut rtts, 0.99)))
+}
+
+/// Runs `episodes` real-time 4-robot episodes for `seconds` with baseline
+/// agents on `agents_rt` (their own threads, as agent processes would be);
+/// returns (p99, max) tick lateness in ms over all episodes.
+async fn realtime_load(
+    server: &Server,
+    agents_rt: &tokio::runtime::Runtime,
+    episodes: usize,
+    seconds: f32,
+) -> Result<(f32, f32), Err> {
+    let mut ids = Vec::new();
+    let mut agents = Vec::new();
+    for k in 0..episodes {
+        // u-turn has room; long enough to outlast the run.
+        let config = EpisodeConfig::new(Scenario::named("u-turn")?, 4, k as u64);
+        let options = EpisodeOptions {
+            clock: ClockMode::RealTime,
+            ..EpisodeOptions::default()
+        };
+        let created = server.host.create_episode(config, options, false)?;
+        for (_, token) in &created.seats {
+            let cfg = SeatConfig {
+                server: server.url.clone(),
+                token: token.clone(),
+                reconnect: false,
+                give_up_after: Duration::from_secs(1),
+                tls_ca: None,
+            };
+            agents.push(agents_rt.spawn(async move {
+                let mut policy = Baseline::default();
+                let _ = run_seat(&cfg, &mut policy).await;
+            }));
+        }
+        ids.push(created.id);
+    }
+    tokio::time::sleep(Duration::from_secs_f32(seconds)).await;
+    // p99 over every tick of every episode, pooled.
+    let mut samples = Vec::new();
+    for id in ids {
+        samples.extend(server.host.close_episode(id)?.lateness_samples());
+    }
+    samples.sort_by(f32::total_cmp);
+    let p99 = samples
+        .get((samples.len().saturating_sub(1)) * 99 / 100)
+        .copied()
+        .unwrap_or(0.0);
+    let max = samples.last().copied().unwrap_or(0.0);
+    for a in agents {
+        let _ = a.await;
+    }
+    Ok((p99, max))
+}
+
+async fn training(server: &Server, steps: usize) -> Result<(f64, f64), Err> {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let channel = Channel::from_shared(server.url.clone())?
+        .initial_stream_window_size(grpc::WINDOW_BYTES)
+        .initial_connection_window_size(2 * grpc::WINDOW_BYTES)
+        .tcp_nodelay(true)
+        .http2_adaptive_window(true)
+        .connect()
+        .await?;
+    let token: tonic::metadata::MetadataValue<_> = format!("Bearer {}", server.tokens.trainer).parse()?;
+    let mut client = pb::training_client::TrainingClient::with_interceptor(channel, move |mut r: Request<()>| {
+        r.metadata_mut().insert("authorization", token.clone());
+        Ok(r)
+    });
+    let created = client
+        .create_batch(pb::CreateBatchRequest {
+            scenario: Some(pb::create_batch_request::Scenario::ScenarioName("random".into())),
+            robots: 4,
+            episodes: 64,
+            seed_base: 0,
+            threads: threads as u32,
+            ..Default::default()
+        })
+        .await?
+        .into_inner();
+    let action = pb::Twist {
+        forward: 0.3,
+        lateral: 0.0,
+        yaw_rate: 0.2,
+    };
+    let t = Instant::now();
+    for _ in 0..steps {
+        client
+            .step_batch(pb::StepBatchRequest {
+                batch_id: created.batch_id.clone(),
+                actions: vec![action; 256],
+            })
+            .await?;
+    }
+    let grpc_rate = (steps * 256) as f64 / t.elapsed().as_secs_f64();
+    // The same batch, in-process, with the same per-step work for the
+    // trainer's inputs (observations and critic state of every episode).
+    let template = EpisodeConfig::new(Scenario::named("random")?, 4, 0);
+    let mut batch = tokio::task::block_in_place(|| TrainingBatch::new(template, 64, 0, threads))?;
+    let twist = Twist {
+        forward: 0.3,
+        lateral: 0.0,
+        yaw_rate: 0.2,
+    };
+    let t = Instant::now();
+    for _ in 0..steps {
+        tokio::task::block_in_place(|| batch.step(&[twist; 256]))?;
+    }
+    let local_rate = (steps * 256) as f64 / t.elapsed().as_secs_f64();
+    Ok((grpc_rate, local_rate))
+}
+
+/// Runs every service benchmark; `seconds` per real-time load step.
+pub fn run(seconds: f32, capacity_steps: &[usize]) -> Result<ServiceBench, Err> {
+    let rt = tokio::runtime::Runtime::new()?;
+    let agents_rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let agents_rt = &agents_rt;
+    rt.block_on(async {
+        let server = start_server().await?;
+        let (p50, p99) = seat_round_trip(&server, 2000).await?;
+        let mut realtime = Vec::new();
+        let mut capacity = 0;
+        for &n in capacity_steps {
+            let (q99, max) = realtime_load(&server, agents_rt, n, seconds).await?;
+            realtime.push((n, q99, max));
+            if q99 < 10.0 {
+                capacity = n;
+            } else {
+                break;
+            }
+        }
+        let (g, l) = training(&server, 40).await?;
+        Ok(ServiceBench {
+            seat_rtt_p50_us: p50,
+            seat_rtt_p99_us: p99,
+            realtime,
+            realtime_capacity: capacity,
+            training_grpc: g,
+            training_in_process: l,
+            training_ratio: g / l,
+        })
+    })
+}
