@@ -31,6 +31,37 @@ async fn info(url: &str, op: &str, id: &str) -> pb::EpisodeInfo {
         .expect("info")
 }
 
+type Control = towline_proto::v1::control_client::ControlClient<
+    tonic::service::interceptor::InterceptedService<tonic::transport::Channel, grpc::Bearer>,
+>;
+
+/// Creates an episode, watches it, and starts one agent process per seat.
+async fn watched_with_agents(
+    server: &ServerProcess,
+    req: pb::CreateEpisodeRequest,
+) -> (
+    Control,
+    pb::CreateEpisodeResponse,
+    tonic::Streaming<pb::WatchFrame>,
+    Vec<std::process::Child>,
+) {
+    let mut control = grpc::control(&server.url, Some(&server.operator)).await;
+    let created = control.create_episode(req).await.expect("create").into_inner();
+    let watch = control
+        .watch(pb::WatchRequest {
+            episode_id: created.episode_id.clone(),
+        })
+        .await
+        .expect("watch")
+        .into_inner();
+    let agents = created
+        .seats
+        .iter()
+        .map(|s| spawn_agent(&server.url, &s.token, &[]))
+        .collect();
+    (control, created, watch, agents)
+}
+
 #[test]
 fn four_agent_processes_finish_an_episode_and_lockstep_matches_in_process() {
     let server = ServerProcess::start("four-agents");
@@ -235,24 +266,8 @@ fn bad_commands_are_rejected_naming_the_field_and_the_episode_goes_on() {
 fn a_killed_agent_stops_its_robot_within_the_watchdog_and_the_others_go_on() {
     let server = ServerProcess::start("killed-agent");
     rt().block_on(async {
-        let mut control = grpc::control(&server.url, Some(&server.operator)).await;
-        let created = control
-            .create_episode(create("random", 3, 21, pb::ClockMode::RealTime))
-            .await
-            .expect("create")
-            .into_inner();
-        let mut watch = control
-            .watch(pb::WatchRequest {
-                episode_id: created.episode_id.clone(),
-            })
-            .await
-            .expect("watch")
-            .into_inner();
-        let mut agents: Vec<_> = created
-            .seats
-            .iter()
-            .map(|s| spawn_agent(&server.url, &s.token, &[]))
-            .collect();
+        let (mut control, created, mut watch, mut agents) =
+            watched_with_agents(&server, create("random", 3, 21, pb::ClockMode::RealTime)).await;
         // Let it run ~1 s, then SIGKILL robot 2's agent.
         let mut killed_at = None;
         let mut stopped_after = None;
@@ -311,24 +326,8 @@ fn a_killed_agent_stops_its_robot_within_the_watchdog_and_the_others_go_on() {
 fn removing_a_robot_mid_episode_ends_its_seat_and_the_team_goes_on() {
     let server = ServerProcess::start("remove-robot");
     rt().block_on(async {
-        let mut control = grpc::control(&server.url, Some(&server.operator)).await;
-        let created = control
-            .create_episode(create("narrow-gap", 4, 8, pb::ClockMode::Lockstep))
-            .await
-            .expect("create")
-            .into_inner();
-        let mut watch = control
-            .watch(pb::WatchRequest {
-                episode_id: created.episode_id.clone(),
-            })
-            .await
-            .expect("watch")
-            .into_inner();
-        let mut agents: Vec<_> = created
-            .seats
-            .iter()
-            .map(|s| spawn_agent(&server.url, &s.token, &[]))
-            .collect();
+        let (mut control, created, mut watch, mut agents) =
+            watched_with_agents(&server, create("narrow-gap", 4, 8, pb::ClockMode::Lockstep)).await;
         let mut removed = false;
         let mut last = None;
         while let Some(f) = watch.message().await.expect("frame") {

@@ -14,8 +14,7 @@ use crate::host::hosted::{ClockMode, EpisodeOptions};
 use crate::host::registry::Host;
 use crate::host::EpisodeId;
 use crate::world::events::Event;
-use crate::world::scenario::MAX_TEAM;
-use crate::world::{EpisodeConfig, RobotId};
+use crate::world::RobotId;
 
 /// The control service.
 pub struct ControlService {
@@ -58,15 +57,7 @@ impl Control for ControlService {
             Some(pb::create_episode_request::Scenario::ScenarioJson(j)) => (None, Some(j.as_str())),
             None => (None, None),
         };
-        let scenario = convert::scenario(name, json)?;
-        if r.robots == 0 || r.robots > MAX_TEAM {
-            return Err(Status::invalid_argument(format!(
-                "robots: {} is outside 1..={MAX_TEAM}",
-                r.robots
-            )));
-        }
-        let mut config = EpisodeConfig::new(scenario, r.robots as usize, r.seed);
-        config.randomization = convert::randomization(r.randomization.as_ref())?;
+        let config = convert::episode_config(name, json, r.robots, r.seed, r.randomization.as_ref())?;
         let clock = match pb::ClockMode::try_from(r.clock) {
             Ok(pb::ClockMode::RealTime) => ClockMode::RealTime,
             Ok(_) => ClockMode::Lockstep,

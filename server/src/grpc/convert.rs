@@ -224,6 +224,27 @@ pub fn scenario(name: Option<&str>, json: Option<&str>) -> Result<Scenario, Stat
     }
 }
 
+/// The episode configuration a create request names: scenario by name or
+/// inline JSON, team size (1..=12), seed and randomization overrides.
+pub fn episode_config(
+    name: Option<&str>,
+    json: Option<&str>,
+    robots: u32,
+    seed: u64,
+    randomization: Option<&pb::Randomization>,
+) -> Result<crate::world::EpisodeConfig, Status> {
+    let scenario = self::scenario(name, json)?;
+    let max = crate::world::scenario::MAX_TEAM;
+    if robots == 0 || robots > max {
+        return Err(Status::invalid_argument(format!(
+            "robots: {robots} is outside 1..={max}"
+        )));
+    }
+    let mut config = crate::world::EpisodeConfig::new(scenario, robots as usize, seed);
+    config.randomization = self::randomization(randomization)?;
+    Ok(config)
+}
+
 /// Randomization ranges on the wire (every range set).
 pub fn randomization_to_pb(p: &RandomizationParams) -> pb::Randomization {
     let r = |r: Range| Some(pb::Range { lo: r.lo, hi: r.hi });

@@ -12,8 +12,7 @@ use super::{convert, to_status};
 use crate::host::registry::Host;
 use crate::host::training::{StepResult, TrainingBatch};
 use crate::host::BatchId;
-use crate::world::scenario::MAX_TEAM;
-use crate::world::{EndCause, EpisodeConfig, SimEpisode};
+use crate::world::{EndCause, SimEpisode};
 
 /// The training service.
 pub struct TrainingService {
@@ -92,13 +91,7 @@ impl Training for TrainingService {
             Some(pb::create_batch_request::Scenario::ScenarioJson(j)) => (None, Some(j.as_str())),
             None => (None, None),
         };
-        let scenario = convert::scenario(name, json)?;
-        if r.robots == 0 || r.robots > MAX_TEAM {
-            return Err(Status::invalid_argument(format!(
-                "robots: {} is outside 1..={MAX_TEAM}",
-                r.robots
-            )));
-        }
+        let template = convert::episode_config(name, json, r.robots, 0, r.randomization.as_ref())?;
         let max = self.host.limits().max_batch_episodes;
         if r.episodes == 0 {
             return Err(Status::invalid_argument("episodes: must be at least 1"));
@@ -109,8 +102,6 @@ impl Training for TrainingService {
                 r.episodes
             )));
         }
-        let mut template = EpisodeConfig::new(scenario, r.robots as usize, 0);
-        template.randomization = convert::randomization(r.randomization.as_ref())?;
         let threads = if r.threads == 0 {
             std::thread::available_parallelism().map_or(1, |n| n.get())
         } else {
