@@ -15,7 +15,7 @@ use towline_server::world::scenario::Scenario;
 use towline_server::world::{EpisodeConfig, SimEpisode};
 
 use crate::grpc::{self, create, open_seat};
-use crate::util::{spawn_agent, wait_for, ServerProcess};
+use crate::util::{assert_exits_ok, spawn_agent, wait_for, ServerProcess};
 
 fn rt() -> tokio::runtime::Runtime {
     tokio::runtime::Runtime::new().expect("runtime")
@@ -255,8 +255,8 @@ fn bad_commands_are_rejected_naming_the_field_and_the_episode_goes_on() {
         let mut agent = spawn_agent(&server.url, &created.seats[1].token, &[]);
         // Robot 0 reconnects with a good agent: the episode runs to its end.
         let mut agent0 = spawn_agent(&server.url, &created.seats[0].token, &[]);
-        assert!(wait_for(&mut agent, 60.0).expect("exits").success());
-        assert!(wait_for(&mut agent0, 60.0).expect("exits").success());
+        assert_exits_ok(&mut agent, 60.0);
+        assert_exits_ok(&mut agent0, 60.0);
         let i = info(&server.url, &server.operator, &created.episode_id).await;
         assert!(i.end.is_some() && i.tick > 0);
     });
@@ -351,14 +351,18 @@ fn removing_a_robot_mid_episode_ends_its_seat_and_the_team_goes_on() {
         assert_eq!(last.robots.len(), 3);
         assert!(last.robots.iter().all(|r| r.robot_id != 3));
         let out = agents.remove(3).wait_with_output().expect("agent 3");
-        assert!(out.status.success());
+        assert!(
+            out.status.success(),
+            "agent 3: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         assert!(
             String::from_utf8_lossy(&out.stdout).contains("END_CAUSE_ROBOT_REMOVED"),
             "{}",
             String::from_utf8_lossy(&out.stdout)
         );
         for a in &mut agents {
-            assert!(wait_for(a, 30.0).expect("exits").success());
+            assert_exits_ok(a, 30.0);
         }
         assert!(last.tick > 21, "the team went on after the removal");
         // Unknown robot: NOT_FOUND naming the field.
@@ -405,7 +409,7 @@ fn two_episodes_at_once_do_not_interfere() {
             .await
             .expect("close");
         for a in &mut agents {
-            assert!(wait_for(a, 60.0).expect("exits").success());
+            assert_exits_ok(a, 60.0);
         }
         tokio::time::sleep(Duration::from_millis(300)).await;
         let a = replay::read(&server.dir.join(&ids[0].replay_path)).expect("a");
@@ -658,7 +662,7 @@ fn tls_only_server_refuses_plaintext_and_serves_tls_agents() {
             &created.seats[0].token,
             &["--tls-ca", ca_path.to_str().expect("path")],
         );
-        assert!(wait_for(&mut agent, 60.0).expect("exits").success());
+        assert_exits_ok(&mut agent, 60.0);
     });
 }
 

@@ -112,6 +112,20 @@ pub fn spawn_agent(url: &str, token: &str, extra: &[&str]) -> std::process::Chil
         .expect("start towline agent")
 }
 
+/// Waits for an agent up to `secs` and asserts it exited 0, showing its
+/// output otherwise.
+pub fn assert_exits_ok(child: &mut std::process::Child, secs: f32) {
+    use std::io::Read;
+    let status = wait_for(child, secs);
+    if !status.is_some_and(|s| s.success()) {
+        let mut err = String::new();
+        if let Some(e) = child.stderr.as_mut() {
+            let _ = e.read_to_string(&mut err);
+        }
+        panic!("agent {status:?}: {err}");
+    }
+}
+
 /// Waits for a child up to `secs`, killing it after; its exit status if it exited.
 pub fn wait_for(child: &mut std::process::Child, secs: f32) -> Option<std::process::ExitStatus> {
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs_f32(secs);

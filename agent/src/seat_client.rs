@@ -160,9 +160,9 @@ async fn drive(
                     tick: o.tick,
                     twist: Some(convert::twist(&out.mean)),
                 };
-                if tx.send(cmd).await.is_err() {
-                    return Ok(Attempt::Dropped("the outbound stream closed".into()));
-                }
+                // A closed outbound side means the server is ending the
+                // call: keep reading, its end (if any) is still on the way.
+                let _ = tx.send(cmd).await;
             }
             Some(pb::seat_update::Update::End(e)) => return Ok(Attempt::Ended(e)),
             None => return Err(AgentError::Protocol("an update with nothing in it".into())),

@@ -84,8 +84,16 @@ impl Seat for SeatService {
                 }
                 tokio::select! {
                     changed = updates.changed() => {
-                        send_current = changed.is_ok();
-                        if changed.is_err() { break; }
+                        if changed.is_err() {
+                            // The seat is gone (its robot was removed): its last
+                            // word is the end it left behind, if not yet sent.
+                            let last = updates.borrow().clone();
+                            if let Some(u @ SeatUpdate::End(_)) = last {
+                                let _ = tx.send(Ok(update(&u))).await;
+                            }
+                            break;
+                        }
+                        send_current = true;
                     }
                     msg = inbound.next() => {
                         send_current = false;
