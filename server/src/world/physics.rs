@@ -40,8 +40,9 @@ pub struct Twist {
     pub yaw_rate: f32,
 }
 
-/// A body taking part in a contact.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+/// A body taking part in a contact. Ordered by kind (robots, load,
+/// obstacles, walls), then index.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(tag = "kind", content = "index", rename_all = "snake_case")]
 pub enum BodyRef {
     /// A robot.
@@ -52,27 +53,6 @@ pub enum BodyRef {
     Obstacle(u32),
     /// Boundary wall number i (bottom, top, left, right).
     Wall(u32),
-}
-
-impl BodyRef {
-    /// A total order key: kind, then index.
-    fn sort_key(self) -> u128 {
-        match self {
-            BodyRef::Robot(id) => (1u128 << 64) | id.0 as u128,
-            BodyRef::Load => 2u128 << 64,
-            BodyRef::Obstacle(i) => (3u128 << 64) | i as u128,
-            BodyRef::Wall(i) => (4u128 << 64) | i as u128,
-        }
-    }
-
-    fn rank(self) -> u8 {
-        match self {
-            BodyRef::Robot(_) => 0,
-            BodyRef::Load => 1,
-            BodyRef::Obstacle(_) => 2,
-            BodyRef::Wall(_) => 3,
-        }
-    }
 }
 
 /// Two bodies touching: `a` sorts before `b` (robots, then load, obstacles, walls).
@@ -86,8 +66,7 @@ pub struct Contact {
 
 impl Contact {
     fn new(x: BodyRef, y: BodyRef) -> Self {
-        let key = |r: BodyRef| (r.rank(), r.sort_key());
-        if key(x) <= key(y) {
+        if x <= y {
             Contact { a: x, b: y }
         } else {
             Contact { a: y, b: x }
@@ -154,29 +133,11 @@ impl Physics {
         // instead of being walked forward by the cable's position corrections.
         world.integration_parameters.num_internal_stabilization_iterations = 0;
         let fixed = world.insert_body(RigidBodyBuilder::fixed());
-        for (i, o) in map.obstacles.iter().enumerate() {
-            insert_box(
-                &mut world,
-                fixed,
-                o.pose,
-                o.length,
-                o.width,
-                1.0,
-                BodyRef::Obstacle(i as u32),
-                true,
-            );
+        for o in &map.obstacles {
+            insert_box(&mut world, fixed, o.pose, o.length, o.width, 1.0, true);
         }
-        for (i, w) in map.walls.iter().enumerate() {
-            insert_box(
-                &mut world,
-                fixed,
-                w.pose,
-                w.length,
-                w.width,
-                1.0,
-                BodyRef::Wall(i as u32),
-                true,
-            );
+        for w in &map.walls {
+            insert_box(&mut world, fixed, w.pose, w.length, w.width, 1.0, true);
         }
         let load_body = world.insert_body(
             RigidBodyBuilder::dynamic()
@@ -192,7 +153,6 @@ impl Physics {
             s,
             s,
             load.load_mass / (s * s),
-            BodyRef::Load,
             false,
         );
         let ground = world.insert_body(RigidBodyBuilder::fixed());
@@ -245,7 +205,6 @@ impl Physics {
             l,
             w,
             self.sim.robot_mass / (l * w),
-            BodyRef::Robot(id),
             false,
         );
         let rope = RopeJointBuilder::new(dynamics.cable_length)
@@ -518,7 +477,6 @@ impl Physics {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
 fn insert_box(
     world: &mut PhysicsWorld,
     body: RigidBodyHandle,
@@ -526,14 +484,12 @@ fn insert_box(
     length: f32,
     width: f32,
     density: f32,
-    tag: BodyRef,
     fixed: bool,
 ) {
     let mut builder = ColliderBuilder::cuboid(0.5 * length, 0.5 * width)
         .position(Pose::new(local.position(), local.yaw))
         .friction(0.0)
-        .restitution(0.0)
-        .user_data(tag.sort_key());
+        .restitution(0.0);
     if !fixed {
         builder = builder.density(density);
     }
