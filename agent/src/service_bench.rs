@@ -213,18 +213,7 @@ async fn training(server: &Server, steps: usize) -> Result<(f64, f64), Err> {
         lateral: 0.0,
         yaw_rate: 0.2,
     };
-    let t = Instant::now();
-    for _ in 0..steps {
-        client
-            .step_batch(pb::StepBatchRequest {
-                batch_id: created.batch_id.clone(),
-                actions: vec![action; 256],
-            })
-            .await?;
-    }
-    let grpc_rate = (steps * 256) as f64 / t.elapsed().as_secs_f64();
-    // The same batch, in-process, with the same per-step work for the
-    // trainer's inputs (observations and critic state of every episode).
+    // The same 64 episodes stepped in-process as one batch.
     let template = EpisodeConfig::new(Scenario::named("random")?, 4, 0);
     let mut batch = tokio::task::block_in_place(|| TrainingBatch::new(template, 64, 0, threads))?;
     let twist = Twist {
@@ -232,11 +221,27 @@ async fn training(server: &Server, steps: usize) -> Result<(f64, f64), Err> {
         lateral: 0.0,
         yaw_rate: 0.2,
     };
-    let t = Instant::now();
-    for _ in 0..steps {
-        tokio::task::block_in_place(|| batch.step(&[twist; 256]))?;
+    // Alternate gRPC and in-process blocks so the machine's hiccups hit both
+    // alike; report the median block of each.
+    let (mut grpc_rates, mut local_rates) = (Vec::new(), Vec::new());
+    for _ in 0..5 {
+        let t = Instant::now();
+        for _ in 0..steps {
+            client
+                .step_batch(pb::StepBatchRequest {
+                    batch_id: created.batch_id.clone(),
+                    actions: vec![action; 256],
+                })
+                .await?;
+        }
+        grpc_rates.push((steps * 256) as f64 / t.elapsed().as_secs_f64());
+        let t = Instant::now();
+        for _ in 0..steps {
+            tokio::task::block_in_place(|| batch.step(&[twist; 256]))?;
+        }
+        local_rates.push((steps * 256) as f64 / t.elapsed().as_secs_f64());
     }
-    let local_rate = (steps * 256) as f64 / t.elapsed().as_secs_f64();
+    let (grpc_rate, local_rate) = (quantile(&mut grpc_rates, 0.5), quantile(&mut local_rates, 0.5));
     Ok((grpc_rate, local_rate))
 }
 
