@@ -1,0 +1,498 @@
+//! The paper's networks in candle, written out so every part has a backward
+//! pass: vector MLP 2×128 ReLU; grid CNN [kernel, filters, stride] = [5,8,3],
+//! [3,16,2], [3,32,2], [3,64,2], ReLU, no padding (57×57 → 1×1), as im2col +
+//! matmul (candle's conv2d weight gradient is a performance cliff); concat →
+//! one GRU layer (gate order r, z, n as PyTorch) with layer norm on its
+//! output; then heads of 2×128 ReLU. The actor's heads give the Gaussian's
+//! mean and std (std clipped below); the critic has hidden sizes doubled and
+//! one value head. Orthogonal initialisation throughout.
+
+use candle_core::{DType, Device, Result, Tensor, Var, D};
+use rand::Rng;
+use rand_distr::StandardNormal;
+
+use towline_server::world::observe::{GRID_CHANNELS, GRID_SIZE};
+
+/// Layers of the grid CNN: (kernel, filters, stride).
+pub const CNN_LAYERS: [(usize, usize, usize); 4] = [(5, 8, 3), (3, 16, 2), (3, 32, 2), (3, 64, 2)];
+/// Layer-norm epsilon.
+const LN_EPS: f64 = 1e-5;
+
+/// Every trainable tensor of a network, by name (for the optimizer and
+/// checkpoints).
+#[derive(Default)]
+pub struct Params {
+    /// (name, variable), in creation order.
+    pub vars: Vec<(String, Var)>,
+}
+
+impl Params {
+    fn add(&mut self, name: String, data: Vec<f32>, shape: &[usize], dev: &Device) -> Result<Tensor> {
+        let var = Var::from_tensor(&Tensor::from_vec(data, shape, dev)?)?;
+        let t = var.as_tensor().clone();
+        self.vars.push((name, var));
+        Ok(t)
+    }
+}
+
+/// An orthogonal `rows × cols` matrix times `gain` (Gram–Schmidt on a
+/// Gaussian matrix, along the longer side).
+pub fn orthogonal(rows: usize, cols: usize, gain: f32, rng: &mut impl Rng) -> Vec<f32> {
+    let (n, m) = if rows >= cols { (rows, cols) } else { (cols, rows) };
+    // m orthonormal vectors of length n.
+    let mut q: Vec<Vec<f32>> = Vec::with_capacity(m);
+    while q.len() < m {
+        let mut v: Vec<f32> = (0..n).map(|_| rng.sample::<f32, _>(StandardNormal)).collect();
+        for u in &q {
+            let d: f32 = v.iter().zip(u).map(|(a, b)| a * b).sum();
+            v.iter_mut().zip(u).for_each(|(a, b)| *a -= d * b);
+        }
+        let norm = v.iter().map(|a| a * a).sum::<f32>().sqrt();
+        if norm > 1e-6 {
+            q.push(v.into_iter().map(|a| a / norm).collect());
+        }
+    }
+    let mut out = vec![0.0; rows * cols];
+    for r in 0..rows {
+        for c in 0..cols {
+            out[r * cols + c] = gain * if rows >= cols { q[c][r] } else { q[r][c] };
+        }
+    }
+    out
+}
+
+/// y = x·W + b with W `[in, out]`.
+pub struct Linear {
+    /// Weight `[in, out]`.
+    pub w: Tensor,
+    /// Bias `[out]`.
+    pub b: Tensor,
+}
+
+impl Linear {
+    fn new(
+        p: &mut Params,
+        name: &str,
+        inp: usize,
+        out: usize,
+        gain: f32,
+        rng: &mut impl Rng,
+        dev: &Device,
+    ) -> Result<Self> {
+        Ok(Self {
+            w: p.add(format!("{name}.w"), orthogonal(inp, out, gain, rng), &[inp, out], dev)?,
+            b: p.add(format!("{name}.b"), vec![0.0; out], &[out], dev)?,
+        })
+    }
+
+    /// Applies the layer to `[B, in]`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.matmul(&self.w)?.broadcast_add(&self.b)
+    }
+}
+
+/// A convolution as a gather (im2col) and a matmul, ReLU after.
+pub struct Conv {
+    /// Weight `[channels·k·k, filters]`.
+    pub w: Tensor,
+    /// Bias `[filters]`.
+    pub b: Tensor,
+    /// Gather indices into the flattened input, `[positions·channels·k·k]`.
+    idx: Tensor,
+    positions: usize,
+    patch: usize,
+    filters: usize,
+}
+
+impl Conv {
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        p: &mut Params,
+        name: &str,
+        (channels, size): (usize, usize),
+        (k, filters, stride): (usize, usize, usize),
+        rng: &mut impl Rng,
+        dev: &Device,
+    ) -> Result<(Self, usize)> {
+        let out = (size - k) / stride + 1;
+        let mut idx = Vec::with_capacity(out * out * channels * k * k);
+        for oy in 0..out {
+            for ox in 0..out {
+                for c in 0..channels {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            idx.push((c * size * size + (oy * stride + ky) * size + ox * stride + kx) as u32);
+                        }
+                    }
+                }
+            }
+        }
+        let patch = channels * k * k;
+        let conv = Self {
+            w: p.add(
+                format!("{name}.w"),
+                orthogonal(patch, filters, 2f32.sqrt(), rng),
+                &[patch, filters],
+                dev,
+            )?,
+            b: p.add(format!("{name}.b"), vec![0.0; filters], &[filters], dev)?,
+            idx: Tensor::from_vec(idx, out * out * patch, dev)?,
+            positions: out * out,
+            patch,
+            filters,
+        };
+        Ok((conv, out))
+    }
+
+    /// `[B, channels·size·size]` (channel-major) → `[B, filters·out·out]`.
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let b = x.dim(0)?;
+        let cols = x
+            .index_select(&self.idx, 1)?
+            .reshape((b * self.positions, self.patch))?;
+        let y = cols.matmul(&self.w)?.broadcast_add(&self.b)?.relu()?;
+        y.reshape((b, self.positions, self.filters))?
+            .transpose(1, 2)?
+            .contiguous()?
+            .reshape((b, self.filters * self.positions))
+    }
+}
+
+/// A GRU cell (PyTorch layout and gate order r, z, n).
+pub struct Gru {
+    w_i: Tensor,
+    w_h: Tensor,
+    b_i: Tensor,
+    b_h: Tensor,
+    hidden: usize,
+}
+
+impl Gru {
+    fn new(p: &mut Params, name: &str, inp: usize, hidden: usize, rng: &mut impl Rng, dev: &Device) -> Result<Self> {
+        let mut w_i = Vec::with_capacity(inp * 3 * hidden);
+        let mut w_h = Vec::with_capacity(hidden * 3 * hidden);
+        let gi: Vec<Vec<f32>> = (0..3).map(|_| orthogonal(inp, hidden, 1.0, rng)).collect();
+        let gh: Vec<Vec<f32>> = (0..3).map(|_| orthogonal(hidden, hidden, 1.0, rng)).collect();
+        for r in 0..inp {
+            for g in &gi {
+                w_i.extend_from_slice(&g[r * hidden..(r + 1) * hidden]);
+            }
+        }
+        for r in 0..hidden {
+            for g in &gh {
+                w_h.extend_from_slice(&g[r * hidden..(r + 1) * hidden]);
+            }
+        }
+        Ok(Self {
+            w_i: p.add(format!("{name}.w_i"), w_i, &[inp, 3 * hidden], dev)?,
+            w_h: p.add(format!("{name}.w_h"), w_h, &[hidden, 3 * hidden], dev)?,
+            b_i: p.add(format!("{name}.b_i"), vec![0.0; 3 * hidden], &[3 * hidden], dev)?,
+            b_h: p.add(format!("{name}.b_h"), vec![0.0; 3 * hidden], &[3 * hidden], dev)?,
+            hidden,
+        })
+    }
+
+    /// One step: input `[B, in]`, state `[B, hidden]` → next state.
+    fn step(&self, x: &Tensor, h: &Tensor) -> Result<Tensor> {
+        let n = self.hidden;
+        let gi = x.matmul(&self.w_i)?.broadcast_add(&self.b_i)?;
+        let gh = h.matmul(&self.w_h)?.broadcast_add(&self.b_h)?;
+        let r = candle_nn::ops::sigmoid(&(gi.narrow(1, 0, n)? + gh.narrow(1, 0, n)?)?)?;
+        let z = candle_nn::ops::sigmoid(&(gi.narrow(1, n, n)? + gh.narrow(1, n, n)?)?)?;
+        let c = (gi.narrow(1, 2 * n, n)? + (r * gh.narrow(1, 2 * n, n)?)?)?.tanh()?;
+        // h' = (1 − z)·n + z·h = n + z·(h − n)
+        &c + (z * (h - &c)?)?
+    }
+}
+
+/// Layer norm over the last dimension, written out (candle's fused layer
+/// norm has no backward).
+pub struct LayerNorm {
+    g: Tensor,
+    b: Tensor,
+}
+
+impl LayerNorm {
+    fn new(p: &mut Params, name: &str, dim: usize, dev: &Device) -> Result<Self> {
+        Ok(Self {
+            g: p.add(format!("{name}.g"), vec![1.0; dim], &[dim], dev)?,
+            b: p.add(format!("{name}.b"), vec![0.0; dim], &[dim], dev)?,
+        })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mean = x.mean_keepdim(D::Minus1)?;
+        let centred = x.broadcast_sub(&mean)?;
+        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+        centred
+            .broadcast_div(&(var + LN_EPS)?.sqrt()?)?
+            .broadcast_mul(&self.g)?
+            .broadcast_add(&self.b)
+    }
+}
+
+/// A head: two hidden ReLU layers and a linear output.
+pub struct Head {
+    l1: Linear,
+    l2: Linear,
+    out: Linear,
+}
+
+impl Head {
+    fn new(
+        p: &mut Params,
+        name: &str,
+        inp: usize,
+        hidden: usize,
+        out: usize,
+        gain: f32,
+        rng: &mut impl Rng,
+        dev: &Device,
+    ) -> Result<Self> {
+        Ok(Self {
+            l1: Linear::new(p, &format!("{name}.l1"), inp, hidden, 2f32.sqrt(), rng, dev)?,
+            l2: Linear::new(p, &format!("{name}.l2"), hidden, hidden, 2f32.sqrt(), rng, dev)?,
+            out: Linear::new(p, &format!("{name}.out"), hidden, out, gain, rng, dev)?,
+        })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.out
+            .forward(&self.l2.forward(&self.l1.forward(x)?.relu()?)?.relu()?)
+    }
+}
+
+/// The shape of one tower (actor or critic).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TowerShape {
+    /// Vector input size.
+    pub vector: usize,
+    /// Grid channels (3 for the actor, 3·n for the critic of n robots).
+    pub channels: usize,
+    /// Hidden width (128 actor, 256 critic).
+    pub hidden: usize,
+}
+
+/// MLP + CNN → GRU + layer norm: the shared body of actor and critic.
+pub struct Body {
+    mlp1: Linear,
+    mlp2: Linear,
+    convs: Vec<Conv>,
+    gru: Gru,
+    norm: LayerNorm,
+    /// Its shape.
+    pub shape: TowerShape,
+}
+
+impl Body {
+    fn new(p: &mut Params, name: &str, shape: TowerShape, rng: &mut impl Rng, dev: &Device) -> Result<Self> {
+        let h = shape.hidden;
+        let mlp1 = Linear::new(p, &format!("{name}.mlp1"), shape.vector, h, 2f32.sqrt(), rng, dev)?;
+        let mlp2 = Linear::new(p, &format!("{name}.mlp2"), h, h, 2f32.sqrt(), rng, dev)?;
+        let mut convs = Vec::new();
+        let (mut c, mut s) = (shape.channels, GRID_SIZE);
+        // The critic's CNN doubles the filters too.
+        let scale = h / 128;
+        for (k, (kernel, filters, stride)) in CNN_LAYERS.iter().enumerate() {
+            let (conv, out) = Conv::new(
+                p,
+                &format!("{name}.conv{k}"),
+                (c, s),
+                (*kernel, filters * scale, *stride),
+                rng,
+                dev,
+            )?;
+            convs.push(conv);
+            c = filters * scale;
+            s = out;
+        }
+        let cnn_out = c * s * s;
+        let gru = Gru::new(p, &format!("{name}.gru"), h + cnn_out, h, rng, dev)?;
+        let norm = LayerNorm::new(p, &format!("{name}.norm"), h, dev)?;
+        Ok(Self {
+            mlp1,
+            mlp2,
+            convs,
+            gru,
+            norm,
+            shape,
+        })
+    }
+
+    /// One step: vector `[B, V]`, grids `[B, C·57·57]` (0/1 as f32), state
+    /// `[B, H]` → (features `[B, H]`, next state `[B, H]`).
+    pub fn step(&self, vector: &Tensor, grids: &Tensor, h: &Tensor) -> Result<(Tensor, Tensor)> {
+        let v = self.mlp2.forward(&self.mlp1.forward(vector)?.relu()?)?.relu()?;
+        let mut g = grids.clone();
+        for c in &self.convs {
+            g = c.forward(&g)?;
+        }
+        let x = Tensor::cat(&[&v, &g], 1)?;
+        let next = self.gru.step(&x, h)?;
+        Ok((self.norm.forward(&next)?, next))
+    }
+}
+
+/// Lowest standard deviation of the action distribution.
+pub const STD_MIN: f64 = 0.05;
+
+/// The shared decentralized actor.
+pub struct Actor {
+    /// Body.
+    pub body: Body,
+    mean: Head,
+    std: Head,
+    /// Parameters.
+    pub params: Params,
+}
+
+impl Actor {
+    /// A fresh actor (vector 10, grids 3 × 57 × 57, hidden 128, action 3).
+    pub fn new(rng: &mut impl Rng, dev: &Device) -> Result<Self> {
+        let mut p = Params::default();
+        let shape = TowerShape {
+            vector: towline_server::world::observe::VECTOR_DIM,
+            channels: GRID_CHANNELS,
+            hidden: 128,
+        };
+        let body = Body::new(&mut p, "actor", shape, rng, dev)?;
+        let mean = Head::new(&mut p, "actor.mean", 128, 128, 3, 0.01, rng, dev)?;
+        let std = Head::new(&mut p, "actor.std", 128, 128, 3, 0.01, rng, dev)?;
+        Ok(Self {
+            body,
+            mean,
+            std,
+            params: p,
+        })
+    }
+
+    /// One step → (mean `[B, 3]`, std `[B, 3]`, next state `[B, 128]`).
+    /// Actions are in units of the robot's limits (−1..1 maps to them).
+    pub fn step(&self, vector: &Tensor, grids: &Tensor, h: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
+        let (f, next) = self.body.step(vector, grids, h)?;
+        let mean = self.mean.forward(&f)?;
+        // softplus(x) = log(1 + eˣ), then the lower bound.
+        let raw = self.std.forward(&f)?;
+        let std = (raw.exp()? + 1.0)?.log()?.maximum(STD_MIN)?;
+        Ok((mean, std, next))
+    }
+}
+
+/// A centralized critic for one team size.
+pub struct Critic {
+    /// Body.
+    pub body: Body,
+    value: Head,
+    /// Parameters.
+    pub params: Params,
+}
+
+impl Critic {
+    /// A fresh critic for `robots` robots (hidden 256).
+    pub fn new(robots: usize, rng: &mut impl Rng, dev: &Device) -> Result<Self> {
+        let mut p = Params::default();
+        let vector = robots * towline_server::world::observe::VECTOR_DIM
+            + towline_server::world::randomize::privileged_len(robots);
+        let shape = TowerShape {
+            vector,
+            channels: GRID_CHANNELS * robots,
+            hidden: 256,
+        };
+        let body = Body::new(&mut p, &format!("critic{robots}"), shape, rng, dev)?;
+        let value = Head::new(&mut p, &format!("critic{robots}.value"), 256, 256, 1, 1.0, rng, dev)?;
+        Ok(Self { body, value, params: p })
+    }
+
+    /// One step → (value `[B]`, next state `[B, 256]`).
+    pub fn step(&self, vector: &Tensor, grids: &Tensor, h: &Tensor) -> Result<(Tensor, Tensor)> {
+        let (f, next) = self.body.step(vector, grids, h)?;
+        Ok((self.value.forward(&f)?.squeeze(1)?, next))
+    }
+}
+
+/// Log-density of `x` under a diagonal Gaussian, summed over the last dim.
+pub fn gaussian_log_prob(x: &Tensor, mean: &Tensor, std: &Tensor) -> Result<Tensor> {
+    let z = ((x - mean)? / std)?;
+    let log2pi = (2.0 * std::f64::consts::PI).ln();
+    ((z.sqr()? * -0.5)? - std.log()?)?
+        .affine(1.0, -0.5 * log2pi)?
+        .sum(D::Minus1)
+}
+
+/// Entropy of a diagonal Gaussian, summed over the last dim.
+pub fn gaussian_entropy(std: &Tensor) -> Result<Tensor> {
+    let c = 0.5 + 0.5 * (2.0 * std::f64::consts::PI).ln();
+    std.log()?.affine(1.0, c)?.sum(D::Minus1)
+}
+
+/// Zeros of `[b, n]` in f32.
+pub fn zeros(b: usize, n: usize, dev: &Device) -> Result<Tensor> {
+    Tensor::zeros((b, n), DType::F32, dev)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn orthogonal_columns_are_orthonormal() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(1);
+        let m = orthogonal(6, 3, 1.0, &mut rng);
+        for a in 0..3 {
+            for b in 0..3 {
+                let d: f32 = (0..6).map(|r| m[r * 3 + a] * m[r * 3 + b]).sum();
+                assert!((d - if a == b { 1.0 } else { 0.0 }).abs() < 1e-5, "{a},{b}: {d}");
+            }
+        }
+    }
+
+    #[test]
+    fn actor_and_critic_shapes_and_gradients() -> Result<()> {
+        let dev = Device::Cpu;
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(2);
+        let actor = Actor::new(&mut rng, &dev)?;
+        let b = 5;
+        let v = Tensor::randn(0f32, 1.0, (b, 10), &dev)?;
+        let g = Tensor::randn(0f32, 1.0, (b, 3 * 57 * 57), &dev)?
+            .ge(0.8)?
+            .to_dtype(DType::F32)?;
+        let h = zeros(b, 128, &dev)?;
+        let (mean, std, next) = actor.step(&v, &g, &h)?;
+        assert_eq!(mean.dims(), &[b, 3]);
+        assert_eq!(next.dims(), &[b, 128]);
+        let min = std.flatten_all()?.min(0)?.to_scalar::<f32>()?;
+        assert!(min >= STD_MIN as f32 - 1e-6, "std {min}");
+        // Every parameter gets a gradient (nothing silently detached).
+        let loss = (mean.sqr()?.sum_all()? + std.sum_all()? + next.sum_all()?)?;
+        let grads = loss.backward()?;
+        for (name, var) in &actor.params.vars {
+            let g = grads
+                .get(var.as_tensor())
+                .unwrap_or_else(|| panic!("no gradient for {name}"));
+            assert!(g.sqr()?.sum_all()?.to_scalar::<f32>()?.is_finite());
+        }
+        let critic = Critic::new(2, &mut rng, &dev)?;
+        let cv = Tensor::randn(0f32, 1.0, (b, 2 * 10 + 4 + 10), &dev)?;
+        let cg = Tensor::zeros((b, 6 * 57 * 57), DType::F32, &dev)?;
+        let (value, ch) = critic.step(&cv, &cg, &zeros(b, 256, &dev)?)?;
+        assert_eq!(value.dims(), &[b]);
+        assert_eq!(ch.dims(), &[b, 256]);
+        Ok(())
+    }
+
+    #[test]
+    fn gaussian_log_prob_matches_the_formula() -> Result<()> {
+        let dev = Device::Cpu;
+        let x = Tensor::new(&[[0.5f32, -1.0, 0.0]], &dev)?;
+        let m = Tensor::new(&[[0.0f32, 0.0, 0.0]], &dev)?;
+        let s = Tensor::new(&[[1.0f32, 2.0, 0.5]], &dev)?;
+        let lp = gaussian_log_prob(&x, &m, &s)?.to_vec1::<f32>()?[0];
+        let expect: f32 = [(0.5f32, 1.0f32), (-1.0, 2.0), (0.0, 0.5)]
+            .iter()
+            .map(|(x, s)| -0.5 * (x / s).powi(2) - s.ln() - 0.5 * (2.0 * std::f32::consts::PI).ln())
+            .sum();
+        assert!((lp - expect).abs() < 1e-5, "{lp} vs {expect}");
+        Ok(())
+    }
+}
