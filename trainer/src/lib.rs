@@ -3,5 +3,9 @@
 //! ([`eval`]); MAPPO and the curriculum arrive with their issue.
 #![warn(missing_docs)]
 
+pub mod adam;
+pub mod env;
 pub mod eval;
+pub mod mappo;
 pub mod nets;
+pub mod value_norm;

@@ -239,6 +239,7 @@ pub struct Head {
 }
 
 impl Head {
+    #[allow(clippy::too_many_arguments)]
     fn new(
         p: &mut Params,
         name: &str,

@@ -1,0 +1,662 @@
+//! MAPPO for one team size, top to bottom: config, networks and optimizers,
+//! rollout storage, rollout through the training plane, GAE, the recurrent
+//! PPO update, logging and checkpoints. As in the reference implementation
+//! (marlbenchmark/on-policy): one shared actor over each robot's own
+//! observation; a centralized critic over the global state; GAE (γ 0.99,
+//! λ 0.95); PPO clip 0.2 with a clipped Huber value loss on normalized
+//! values; advantage normalization; entropy bonus; global grad-norm
+//! clipping; recurrent minibatches of chunks of 10 steps; Adam.
+//!
+//! Actions are the Gaussian's samples in units of the robot's limits:
+//! forward ×0.6 m/s (clipped to [−0.5, 1] so backward tops at 0.3 m/s),
+//! lateral ×0.3 m/s and yaw ×1 rad/s (clipped to [−1, 1]).
+//!
+//! Tensor shapes in comments: T rollout steps, E episodes, n robots,
+//! A = E·n agents.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+use towline_proto::v1 as pb;
+use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
+
+use crate::adam::Adam;
+use crate::env::{Batch, BatchEnv, EnvError};
+use crate::nets::{gaussian_entropy, gaussian_log_prob, Actor, Critic};
+use crate::value_norm::ValueNorm;
+
+// ------------------------------------------------------------------ config
+
+/// Every hyper-parameter of a run (JSON; unset fields keep these defaults).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PpoConfig {
+    /// Seed of network initialisation, sampling and episode seeds. Default 1.
+    pub seed: u64,
+    /// Scenario trained on. Default "random".
+    pub scenario: String,
+    /// Team size. Default 1.
+    pub robots: usize,
+    /// Parallel episodes. Default 16.
+    pub envs: usize,
+    /// Steps per episode per rollout (T). Default 100.
+    pub rollout_steps: usize,
+    /// Agent-steps to train for. Default 15,000,000 (the paper's stage 1).
+    pub total_agent_steps: u64,
+    /// Actor learning rate. Default 5e-4.
+    pub actor_lr: f64,
+    /// Critic learning rate. Default 5e-4.
+    pub critic_lr: f64,
+    /// PPO epochs per rollout. Default 5.
+    pub ppo_epochs: usize,
+    /// Minibatches per epoch. Default 2.
+    pub minibatches: usize,
+    /// PPO ratio clip (clip_coef). Default 0.2.
+    pub clip_coef: f64,
+    /// Entropy bonus coefficient. Default 0.01.
+    pub entropy_coef: f64,
+    /// Value loss coefficient. Default 1.
+    pub value_coef: f64,
+    /// Huber loss delta of the value loss. Default 10.
+    pub huber_delta: f64,
+    /// Global gradient-norm clip. Default 10.
+    pub max_grad_norm: f64,
+    /// Discount γ. Default 0.99.
+    pub gamma: f32,
+    /// GAE λ. Default 0.95.
+    pub gae_lambda: f32,
+    /// Recurrent chunk length. Default 10.
+    pub chunk_len: usize,
+    /// Minutes between checkpoints. Default 10.
+    pub checkpoint_minutes: f64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            scenario: "random".into(),
+            robots: 1,
+            envs: 16,
+            rollout_steps: 100,
+            total_agent_steps: 15_000_000,
+            actor_lr: 5e-4,
+            critic_lr: 5e-4,
+            ppo_epochs: 5,
+            minibatches: 2,
+            clip_coef: 0.2,
+            entropy_coef: 0.01,
+            value_coef: 1.0,
+            huber_delta: 10.0,
+            max_grad_norm: 10.0,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            chunk_len: 10,
+            checkpoint_minutes: 10.0,
+        }
+    }
+}
+
+impl PpoConfig {
+    /// Checks ranges; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.robots == 0 || self.robots > 12 {
+            return Err(format!("robots: {} is outside 1..=12", self.robots));
+        }
+        for (f, v) in [
+            ("envs", self.envs),
+            ("rollout_steps", self.rollout_steps),
+            ("ppo_epochs", self.ppo_epochs),
+            ("minibatches", self.minibatches),
+            ("chunk_len", self.chunk_len),
+        ] {
+            if v == 0 {
+                return Err(format!("{f}: must be at least 1"));
+            }
+        }
+        if !self.rollout_steps.is_multiple_of(self.chunk_len) {
+            return Err(format!(
+                "rollout_steps: {} is not a multiple of chunk_len {}",
+                self.rollout_steps, self.chunk_len
+            ));
+        }
+        if self.minibatches > self.envs * (self.rollout_steps / self.chunk_len) {
+            return Err(format!(
+                "minibatches: {} is more than the rollout's chunks",
+                self.minibatches
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Training progress, saved in checkpoints.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// Updates done.
+    pub updates: u64,
+    /// Agent-steps collected.
+    pub agent_steps: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+}
+
+/// One update's figures (one CSV row; names as in CleanRL).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct UpdateLog {
+    /// Updates done.
+    pub update: u64,
+    /// Agent-steps so far.
+    pub agent_steps: u64,
+    /// charts/success_rate over episodes finished in this rollout.
+    pub success_rate: f32,
+    /// Episodes finished in this rollout.
+    pub episodes: usize,
+    /// charts/episode_length (s) of those.
+    pub episode_length: f32,
+    /// Mean team reward per step.
+    pub reward: f32,
+    /// losses/policy_loss.
+    pub policy_loss: f32,
+    /// losses/value_loss.
+    pub value_loss: f32,
+    /// losses/entropy.
+    pub entropy: f32,
+    /// losses/approx_kl.
+    pub approx_kl: f32,
+    /// charts/sps: agent-steps per second of wall time.
+    pub sps: f32,
+    /// Seconds spent stepping environments in this update.
+    pub env_seconds: f32,
+    /// Seconds spent learning in this update.
+    pub learn_seconds: f32,
+}
+
+/// A training failure.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// The environment failed.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// A tensor operation failed.
+    #[error("tensor: {0}")]
+    Tensor(#[from] candle_core::Error),
+    /// A bad configuration.
+    #[error("config: {0}")]
+    Config(String),
+    /// Checkpoint trouble.
+    #[error("checkpoint {path}: {problem}")]
+    Checkpoint {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        problem: String,
+    },
+}
+
+// ------------------------------------------------------------------ storage
+
+/// One value per episode per step, `[T][E]`.
+type PerStep = Vec<Vec<f32>>;
+
+/// One rollout, step-major.
+struct Rollout {
+    vectors: Vec<Vec<f32>>,     // [T][A·10]
+    grids: Vec<Vec<u8>>,        // [T][A·C·57·57]
+    global: Vec<Vec<f32>>,      // [T][E·Dc]
+    actor_h: Vec<Vec<f32>>,     // [T][A·128] (state before the step)
+    critic_h: Vec<Vec<f32>>,    // [T][E·256]
+    starts: Vec<Vec<bool>>,     // [T][E]: the step begins a new episode
+    actions: Vec<Vec<f32>>,     // [T][A·3]
+    log_probs: Vec<Vec<f32>>,   // [T][A]
+    values: Vec<Vec<f32>>,      // [T][E] (normalized)
+    rewards: Vec<Vec<f32>>,     // [T][E]
+    terminated: Vec<Vec<bool>>, // [T][E]
+    truncated: Vec<Vec<bool>>,  // [T][E]
+}
+
+impl Rollout {
+    fn new() -> Self {
+        Self {
+            vectors: vec![],
+            grids: vec![],
+            global: vec![],
+            actor_h: vec![],
+            critic_h: vec![],
+            starts: vec![],
+            actions: vec![],
+            log_probs: vec![],
+            values: vec![],
+            rewards: vec![],
+            terminated: vec![],
+            truncated: vec![],
+        }
+    }
+}
+
+// ------------------------------------------------------------------ trainer
+
+/// A MAPPO run for one team size.
+pub struct Trainer {
+    /// The configuration.
+    pub config: PpoConfig,
+    dev: Device,
+    /// The shared actor.
+    pub actor: Actor,
+    /// The critic for this team size.
+    pub critic: Critic,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    value_norm: ValueNorm,
+    env: BatchEnv,
+    /// Progress.
+    pub progress: Progress,
+    rng: rand_pcg::Pcg64Mcg,
+    batch: Batch,
+    actor_h: Vec<f32>,
+    critic_h: Vec<f32>,
+    starts: Vec<bool>,
+}
+
+const ACTOR_H: usize = 128;
+const CRITIC_H: usize = 256;
+const ACTION: usize = 3;
+const GRID: usize = GRID_CHANNELS * GRID_CELLS;
+
+fn u8_tensor(data: &[u8], rows: usize, cols: usize, dev: &Device) -> candle_core::Result<Tensor> {
+    Tensor::from_slice(data, (rows, cols), dev)?.to_dtype(DType::F32)
+}
+
+impl Trainer {
+    /// A fresh run on `server` (URL, trainer token) or an embedded server.
+    pub fn new(config: PpoConfig, server: Option<(&str, &str)>) -> Result<Self, TrainError> {
+        config.validate().map_err(TrainError::Config)?;
+        let dev = Device::Cpu;
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(config.seed);
+        let actor = Actor::new(&mut rng, &dev)?;
+        let critic = Critic::new(config.robots, &mut rng, &dev)?;
+        // Training episodes draw seeds below the evaluation range.
+        let seed_base = (config.seed << 20) % crate::eval::EVAL_SEED_BASE;
+        let mut env = BatchEnv::new(server, &config.scenario, config.robots, config.envs, seed_base)?;
+        let seeds = (0..config.envs as u64).map(|i| seed_base + i).collect();
+        let batch = env.reset(seeds)?;
+        let agents = config.envs * config.robots;
+        Ok(Self {
+            actor_opt: Adam::new(config.actor_lr),
+            critic_opt: Adam::new(config.critic_lr),
+            value_norm: ValueNorm::default(),
+            actor_h: vec![0.0; agents * ACTOR_H],
+            critic_h: vec![0.0; config.envs * CRITIC_H],
+            starts: vec![true; config.envs],
+            progress: Progress::default(),
+            config,
+            dev,
+            actor,
+            critic,
+            env,
+            rng,
+            batch,
+        })
+    }
+
+    fn agents(&self) -> usize {
+        self.config.envs * self.config.robots
+    }
+
+    // -------------------------------------------------------------- rollout
+
+    /// Collects one rollout of T steps.
+    fn collect(&mut self, log: &mut UpdateLog) -> Result<Rollout, TrainError> {
+        let (e, n, a) = (self.config.envs, self.config.robots, self.agents());
+        let dc = self.critic.body.shape.vector;
+        let mut r = Rollout::new();
+        let (mut finished, mut successes, mut length) = (0usize, 0usize, 0.0f32);
+        for _ in 0..self.config.rollout_steps {
+            let v = Tensor::from_slice(&self.batch.vectors, (a, VECTOR_DIM), &self.dev)?;
+            let g = u8_tensor(&self.batch.grids, a, GRID, &self.dev)?;
+            let h = Tensor::from_slice(&self.actor_h, (a, ACTOR_H), &self.dev)?;
+            let (mean, std, h_next) = self.actor.step(&v, &g, &h)?;
+            let noise: Vec<f32> = (0..a * ACTION).map(|_| self.rng.sample(StandardNormal)).collect();
+            let action = (&mean + (&std * Tensor::from_vec(noise, (a, ACTION), &self.dev)?)?)?;
+            let log_prob = gaussian_log_prob(&action, &mean, &std)?;
+            let gv = Tensor::from_slice(&self.batch.global_vectors, (e, dc), &self.dev)?;
+            let gg = u8_tensor(&self.batch.grids, e, n * GRID, &self.dev)?;
+            let ch = Tensor::from_slice(&self.critic_h, (e, CRITIC_H), &self.dev)?;
+            let (value, ch_next) = self.critic.step(&gv, &gg, &ch)?;
+
+            let actions: Vec<f32> = action.flatten_all()?.to_vec1()?;
+            let twists = actions
+                .chunks(ACTION)
+                .map(|c| pb::Twist {
+                    forward: c[0].clamp(-0.5, 1.0) * 0.6,
+                    lateral: c[1].clamp(-1.0, 1.0) * 0.3,
+                    yaw_rate: c[2].clamp(-1.0, 1.0),
+                })
+                .collect();
+            r.vectors.push(std::mem::take(&mut self.batch.vectors));
+            r.grids.push(std::mem::take(&mut self.batch.grids));
+            r.global.push(std::mem::take(&mut self.batch.global_vectors));
+            r.actor_h
+                .push(std::mem::replace(&mut self.actor_h, h_next.flatten_all()?.to_vec1()?));
+            r.critic_h
+                .push(std::mem::replace(&mut self.critic_h, ch_next.flatten_all()?.to_vec1()?));
+            r.starts.push(self.starts.clone());
+            r.actions.push(actions);
+            r.log_probs.push(log_prob.to_vec1()?);
+            r.values.push(value.to_vec1()?);
+
+            self.batch = self.env.step(twists)?;
+            for k in 0..e {
+                let ended = self.batch.terminated[k] || self.batch.truncated[k];
+                self.starts[k] = ended;
+                if ended {
+                    self.actor_h[k * n * ACTOR_H..(k + 1) * n * ACTOR_H].fill(0.0);
+                    self.critic_h[k * CRITIC_H..(k + 1) * CRITIC_H].fill(0.0);
+                }
+            }
+            for m in &self.batch.finished {
+                finished += 1;
+                successes += m.success as usize;
+                length += m.duration;
+            }
+            r.rewards.push(self.batch.rewards.clone());
+            r.terminated.push(self.batch.terminated.clone());
+            r.truncated.push(self.batch.truncated.clone());
+            self.progress.agent_steps += a as u64;
+        }
+        self.progress.episodes += finished as u64;
+        log.episodes = finished;
+        log.success_rate = if finished > 0 {
+            successes as f32 / finished as f32
+        } else {
+            0.0
+        };
+        log.episode_length = if finished > 0 { length / finished as f32 } else { 0.0 };
+        let steps = (r.rewards.len() * e) as f32;
+        log.reward = r.rewards.iter().flatten().sum::<f32>() / steps.max(1.0);
+        Ok(r)
+    }
+
+    // ------------------------------------------------------------------ GAE
+
+    /// Advantages and returns `[T][E]` (denormalized values). A timeout is
+    /// bootstrapped with the value of the state it ended in (the episode's
+    /// true next state is gone with the auto-reset).
+    fn gae(&self, r: &Rollout) -> Result<(PerStep, PerStep), TrainError> {
+        let (t_len, e, n) = (r.rewards.len(), self.config.envs, self.config.robots);
+        let dc = self.critic.body.shape.vector;
+        let gv = Tensor::from_slice(&self.batch.global_vectors, (e, dc), &self.dev)?;
+        let gg = u8_tensor(&self.batch.grids, e, n * GRID, &self.dev)?;
+        let ch = Tensor::from_slice(&self.critic_h, (e, CRITIC_H), &self.dev)?;
+        let last: Vec<f32> = self.critic.step(&gv, &gg, &ch)?.0.to_vec1()?;
+        let dn = |v: f32| self.value_norm.denormalize(v);
+        let (gamma, lambda) = (self.config.gamma, self.config.gae_lambda);
+        let mut adv = vec![vec![0.0f32; e]; t_len];
+        let mut ret = vec![vec![0.0f32; e]; t_len];
+        for k in 0..e {
+            let mut next_adv = 0.0;
+            for t in (0..t_len).rev() {
+                let v = dn(r.values[t][k]);
+                let (next_value, cont) = if r.terminated[t][k] {
+                    (0.0, 0.0)
+                } else if r.truncated[t][k] {
+                    (v, 0.0)
+                } else if t + 1 < t_len {
+                    (dn(r.values[t + 1][k]), 1.0)
+                } else {
+                    (dn(last[k]), 1.0)
+                };
+                let delta = r.rewards[t][k] + gamma * next_value - v;
+                // A new episode starts after a terminated or truncated step.
+                let chain = if r.terminated[t][k] || r.truncated[t][k] {
+                    0.0
+                } else {
+                    cont
+                };
+                next_adv = delta + gamma * lambda * chain * next_adv;
+                adv[t][k] = next_adv;
+                ret[t][k] = next_adv + v;
+            }
+        }
+        Ok((adv, ret))
+    }
+
+    // --------------------------------------------------------------- update
+
+    /// The recurrent PPO update over chunks of `chunk_len` steps.
+    fn update(
+        &mut self,
+        r: &Rollout,
+        adv: &[Vec<f32>],
+        ret: &[Vec<f32>],
+        log: &mut UpdateLog,
+    ) -> Result<(), TrainError> {
+        let c = &self.config;
+        let (e, n, l) = (c.envs, c.robots, c.chunk_len);
+        let dc = self.critic.body.shape.vector;
+        self.value_norm
+            .update(&ret.iter().flatten().copied().collect::<Vec<_>>());
+        // Advantage normalization over the whole rollout.
+        let flat: Vec<f32> = adv.iter().flatten().copied().collect();
+        let mean = flat.iter().sum::<f32>() / flat.len() as f32;
+        let sd = (flat.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / flat.len() as f32).sqrt() + 1e-5;
+        let chunks: Vec<(usize, usize)> = (0..e)
+            .flat_map(|k| (0..r.rewards.len() / l).map(move |s| (k, s * l)))
+            .collect();
+        let (mut pl, mut vl, mut ent, mut kl, mut count) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for _ in 0..c.ppo_epochs {
+            let mut order = chunks.clone();
+            order.shuffle(&mut self.rng);
+            let per = order.len().div_ceil(c.minibatches);
+            for group in order.chunks(per) {
+                let b = group.len();
+                // Hidden states at each chunk's start: actor [b·n, 128], critic [b, 256].
+                let mut ah = Vec::with_capacity(b * n * ACTOR_H);
+                let mut chh = Vec::with_capacity(b * CRITIC_H);
+                for &(k, t0) in group {
+                    ah.extend_from_slice(&r.actor_h[t0][k * n * ACTOR_H..(k + 1) * n * ACTOR_H]);
+                    chh.extend_from_slice(&r.critic_h[t0][k * CRITIC_H..(k + 1) * CRITIC_H]);
+                }
+                let mut ah = Tensor::from_vec(ah, (b * n, ACTOR_H), &self.dev)?;
+                let mut chh = Tensor::from_vec(chh, (b, CRITIC_H), &self.dev)?;
+                let (mut losses_pg, mut losses_v, mut entropies, mut kls) = (vec![], vec![], vec![], vec![]);
+                for step in 0..l {
+                    let (mut vec_in, mut grid_in, mut glob_in, mut act, mut old_lp) =
+                        (vec![], vec![], vec![], vec![], vec![]);
+                    let (mut a_k, mut ret_k, mut old_v, mut keep_a, mut keep_c) =
+                        (vec![], vec![], vec![], vec![], vec![]);
+                    for &(k, t0) in group {
+                        let t = t0 + step;
+                        vec_in.extend_from_slice(&r.vectors[t][k * n * VECTOR_DIM..(k + 1) * n * VECTOR_DIM]);
+                        grid_in.extend_from_slice(&r.grids[t][k * n * GRID..(k + 1) * n * GRID]);
+                        glob_in.extend_from_slice(&r.global[t][k * dc..(k + 1) * dc]);
+                        act.extend_from_slice(&r.actions[t][k * n * ACTION..(k + 1) * n * ACTION]);
+                        old_lp.extend_from_slice(&r.log_probs[t][k * n..(k + 1) * n]);
+                        let an = (adv[t][k] - mean) / sd;
+                        a_k.extend(std::iter::repeat_n(an, n));
+                        ret_k.push(self.value_norm.normalize(ret[t][k]));
+                        old_v.push(r.values[t][k]);
+                        // Inside a chunk, a new episode starts from a zero state.
+                        let keep: f32 = if step > 0 && r.starts[t][k] { 0.0 } else { 1.0 };
+                        keep_a.extend(std::iter::repeat_n(keep, n));
+                        keep_c.push(keep);
+                    }
+                    let keep_a = Tensor::from_vec(keep_a, (b * n, 1), &self.dev)?;
+                    let keep_c = Tensor::from_vec(keep_c, (b, 1), &self.dev)?;
+                    ah = ah.broadcast_mul(&keep_a)?;
+                    chh = chh.broadcast_mul(&keep_c)?;
+                    let v = Tensor::from_vec(vec_in, (b * n, VECTOR_DIM), &self.dev)?;
+                    let g = u8_tensor(&grid_in, b * n, GRID, &self.dev)?;
+                    let (mean_t, std_t, ah_next) = self.actor.step(&v, &g, &ah)?;
+                    let act = Tensor::from_vec(act, (b * n, ACTION), &self.dev)?;
+                    let lp = gaussian_log_prob(&act, &mean_t, &std_t)?;
+                    let old_lp = Tensor::from_vec(old_lp, b * n, &self.dev)?;
+                    let log_ratio = (&lp - &old_lp)?;
+                    let ratio = log_ratio.exp()?;
+                    let a_t = Tensor::from_vec(a_k, b * n, &self.dev)?;
+                    let surr1 = (&ratio * &a_t)?;
+                    let surr2 = (ratio.clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef)? * &a_t)?;
+                    losses_pg.push(surr1.minimum(&surr2)?.neg()?.mean_all()?);
+                    entropies.push(gaussian_entropy(&std_t)?.mean_all()?);
+                    kls.push(((&ratio - 1.0)? - &log_ratio)?.mean_all()?);
+                    let gv = Tensor::from_vec(glob_in, (b, dc), &self.dev)?;
+                    let gg = u8_tensor(&grid_in, b, n * GRID, &self.dev)?;
+                    let (value, chh_next) = self.critic.step(&gv, &gg, &chh)?;
+                    let ret_t = Tensor::from_vec(ret_k, b, &self.dev)?;
+                    let old_v = Tensor::from_vec(old_v, b, &self.dev)?;
+                    let clipped = (&old_v + (&value - &old_v)?.clamp(-c.clip_coef, c.clip_coef)?)?;
+                    let l1 = huber(&(&ret_t - &value)?, c.huber_delta)?;
+                    let l2 = huber(&(&ret_t - &clipped)?, c.huber_delta)?;
+                    losses_v.push(l1.maximum(&l2)?.mean_all()?);
+                    ah = ah_next;
+                    chh = chh_next;
+                }
+                let pg = (Tensor::stack(&losses_pg, 0)?.mean_all())?;
+                let vloss = (Tensor::stack(&losses_v, 0)?.mean_all())?;
+                let entropy = (Tensor::stack(&entropies, 0)?.mean_all())?;
+                let approx_kl = (Tensor::stack(&kls, 0)?.mean_all())?;
+                let loss = ((&pg - (&entropy * c.entropy_coef)?)? + (&vloss * c.value_coef)?)?;
+                let grads = loss.backward()?;
+                self.actor_opt.step(&self.actor.params.vars, &grads, c.max_grad_norm)?;
+                self.critic_opt
+                    .step(&self.critic.params.vars, &grads, c.max_grad_norm)?;
+                pl += pg.to_scalar::<f32>()?;
+                vl += vloss.to_scalar::<f32>()?;
+                ent += entropy.to_scalar::<f32>()?;
+                kl += approx_kl.to_scalar::<f32>()?;
+                count += 1.0;
+            }
+        }
+        log.policy_loss = pl / count;
+        log.value_loss = vl / count;
+        log.entropy = ent / count;
+        log.approx_kl = kl / count;
+        Ok(())
+    }
+
+    /// One rollout and one update.
+    pub fn iterate(&mut self) -> Result<UpdateLog, TrainError> {
+        let mut log = UpdateLog::default();
+        let t0 = Instant::now();
+        let r = self.collect(&mut log)?;
+        let t1 = Instant::now();
+        let (adv, ret) = self.gae(&r)?;
+        self.update(&r, &adv, &ret, &mut log)?;
+        self.progress.updates += 1;
+        log.update = self.progress.updates;
+        log.agent_steps = self.progress.agent_steps;
+        log.env_seconds = (t1 - t0).as_secs_f32();
+        log.learn_seconds = t1.elapsed().as_secs_f32();
+        log.sps = (self.config.rollout_steps * self.agents()) as f32 / t0.elapsed().as_secs_f32();
+        Ok(log)
+    }
+
+    // ----------------------------------------------------------- checkpoint
+
+    /// Writes the networks, optimizer moments, normalizer and progress to
+    /// `dir/checkpoint.safetensors` and `dir/checkpoint.json`, atomically
+    /// (temporary files, then renames, the JSON last).
+    pub fn save(&self, dir: &Path) -> Result<PathBuf, TrainError> {
+        let fail = |path: &Path, e: String| TrainError::Checkpoint {
+            path: path.display().to_string(),
+            problem: e,
+        };
+        std::fs::create_dir_all(dir).map_err(|e| fail(dir, e.to_string()))?;
+        let mut tensors = std::collections::HashMap::new();
+        for (name, var) in self.actor.params.vars.iter().chain(&self.critic.params.vars) {
+            tensors.insert(format!("param/{name}"), var.as_tensor().clone());
+        }
+        for (prefix, opt) in [("actor_opt", &self.actor_opt), ("critic_opt", &self.critic_opt)] {
+            for (k, t) in &opt.m {
+                tensors.insert(format!("{prefix}/m/{k}"), t.clone());
+            }
+            for (k, t) in &opt.v {
+                tensors.insert(format!("{prefix}/v/{k}"), t.clone());
+            }
+        }
+        let weights = dir.join("checkpoint.safetensors");
+        let tmp = dir.join("checkpoint.safetensors.tmp");
+        candle_core::safetensors::save(&tensors, &tmp).map_err(|e| fail(&tmp, e.to_string()))?;
+        std::fs::rename(&tmp, &weights).map_err(|e| fail(&weights, e.to_string()))?;
+        let meta = CheckpointMeta {
+            config: self.config.clone(),
+            progress: self.progress.clone(),
+            value_norm: self.value_norm.clone(),
+            actor_t: self.actor_opt.t,
+            critic_t: self.critic_opt.t,
+        };
+        let json = dir.join("checkpoint.json");
+        let tmp = dir.join("checkpoint.json.tmp");
+        let text = serde_json::to_string_pretty(&meta).map_err(|e| fail(&json, e.to_string()))?;
+        std::fs::write(&tmp, text).map_err(|e| fail(&tmp, e.to_string()))?;
+        std::fs::rename(&tmp, &json).map_err(|e| fail(&json, e.to_string()))?;
+        Ok(json)
+    }
+
+    /// Resumes a run from `dir`'s checkpoint on `server`. Episodes restart
+    /// from fresh seeds after the saved progress (the rollout in flight at
+    /// save time is not part of a checkpoint).
+    pub fn resume(dir: &Path, server: Option<(&str, &str)>) -> Result<Self, TrainError> {
+        let json = dir.join("checkpoint.json");
+        let fail = |e: String| TrainError::Checkpoint {
+            path: json.display().to_string(),
+            problem: e,
+        };
+        let meta: CheckpointMeta =
+            serde_json::from_str(&std::fs::read_to_string(&json).map_err(|e| fail(e.to_string()))?)
+                .map_err(|e| fail(e.to_string()))?;
+        let mut config = meta.config.clone();
+        // A different seed stream for the resumed episodes and sampling.
+        config.seed = meta
+            .config
+            .seed
+            .wrapping_add(meta.progress.updates.wrapping_mul(0x9E37_79B9));
+        let mut t = Self::new(config, server)?;
+        t.config.seed = meta.config.seed;
+        let weights = dir.join("checkpoint.safetensors");
+        let tensors = candle_core::safetensors::load(&weights, &t.dev).map_err(|e| fail(e.to_string()))?;
+        for (name, var) in t.actor.params.vars.iter().chain(&t.critic.params.vars) {
+            let saved = tensors
+                .get(&format!("param/{name}"))
+                .ok_or_else(|| fail(format!("missing tensor param/{name}")))?;
+            var.set(saved)?;
+        }
+        for (prefix, opt) in [("actor_opt", &mut t.actor_opt), ("critic_opt", &mut t.critic_opt)] {
+            for (k, v) in &tensors {
+                if let Some(name) = k.strip_prefix(&format!("{prefix}/m/")) {
+                    opt.m.insert(name.to_string(), v.clone());
+                } else if let Some(name) = k.strip_prefix(&format!("{prefix}/v/")) {
+                    opt.v.insert(name.to_string(), v.clone());
+                }
+            }
+        }
+        t.actor_opt.t = meta.actor_t;
+        t.critic_opt.t = meta.critic_t;
+        t.value_norm = meta.value_norm;
+        t.progress = meta.progress;
+        Ok(t)
+    }
+}
+
+/// What `checkpoint.json` holds.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct CheckpointMeta {
+    config: PpoConfig,
+    progress: Progress,
+    value_norm: ValueNorm,
+    actor_t: u64,
+    critic_t: u64,
+}
+
+/// Huber loss, elementwise.
+fn huber(e: &Tensor, delta: f64) -> candle_core::Result<Tensor> {
+    let a = e.abs()?;
+    let quad = (e.sqr()? * 0.5)?;
+    let lin = ((&a - 0.5 * delta)? * delta)?;
+    a.le(delta)?.where_cond(&quad, &lin)
+}

@@ -1,0 +1,90 @@
+//! A tiny-budget MAPPO run through a real (embedded) training-plane server:
+//! the losses are finite, progress counts agent-steps, and a checkpoint
+//! resumes with the same weights, optimizer step and progress.
+
+use towline_trainer::mappo::{PpoConfig, Trainer};
+
+fn tiny(robots: usize) -> PpoConfig {
+    PpoConfig {
+        robots,
+        envs: 2,
+        rollout_steps: 10,
+        chunk_len: 5,
+        ppo_epochs: 2,
+        minibatches: 2,
+        ..PpoConfig::default()
+    }
+}
+
+#[test]
+fn tiny_run_trains_and_resumes_exactly() {
+    let mut t = Trainer::new(tiny(2), None).expect("trainer");
+    let before: Vec<f32> = t.actor.params.vars[0]
+        .1
+        .as_tensor()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    for k in 1..=2 {
+        let log = t.iterate().expect("iterate");
+        assert_eq!(log.update, k);
+        assert_eq!(log.agent_steps, k * 10 * 2 * 2);
+        for (name, v) in [
+            ("policy", log.policy_loss),
+            ("value", log.value_loss),
+            ("entropy", log.entropy),
+            ("kl", log.approx_kl),
+        ] {
+            assert!(v.is_finite(), "{name} loss {v}");
+        }
+        assert!(
+            log.approx_kl >= -1e-6 && log.approx_kl < 1.0,
+            "approx_kl {}",
+            log.approx_kl
+        );
+    }
+    let after: Vec<f32> = t.actor.params.vars[0]
+        .1
+        .as_tensor()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    assert_ne!(before, after, "the actor must learn something");
+
+    let dir = std::env::temp_dir().join(format!("towline-ckpt-{}", std::process::id()));
+    t.save(&dir).expect("save");
+    let r = Trainer::resume(&dir, None).expect("resume");
+    assert_eq!(r.progress, t.progress);
+    for ((n1, v1), (n2, v2)) in t
+        .actor
+        .params
+        .vars
+        .iter()
+        .chain(&t.critic.params.vars)
+        .zip(r.actor.params.vars.iter().chain(&r.critic.params.vars))
+    {
+        assert_eq!(n1, n2);
+        let a: Vec<f32> = v1.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = v2.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        assert_eq!(a, b, "{n1} differs after resume");
+    }
+    assert!(!dir.join("checkpoint.json.tmp").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_configs_name_the_field() {
+    let c = PpoConfig {
+        rollout_steps: 12,
+        chunk_len: 5,
+        ..PpoConfig::default()
+    };
+    assert!(c.validate().unwrap_err().starts_with("rollout_steps:"));
+    let c = PpoConfig {
+        robots: 13,
+        ..PpoConfig::default()
+    };
+    assert!(c.validate().unwrap_err().starts_with("robots:"));
+}
