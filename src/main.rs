@@ -37,6 +37,8 @@ enum Command {
     Replay(cmd::replay::ReplayArgs),
     /// Draw a scenario's start state (or a trajectory) as SVG or PNG.
     Render(cmd::render::RenderArgs),
+    /// Train the shared actor with MAPPO (one team size, resumable).
+    Train(cmd::train::TrainArgs),
     /// Evaluate a policy on unseen random maps (the paper's Table I).
     Eval(cmd::eval::EvalArgs),
     /// Benchmarks of the hot paths.
@@ -52,6 +54,7 @@ fn main() -> ExitCode {
         Command::Replay(args) => cmd::replay::run(args),
         Command::Render(args) => cmd::render::run(args),
         Command::Eval(args) => cmd::eval::run(args),
+        Command::Train(args) => cmd::train::run(args),
         Command::Bench(args) => cmd::bench::run(args),
     };
     match result {

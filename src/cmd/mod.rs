@@ -6,6 +6,7 @@ pub mod demo;
 pub mod eval;
 pub mod render;
 pub mod replay;
+pub mod train;
 
 use std::path::PathBuf;
 

@@ -8,4 +8,5 @@ pub mod env;
 pub mod eval;
 pub mod mappo;
 pub mod nets;
+pub mod run;
 pub mod value_norm;

@@ -54,7 +54,8 @@ pub struct PpoConfig {
     pub critic_lr: f64,
     /// PPO epochs per rollout. Default 5.
     pub ppo_epochs: usize,
-    /// Minibatches per epoch. Default 2.
+    /// Minibatches per epoch. Default 1 (one batch of every chunk: small
+    /// batches leave the 2 cores idle between tiny matmuls).
     pub minibatches: usize,
     /// PPO ratio clip (clip_coef). Default 0.2.
     pub clip_coef: f64,
@@ -88,7 +89,7 @@ impl Default for PpoConfig {
             actor_lr: 5e-4,
             critic_lr: 5e-4,
             ppo_epochs: 5,
-            minibatches: 2,
+            minibatches: 1,
             clip_coef: 0.2,
             entropy_coef: 0.01,
             value_coef: 1.0,

@@ -1,0 +1,89 @@
+//! `towline train`: MAPPO on one team size, resumable, with a progress bar.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use towline_trainer::mappo::PpoConfig;
+
+/// Arguments of `towline train`.
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// Run folder: config.json, progress.csv and the checkpoint. A folder
+    /// with a checkpoint is resumed.
+    #[arg(long, default_value = "runs/train")]
+    pub out: PathBuf,
+    /// Hyper-parameters as JSON (fields of PpoConfig; unset keep defaults).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Team size (overrides the config).
+    #[arg(long)]
+    pub robots: Option<usize>,
+    /// Training-plane server URL; none starts an embedded server on loopback.
+    #[arg(long)]
+    pub server: Option<String>,
+    /// Trainer token for --server.
+    #[arg(long, env = "TOWLINE_TRAINER_TOKEN", hide_env_values = true)]
+    pub trainer_token: Option<String>,
+    /// Stop after this many updates (the budget otherwise).
+    #[arg(long)]
+    pub updates: Option<u64>,
+}
+
+/// Trains until the budget, --updates, or Ctrl-C / SIGTERM (which saves a
+/// checkpoint first).
+pub fn run(args: TrainArgs) -> Result<()> {
+    let mut config: PpoConfig = match &args.config {
+        Some(p) => towline_server::world::params::load_json(p)?,
+        None => PpoConfig::default(),
+    };
+    if let Some(n) = args.robots {
+        config.robots = n;
+    }
+    let server = match (&args.server, &args.trainer_token) {
+        (Some(u), Some(t)) => Some((u.as_str(), t.as_str())),
+        (Some(_), None) => anyhow::bail!("--server needs --trainer-token (or TOWLINE_TRAINER_TOKEN)"),
+        _ => None,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    std::thread::spawn(move || {
+        if let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() {
+            rt.block_on(towline_server::serve_cli::shutdown_signal());
+            flag.store(true, Ordering::SeqCst);
+        }
+    });
+    let total = config.total_agent_steps;
+    let bar = ProgressBar::new(total).with_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {human_pos}/{human_len} agent-steps, eta {eta}")
+            .context("progress style")?,
+    );
+    let robots = config.robots;
+    println!(
+        "training {} robot(s) on {} into {}",
+        robots,
+        config.scenario,
+        args.out.display()
+    );
+    let trainer = towline_trainer::run::run(&args.out, config, server, args.updates, &stop, |t, log| {
+        bar.set_position(t.progress.agent_steps);
+        bar.set_message(format!(
+            "stage {robots} robot(s), update {}, success {:.0} %, {:.0} sps",
+            log.update,
+            100.0 * log.success_rate,
+            log.sps
+        ));
+    })?;
+    bar.finish_and_clear();
+    println!(
+        "stopped after {} updates, {} agent-steps, {} episodes; checkpoint in {}",
+        trainer.progress.updates,
+        trainer.progress.agent_steps,
+        trainer.progress.episodes,
+        args.out.display()
+    );
+    Ok(())
+}
