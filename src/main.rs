@@ -9,6 +9,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod cmd;
+mod curves;
 mod picture;
 
 /// mimalloc instead of glibc malloc: glibc hands large freed buffers back to
@@ -39,6 +40,8 @@ enum Command {
     Render(cmd::render::RenderArgs),
     /// Train the shared actor with MAPPO (one team size, resumable).
     Train(cmd::train::TrainArgs),
+    /// Draw a training run's curves (from its progress.csv) as PNG or SVG.
+    Curves(cmd::train::CurvesArgs),
     /// Evaluate a policy on unseen random maps (the paper's Table I).
     Eval(cmd::eval::EvalArgs),
     /// Benchmarks of the hot paths.
@@ -55,6 +58,7 @@ fn main() -> ExitCode {
         Command::Render(args) => cmd::render::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Train(args) => cmd::train::run(args),
+        Command::Curves(args) => cmd::train::curves(args),
         Command::Bench(args) => cmd::bench::run(args),
     };
     match result {

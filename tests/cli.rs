@@ -123,3 +123,29 @@ fn randomization_file_is_used_and_its_errors_name_the_field() {
         text(&out)
     );
 }
+
+#[test]
+fn curves_are_drawn_from_a_progress_csv_with_labels() {
+    let dir = fresh_dir("curves");
+    let header = "update,agent_steps,charts/success_rate,episodes,charts/episode_length,charts/reward,losses/policy_loss,losses/value_loss,losses/entropy,losses/approx_kl,charts/sps,time/env_s,time/learn_s";
+    let rows: Vec<String> = (1..=20)
+        .map(|k| {
+            format!(
+                "{k},{},{},5,30,0.01,-0.01,0.5,3.2,0.01,100,1,10",
+                k * 1600,
+                k as f32 / 40.0
+            )
+        })
+        .collect();
+    std::fs::write(dir.join("progress.csv"), format!("{header}\n{}\n", rows.join("\n"))).expect("csv");
+    let out = towline(&dir, &["curves", ".", "--out", "c.svg"]);
+    assert!(out.status.success(), "{:?}", text(&out));
+    let svg = std::fs::read_to_string(dir.join("c.svg")).expect("svg");
+    assert!(
+        svg.contains("success rate") && svg.contains("agent-steps"),
+        "labels missing"
+    );
+    let out = towline(&dir, &["curves", "."]);
+    assert!(out.status.success(), "{:?}", text(&out));
+    assert_eq!(&std::fs::read(dir.join("curves.png")).expect("png")[1..4], b"PNG");
+}

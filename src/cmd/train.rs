@@ -68,8 +68,15 @@ pub fn run(args: TrainArgs) -> Result<()> {
         config.scenario,
         args.out.display()
     );
+    let csv = args.out.join("progress.csv");
+    let curves = args.out.join("curves.png");
     let trainer = towline_trainer::run::run(&args.out, config, server, args.updates, &stop, |t, log| {
         bar.set_position(t.progress.agent_steps);
+        if log.update % 10 == 0 {
+            if let Err(e) = crate::curves::write(&csv, &curves) {
+                bar.println(format!("curves not drawn: {e:#}"));
+            }
+        }
         bar.set_message(format!(
             "stage {robots} robot(s), update {}, success {:.0} %, {:.0} sps",
             log.update,
@@ -78,6 +85,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
         ));
     })?;
     bar.finish_and_clear();
+    crate::curves::write(&csv, &curves)?;
+    println!("curves: {}", curves.display());
     println!(
         "stopped after {} updates, {} agent-steps, {} episodes; checkpoint in {}",
         trainer.progress.updates,
@@ -85,5 +94,23 @@ pub fn run(args: TrainArgs) -> Result<()> {
         trainer.progress.episodes,
         args.out.display()
     );
+    Ok(())
+}
+
+/// Arguments of `towline curves`.
+#[derive(Args, Debug)]
+pub struct CurvesArgs {
+    /// The run folder (with progress.csv).
+    pub run: PathBuf,
+    /// Output picture; default RUN/curves.png.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Draws a run's curves.
+pub fn curves(args: CurvesArgs) -> Result<()> {
+    let out = args.out.unwrap_or_else(|| args.run.join("curves.png"));
+    crate::curves::write(&args.run.join("progress.csv"), &out)?;
+    println!("{}", out.display());
     Ok(())
 }
