@@ -149,3 +149,54 @@ fn curves_are_drawn_from_a_progress_csv_with_labels() {
     assert!(out.status.success(), "{:?}", text(&out));
     assert_eq!(&std::fs::read(dir.join("curves.png")).expect("png")[1..4], b"PNG");
 }
+
+#[test]
+fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
+    let dir = fresh_dir("train-eval");
+    std::fs::write(
+        dir.join("tiny.json"),
+        r#"{"envs": 2, "rollout_steps": 10, "chunk_len": 5, "ppo_epochs": 1}"#,
+    )
+    .expect("config");
+    let out = towline(
+        &dir,
+        &["train", "--out", "run", "--config", "tiny.json", "--updates", "1"],
+    );
+    assert!(out.status.success(), "{:?}", text(&out));
+    assert!(
+        text(&out).0.contains("stopped after 1 updates, 20 agent-steps"),
+        "{:?}",
+        text(&out)
+    );
+    for f in [
+        "config.json",
+        "progress.csv",
+        "checkpoint.json",
+        "checkpoint.safetensors",
+        "curves.png",
+    ] {
+        assert!(dir.join("run").join(f).exists(), "{f} missing");
+    }
+    let out = towline(
+        &dir,
+        &["eval", "--policy", "run", "--robots", "1", "--maps", "3", "--out", "ev"],
+    );
+    assert!(out.status.success(), "{:?}", text(&out));
+    let table: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("ev/table.json")).expect("json")).expect("parse");
+    assert_eq!(table[0]["maps"], 3);
+    let rate = table[0]["success_rate"].as_f64().expect("rate");
+    assert!((0.0..=1.0).contains(&rate));
+    // A typo in the config is refused, naming the field.
+    std::fs::write(dir.join("typo.json"), r#"{"env": 2}"#).expect("config");
+    let out = towline(
+        &dir,
+        &["train", "--out", "run2", "--config", "typo.json", "--updates", "1"],
+    );
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        text(&out).1.contains("typo.json: env: unknown field `env`"),
+        "{:?}",
+        text(&out)
+    );
+}

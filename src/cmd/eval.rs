@@ -12,7 +12,8 @@ use towline_trainer::eval::{self, TableRow};
 /// Arguments of `towline eval`.
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// Policy: `baseline` (the non-learned controller).
+    /// Policy: `baseline` (the non-learned controller) or a training run
+    /// folder (its checkpoint's actor, deterministic).
     #[arg(long, default_value = "baseline")]
     pub policy: String,
     /// Team sizes, comma separated.
@@ -34,9 +35,25 @@ pub struct EvalArgs {
 
 /// Runs the evaluation and writes the table.
 pub fn run(args: EvalArgs) -> Result<()> {
-    if args.policy != "baseline" {
-        bail!("--policy: unknown policy {:?}; available: baseline", args.policy);
-    }
+    let learned = if args.policy == "baseline" {
+        None
+    } else {
+        let dir = std::path::Path::new(&args.policy);
+        if !dir.join("checkpoint.safetensors").exists() {
+            bail!(
+                "--policy: {:?} is neither `baseline` nor a run folder with a checkpoint",
+                args.policy
+            );
+        }
+        Some(std::sync::Arc::new(towline_trainer::policy::load_actor(dir)?))
+    };
+    let make =
+        |learned: &Option<std::sync::Arc<towline_trainer::nets::Actor>>| -> Box<dyn towline_agent::policy::Policy> {
+            match learned {
+                Some(a) => Box::new(towline_trainer::policy::ActorPolicy::new(std::sync::Arc::clone(a))),
+                None => Box::new(Baseline::default()),
+            }
+        };
     let scenario = Scenario::resolve(&args.scenario)?;
     let mut rows: Vec<TableRow> = Vec::new();
     for &n in &args.robots {
@@ -44,14 +61,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
             ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} maps, eta {eta}").context("progress style")?,
         );
         bar.set_message(format!("{n} robot(s)"));
-        let metrics = eval::evaluate(
-            &scenario,
-            n,
-            args.maps,
-            args.threads,
-            &|| Box::new(Baseline::default()),
-            &|| bar.inc(1),
-        )?;
+        let metrics = eval::evaluate(&scenario, n, args.maps, args.threads, &|| make(&learned), &|| {
+            bar.inc(1)
+        })?;
         bar.finish_and_clear();
         rows.push(TableRow::from_metrics(n, &metrics));
     }

@@ -8,5 +8,6 @@ pub mod env;
 pub mod eval;
 pub mod mappo;
 pub mod nets;
+pub mod policy;
 pub mod run;
 pub mod value_norm;

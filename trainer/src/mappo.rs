@@ -333,10 +333,13 @@ impl Trainer {
             let actions: Vec<f32> = action.flatten_all()?.to_vec1()?;
             let twists = actions
                 .chunks(ACTION)
-                .map(|c| pb::Twist {
-                    forward: c[0].clamp(-0.5, 1.0) * 0.6,
-                    lateral: c[1].clamp(-1.0, 1.0) * 0.3,
-                    yaw_rate: c[2].clamp(-1.0, 1.0),
+                .map(|c| {
+                    let t = action_to_twist(c);
+                    pb::Twist {
+                        forward: t.forward,
+                        lateral: t.lateral,
+                        yaw_rate: t.yaw_rate,
+                    }
                 })
                 .collect();
             r.vectors.push(std::mem::take(&mut self.batch.vectors));
@@ -652,6 +655,17 @@ struct CheckpointMeta {
     value_norm: ValueNorm,
     actor_t: u64,
     critic_t: u64,
+}
+
+/// An action of the Gaussian (units of the robot's limits) as a velocity
+/// command: forward ×0.6 m/s clipped to [−0.5, 1], lateral ×0.3 m/s and yaw
+/// ×1 rad/s clipped to [−1, 1].
+pub fn action_to_twist(a: &[f32]) -> towline_server::world::physics::Twist {
+    towline_server::world::physics::Twist {
+        forward: a[0].clamp(-0.5, 1.0) * 0.6,
+        lateral: a[1].clamp(-1.0, 1.0) * 0.3,
+        yaw_rate: a[2].clamp(-1.0, 1.0),
+    }
 }
 
 /// Huber loss, elementwise.

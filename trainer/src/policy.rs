@@ -1,0 +1,80 @@
+//! The trained actor as a decentralized policy (in-process, candle): the
+//! checkpoint's weights, one robot's observation in, the Gaussian's mean as
+//! the command (deterministic evaluation), the GRU state carried along.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use candle_core::{DType, Device, Tensor};
+use rand::SeedableRng;
+use towline_agent::policy::{Policy, PolicyOutput};
+use towline_server::world::observe::{Observation, GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
+
+use crate::mappo::{action_to_twist, TrainError};
+use crate::nets::Actor;
+
+/// Loads the actor of the checkpoint in `dir` (`checkpoint.safetensors`).
+pub fn load_actor(dir: &Path) -> Result<Actor, TrainError> {
+    let path = dir.join("checkpoint.safetensors");
+    let fail = |e: String| TrainError::Checkpoint {
+        path: path.display().to_string(),
+        problem: e,
+    };
+    let tensors = candle_core::safetensors::load(&path, &Device::Cpu).map_err(|e| fail(e.to_string()))?;
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0);
+    let actor = Actor::new(&mut rng, &Device::Cpu)?;
+    for (name, var) in &actor.params.vars {
+        let saved = tensors
+            .get(&format!("param/{name}"))
+            .ok_or_else(|| fail(format!("missing tensor param/{name}")))?;
+        var.set(saved)?;
+    }
+    Ok(actor)
+}
+
+/// One robot's instance of the trained actor.
+pub struct ActorPolicy {
+    actor: Arc<Actor>,
+}
+
+impl ActorPolicy {
+    /// A policy sharing `actor`'s weights.
+    pub fn new(actor: Arc<Actor>) -> Self {
+        Self { actor }
+    }
+
+    fn forward(&self, o: &Observation, hidden: &[f32]) -> candle_core::Result<PolicyOutput> {
+        let dev = Device::Cpu;
+        let v = Tensor::from_slice(&o.vector, (1, VECTOR_DIM), &dev)?;
+        let g = Tensor::from_slice(&o.grids, (1, GRID_CHANNELS * GRID_CELLS), &dev)?.to_dtype(DType::F32)?;
+        let h = if hidden.len() == 128 {
+            Tensor::from_slice(hidden, (1, 128), &dev)?
+        } else {
+            Tensor::zeros((1, 128), DType::F32, &dev)?
+        };
+        let (mean, std, next) = self.actor.step(&v, &g, &h)?;
+        let mean: Vec<f32> = mean.flatten_all()?.to_vec1()?;
+        let std: Vec<f32> = std.flatten_all()?.to_vec1()?;
+        Ok(PolicyOutput {
+            mean: action_to_twist(&mean),
+            std: [std[0], std[1], std[2]],
+            hidden: next.flatten_all()?.to_vec1()?,
+        })
+    }
+}
+
+impl Policy for ActorPolicy {
+    fn initial_hidden(&self) -> Vec<f32> {
+        vec![0.0; 128]
+    }
+
+    fn act(&mut self, observation: &Observation, hidden: &[f32]) -> PolicyOutput {
+        // A tensor error here is a bug in shapes fixed at compile time; stop
+        // the robot rather than panic.
+        self.forward(observation, hidden).unwrap_or(PolicyOutput {
+            mean: Default::default(),
+            std: [0.0; 3],
+            hidden: hidden.to_vec(),
+        })
+    }
+}
