@@ -59,7 +59,9 @@ impl Adam {
         let bc2 = 1.0 - self.beta2.powi(self.t as i32);
         for (name, var) in vars {
             let Some(g) = grads.get(var.as_tensor()) else { continue };
-            let g = (g * scale)?;
+            // Detached: moments must not drag the history of every earlier
+            // step along (that graph grows without bound).
+            let g = (g.detach() * scale)?;
             let m = match self.m.get(name) {
                 Some(m) => ((m * self.beta1)? + (&g * (1.0 - self.beta1))?)?,
                 None => (&g * (1.0 - self.beta1))?,
@@ -68,11 +70,36 @@ impl Adam {
                 Some(v) => ((v * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?,
                 None => (g.sqr()? * (1.0 - self.beta2))?,
             };
+            let (m, v) = (m.detach(), v.detach());
             let update = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + self.eps)?)?;
-            var.set(&(var.as_tensor() - (update * self.lr)?)?)?;
+            var.set(&(var.as_tensor().detach() - (update * self.lr)?)?)?;
             self.m.insert(name.clone(), m);
             self.v.insert(name.clone(), v);
         }
         Ok(norm)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn moments_carry_no_graph_and_descend() -> Result<()> {
+        let x = Var::new(&[3.0f32, -2.0], &Device::Cpu)?;
+        let vars = vec![("x".to_string(), x.clone())];
+        let mut adam = Adam::new(0.1);
+        for _ in 0..200 {
+            let loss = x.as_tensor().sqr()?.sum_all()?;
+            adam.step(&vars, &loss.backward()?, 10.0)?;
+        }
+        assert!(
+            !adam.m["x"].track_op() && !adam.v["x"].track_op(),
+            "moments keep a graph"
+        );
+        let v: Vec<f32> = x.as_tensor().to_vec1()?;
+        assert!(v.iter().all(|a| a.abs() < 0.1), "did not descend: {v:?}");
+        Ok(())
     }
 }
