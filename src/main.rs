@@ -12,11 +12,6 @@ mod cmd;
 mod curves;
 mod picture;
 
-/// mimalloc instead of glibc malloc: glibc hands large freed buffers back to
-/// the OS and faults them in again on the next step, which costs the hot
-/// paths (stepping, encoding) dearly on many threads.
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 /// Decentralized multi-robot cable towing: simulation, agents and training.
 #[derive(Parser, Debug)]
