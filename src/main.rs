@@ -12,7 +12,6 @@ mod cmd;
 mod curves;
 mod picture;
 
-
 /// Decentralized multi-robot cable towing: simulation, agents and training.
 #[derive(Parser, Debug)]
 #[command(name = "towline", version, about)]

@@ -10,4 +10,5 @@ pub mod mappo;
 pub mod nets;
 pub mod policy;
 pub mod run;
+pub mod tensorboard;
 pub mod value_norm;

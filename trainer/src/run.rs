@@ -1,5 +1,6 @@
 //! A training run on disk: its folder holds `config.json` (written first),
-//! `progress.csv` (one row per update) and the checkpoint. Starting a run in
+//! `progress.csv` (one row per update), TensorBoard event files (the same
+//! figures) and the checkpoint. Starting a run in
 //! a folder that has a checkpoint resumes it.
 
 use std::io::Write;
@@ -64,6 +65,7 @@ pub fn run(
     if new_file {
         writeln!(csv, "{CSV_HEADER}").map_err(io)?;
     }
+    let mut events = crate::tensorboard::EventWriter::create(dir).map_err(io)?;
     let mut last_save = Instant::now();
     let mut done = 0u64;
     while trainer.progress.agent_steps < trainer.config.total_agent_steps
@@ -73,6 +75,18 @@ pub fn run(
         let log = trainer.iterate()?;
         writeln!(csv, "{}", row(&log)).map_err(io)?;
         csv.flush().map_err(io)?;
+        let scalars = [
+            ("charts/success_rate", log.success_rate),
+            ("charts/episode_length", log.episode_length),
+            ("charts/reward", log.reward),
+            ("charts/sps", log.sps),
+            ("losses/policy_loss", log.policy_loss),
+            ("losses/value_loss", log.value_loss),
+            ("losses/entropy", log.entropy),
+            ("losses/approx_kl", log.approx_kl),
+            ("curriculum/team_size", trainer.config.robots as f32),
+        ];
+        events.scalars(log.agent_steps as i64, &scalars).map_err(io)?;
         on_update(&trainer, &log);
         done += 1;
         if last_save.elapsed().as_secs_f64() >= trainer.config.checkpoint_minutes * 60.0 {
