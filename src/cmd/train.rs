@@ -31,6 +31,11 @@ pub struct TrainArgs {
     /// Stop after this many updates (the budget otherwise).
     #[arg(long)]
     pub updates: Option<u64>,
+    /// A team-size curriculum ROBOTS:AGENT_STEPS,... run stage by stage in
+    /// --out (stage k starts from stage k−1's actor, distils against every
+    /// earlier stage's); `paper` is 1:15000000,2:10000000,3:10000000,4:15000000.
+    #[arg(long)]
+    pub curriculum: Option<String>,
 }
 
 /// Trains until the budget, --updates, or Ctrl-C / SIGTERM (which saves a
@@ -68,9 +73,51 @@ pub fn run(args: TrainArgs) -> Result<()> {
         config.scenario,
         args.out.display()
     );
+    if let Some(spec) = &args.curriculum {
+        let stages = if spec == "paper" {
+            towline_trainer::run::PAPER_STAGES.to_vec()
+        } else {
+            towline_trainer::run::parse_stages(spec).map_err(|e| anyhow::anyhow!(e))?
+        };
+        let total: u64 = stages.iter().map(|s| s.agent_steps).sum();
+        bar.set_length(total);
+        let offsets: Vec<u64> = stages
+            .iter()
+            .scan(0, |acc, s| {
+                let o = *acc;
+                *acc += s.agent_steps;
+                Some(o)
+            })
+            .collect();
+        let done = towline_trainer::run::run_curriculum(&args.out, config, &stages, server, &stop, |k, t, log| {
+            bar.set_position(offsets[k] + t.progress.agent_steps);
+            bar.set_message(format!(
+                "stage {}/{} ({} robots), update {}, success {:.0} %",
+                k + 1,
+                stages.len(),
+                stages[k].robots,
+                log.update,
+                100.0 * log.success_rate
+            ));
+        })?;
+        bar.finish_and_clear();
+        for (k, s) in stages.iter().enumerate() {
+            let dir = towline_trainer::run::stage_dir(&args.out, k, *s);
+            if dir.join("progress.csv").exists() {
+                crate::curves::write(&dir.join("progress.csv"), &dir.join("curves.png"))?;
+            }
+        }
+        println!(
+            "curriculum: {done} of {} stages finished in {}",
+            stages.len(),
+            args.out.display()
+        );
+        return Ok(());
+    }
     let csv = args.out.join("progress.csv");
     let curves = args.out.join("curves.png");
-    let trainer = towline_trainer::run::run(&args.out, config, server, args.updates, &stop, |t, log| {
+    let start = towline_trainer::run::StageStart::default();
+    let trainer = towline_trainer::run::run(&args.out, config, server, args.updates, &stop, start, |t, log| {
         bar.set_position(t.progress.agent_steps);
         if log.update % 10 == 0 {
             if let Err(e) = crate::curves::write(&csv, &curves) {

@@ -27,7 +27,7 @@ use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 
 use crate::adam::Adam;
 use crate::env::{Batch, BatchEnv, EnvError};
-use crate::nets::{gaussian_entropy, gaussian_log_prob, Actor, Critic};
+use crate::nets::{gaussian_entropy, gaussian_kl, gaussian_log_prob, Actor, Critic};
 use crate::value_norm::ValueNorm;
 
 // ------------------------------------------------------------------ config
@@ -75,6 +75,13 @@ pub struct PpoConfig {
     pub chunk_len: usize,
     /// Minutes between checkpoints. Default 10.
     pub checkpoint_minutes: f64,
+    /// Distillation weight β of β/(K)·Σ_j KL(p_j ‖ p) against the K frozen
+    /// actors of earlier curriculum stages (ours: the paper gives no value).
+    /// Default 1. 0 is the "no distillation" ablation.
+    pub distill_coef: f64,
+    /// Give the critic the privileged values (randomization, time). Default
+    /// true; false is the "critic without privileged state" ablation.
+    pub critic_privileged: bool,
 }
 
 impl Default for PpoConfig {
@@ -99,6 +106,8 @@ impl Default for PpoConfig {
             gae_lambda: 0.95,
             chunk_len: 10,
             checkpoint_minutes: 10.0,
+            distill_coef: 1.0,
+            critic_privileged: true,
         }
     }
 }
@@ -170,6 +179,8 @@ pub struct UpdateLog {
     pub entropy: f32,
     /// losses/approx_kl.
     pub approx_kl: f32,
+    /// losses/distill: β·mean KL(teacher ‖ actor) over earlier stages' actors.
+    pub distill_loss: f32,
     /// charts/sps: agent-steps per second of wall time.
     pub sps: f32,
     /// Seconds spent stepping environments in this update.
@@ -207,18 +218,19 @@ type PerStep = Vec<Vec<f32>>;
 
 /// One rollout, step-major.
 struct Rollout {
-    vectors: Vec<Vec<f32>>,     // [T][A·10]
-    grids: Vec<Vec<u8>>,        // [T][A·C·57·57]
-    global: Vec<Vec<f32>>,      // [T][E·Dc]
-    actor_h: Vec<Vec<f32>>,     // [T][A·128] (state before the step)
-    critic_h: Vec<Vec<f32>>,    // [T][E·256]
-    starts: Vec<Vec<bool>>,     // [T][E]: the step begins a new episode
-    actions: Vec<Vec<f32>>,     // [T][A·3]
-    log_probs: Vec<Vec<f32>>,   // [T][A]
-    values: Vec<Vec<f32>>,      // [T][E] (normalized)
-    rewards: Vec<Vec<f32>>,     // [T][E]
-    terminated: Vec<Vec<bool>>, // [T][E]
-    truncated: Vec<Vec<bool>>,  // [T][E]
+    vectors: Vec<Vec<f32>>,        // [T][A·10]
+    grids: Vec<Vec<u8>>,           // [T][A·C·57·57]
+    global: Vec<Vec<f32>>,         // [T][E·Dc]
+    actor_h: Vec<Vec<f32>>,        // [T][A·128] (state before the step)
+    teacher_h: Vec<Vec<Vec<f32>>>, // [T][K][A·128] frozen actors' states
+    critic_h: Vec<Vec<f32>>,       // [T][E·256]
+    starts: Vec<Vec<bool>>,        // [T][E]: the step begins a new episode
+    actions: Vec<Vec<f32>>,        // [T][A·3]
+    log_probs: Vec<Vec<f32>>,      // [T][A]
+    values: Vec<Vec<f32>>,         // [T][E] (normalized)
+    rewards: Vec<Vec<f32>>,        // [T][E]
+    terminated: Vec<Vec<bool>>,    // [T][E]
+    truncated: Vec<Vec<bool>>,     // [T][E]
 }
 
 impl Rollout {
@@ -228,6 +240,7 @@ impl Rollout {
             grids: vec![],
             global: vec![],
             actor_h: vec![],
+            teacher_h: vec![],
             critic_h: vec![],
             starts: vec![],
             actions: vec![],
@@ -262,6 +275,9 @@ pub struct Trainer {
     actor_h: Vec<f32>,
     critic_h: Vec<f32>,
     starts: Vec<bool>,
+    /// Frozen actors of earlier curriculum stages (distillation teachers).
+    teachers: Vec<Actor>,
+    teacher_h: Vec<Vec<f32>>,
 }
 
 const ACTOR_H: usize = 128;
@@ -287,13 +303,15 @@ impl Trainer {
         let seeds = (0..config.envs as u64).map(|i| seed_base + i).collect();
         let batch = env.reset(seeds)?;
         let agents = config.envs * config.robots;
-        Ok(Self {
+        let mut trainer = Self {
             actor_opt: Adam::new(config.actor_lr),
             critic_opt: Adam::new(config.critic_lr),
             value_norm: ValueNorm::default(),
             actor_h: vec![0.0; agents * ACTOR_H],
             critic_h: vec![0.0; config.envs * CRITIC_H],
             starts: vec![true; config.envs],
+            teachers: Vec::new(),
+            teacher_h: Vec::new(),
             progress: Progress::default(),
             config,
             dev,
@@ -302,11 +320,30 @@ impl Trainer {
             env,
             rng,
             batch,
-        })
+        };
+        trainer.mask_privileged();
+        Ok(trainer)
     }
 
     fn agents(&self) -> usize {
         self.config.envs * self.config.robots
+    }
+
+    /// Starts this stage's actor from `init` (the previous stage's) and
+    /// distils against the frozen `teachers` (every earlier stage's final
+    /// actor); the critic stays fresh.
+    pub fn set_curriculum(&mut self, init: Option<&Actor>, teachers: Vec<Actor>) -> Result<(), TrainError> {
+        if let Some(init) = init {
+            for ((n1, v1), (n2, v2)) in self.actor.params.vars.iter().zip(&init.params.vars) {
+                if n1 != n2 {
+                    return Err(TrainError::Config(format!("actor parameter {n1} does not match {n2}")));
+                }
+                v1.set(v2.as_tensor())?;
+            }
+        }
+        self.teacher_h = vec![vec![0.0; self.agents() * ACTOR_H]; teachers.len()];
+        self.teachers = teachers;
+        Ok(())
     }
 
     // -------------------------------------------------------------- rollout
@@ -322,6 +359,16 @@ impl Trainer {
             let g = u8_tensor(&self.batch.grids, a, GRID, &self.dev)?;
             let h = Tensor::from_slice(&self.actor_h, (a, ACTOR_H), &self.dev)?;
             let (mean, std, h_next) = self.actor.step(&v, &g, &h)?;
+            // The teachers follow the same observations to keep their own states.
+            let mut teacher_before = Vec::with_capacity(self.teachers.len());
+            for (j, teacher) in self.teachers.iter().enumerate() {
+                let th = Tensor::from_slice(&self.teacher_h[j], (a, ACTOR_H), &self.dev)?;
+                let (_, _, th_next) = teacher.step(&v, &g, &th)?;
+                teacher_before.push(std::mem::replace(
+                    &mut self.teacher_h[j],
+                    th_next.flatten_all()?.to_vec1()?,
+                ));
+            }
             let noise: Vec<f32> = (0..a * ACTION).map(|_| self.rng.sample(StandardNormal)).collect();
             let action = (&mean + (&std * Tensor::from_vec(noise, (a, ACTION), &self.dev)?)?)?;
             let log_prob = gaussian_log_prob(&action, &mean, &std)?;
@@ -349,17 +396,22 @@ impl Trainer {
                 .push(std::mem::replace(&mut self.actor_h, h_next.flatten_all()?.to_vec1()?));
             r.critic_h
                 .push(std::mem::replace(&mut self.critic_h, ch_next.flatten_all()?.to_vec1()?));
+            r.teacher_h.push(teacher_before);
             r.starts.push(self.starts.clone());
             r.actions.push(actions);
             r.log_probs.push(log_prob.to_vec1()?);
             r.values.push(value.to_vec1()?);
 
             self.batch = self.env.step(twists)?;
+            self.mask_privileged();
             for k in 0..e {
                 let ended = self.batch.terminated[k] || self.batch.truncated[k];
                 self.starts[k] = ended;
                 if ended {
                     self.actor_h[k * n * ACTOR_H..(k + 1) * n * ACTOR_H].fill(0.0);
+                    for th in &mut self.teacher_h {
+                        th[k * n * ACTOR_H..(k + 1) * n * ACTOR_H].fill(0.0);
+                    }
                     self.critic_h[k * CRITIC_H..(k + 1) * CRITIC_H].fill(0.0);
                 }
             }
@@ -384,6 +436,18 @@ impl Trainer {
         let steps = (r.rewards.len() * e) as f32;
         log.reward = r.rewards.iter().flatten().sum::<f32>() / steps.max(1.0);
         Ok(r)
+    }
+
+    /// The "critic without privileged state" ablation zeroes those values.
+    fn mask_privileged(&mut self) {
+        if self.config.critic_privileged {
+            return;
+        }
+        let dc = self.critic.body.shape.vector;
+        let own = self.config.robots * VECTOR_DIM;
+        for row in self.batch.global_vectors.chunks_mut(dc) {
+            row[own..].fill(0.0);
+        }
     }
 
     // ------------------------------------------------------------------ GAE
@@ -452,7 +516,7 @@ impl Trainer {
         let chunks: Vec<(usize, usize)> = (0..e)
             .flat_map(|k| (0..r.rewards.len() / l).map(move |s| (k, s * l)))
             .collect();
-        let (mut pl, mut vl, mut ent, mut kl, mut count) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        let (mut pl, mut vl, mut ent, mut kl, mut dl, mut count) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
         for _ in 0..c.ppo_epochs {
             let mut order = chunks.clone();
             order.shuffle(&mut self.rng);
@@ -468,6 +532,15 @@ impl Trainer {
                 }
                 let mut ah = Tensor::from_vec(ah, (b * n, ACTOR_H), &self.dev)?;
                 let mut chh = Tensor::from_vec(chh, (b, CRITIC_H), &self.dev)?;
+                let mut teacher_hs = Vec::with_capacity(self.teachers.len());
+                for j in 0..self.teachers.len() {
+                    let mut th = Vec::with_capacity(b * n * ACTOR_H);
+                    for &(k, t0) in group {
+                        th.extend_from_slice(&r.teacher_h[t0][j][k * n * ACTOR_H..(k + 1) * n * ACTOR_H]);
+                    }
+                    teacher_hs.push(Tensor::from_vec(th, (b * n, ACTOR_H), &self.dev)?);
+                }
+                let mut distills = Vec::new();
                 let (mut losses_pg, mut losses_v, mut entropies, mut kls) = (vec![], vec![], vec![], vec![]);
                 for step in 0..l {
                     let (mut vec_in, mut grid_in, mut glob_in, mut act, mut old_lp) =
@@ -494,6 +567,9 @@ impl Trainer {
                     let keep_c = Tensor::from_vec(keep_c, (b, 1), &self.dev)?;
                     ah = ah.broadcast_mul(&keep_a)?;
                     chh = chh.broadcast_mul(&keep_c)?;
+                    for th in &mut teacher_hs {
+                        *th = th.broadcast_mul(&keep_a)?;
+                    }
                     let v = Tensor::from_vec(vec_in, (b * n, VECTOR_DIM), &self.dev)?;
                     let g = u8_tensor(&grid_in, b * n, GRID, &self.dev)?;
                     let (mean_t, std_t, ah_next) = self.actor.step(&v, &g, &ah)?;
@@ -508,6 +584,12 @@ impl Trainer {
                     losses_pg.push(surr1.minimum(&surr2)?.neg()?.mean_all()?);
                     entropies.push(gaussian_entropy(&std_t)?.mean_all()?);
                     kls.push(((&ratio - 1.0)? - &log_ratio)?.mean_all()?);
+                    // Distillation: KL(teacher ‖ student), teachers frozen.
+                    for (teacher, th) in self.teachers.iter().zip(teacher_hs.iter_mut()) {
+                        let (tm, ts, th_next) = teacher.step(&v, &g, th)?;
+                        distills.push(gaussian_kl(&tm.detach(), &ts.detach(), &mean_t, &std_t)?.mean_all()?);
+                        *th = th_next.detach();
+                    }
                     let gv = Tensor::from_vec(glob_in, (b, dc), &self.dev)?;
                     let gg = u8_tensor(&grid_in, b, n * GRID, &self.dev)?;
                     let (value, chh_next) = self.critic.step(&gv, &gg, &chh)?;
@@ -524,7 +606,13 @@ impl Trainer {
                 let vloss = (Tensor::stack(&losses_v, 0)?.mean_all())?;
                 let entropy = (Tensor::stack(&entropies, 0)?.mean_all())?;
                 let approx_kl = (Tensor::stack(&kls, 0)?.mean_all())?;
-                let loss = ((&pg - (&entropy * c.entropy_coef)?)? + (&vloss * c.value_coef)?)?;
+                let mut loss = ((&pg - (&entropy * c.entropy_coef)?)? + (&vloss * c.value_coef)?)?;
+                if !distills.is_empty() && c.distill_coef > 0.0 {
+                    // β/(K)·Σ_j KL, averaged over the chunk's steps.
+                    let d = (Tensor::stack(&distills, 0)?.mean_all()? * c.distill_coef)?;
+                    dl += d.to_scalar::<f32>()?;
+                    loss = (loss + d)?;
+                }
                 let grads = loss.backward()?;
                 self.actor_opt.step(&self.actor.params.vars, &grads, c.max_grad_norm)?;
                 self.critic_opt
@@ -540,6 +628,7 @@ impl Trainer {
         log.value_loss = vl / count;
         log.entropy = ent / count;
         log.approx_kl = kl / count;
+        log.distill_loss = dl / count;
         Ok(())
     }
 

@@ -420,6 +420,15 @@ pub fn gaussian_log_prob(x: &Tensor, mean: &Tensor, std: &Tensor) -> Result<Tens
         .sum(D::Minus1)
 }
 
+/// KL(p ‖ q) of diagonal Gaussians p = (mp, sp), q = (mq, sq), summed over
+/// the last dim: Σ log(sq/sp) + (sp² + (mp − mq)²) / (2 sq²) − ½.
+pub fn gaussian_kl(mp: &Tensor, sp: &Tensor, mq: &Tensor, sq: &Tensor) -> Result<Tensor> {
+    let log_ratio = (sq.log()? - sp.log()?)?;
+    let num = (sp.sqr()? + (mp - mq)?.sqr()?)?;
+    let frac = (num / (sq.sqr()? * 2.0)?)?;
+    (log_ratio + frac)?.affine(1.0, -0.5)?.sum(D::Minus1)
+}
+
 /// Entropy of a diagonal Gaussian, summed over the last dim.
 pub fn gaussian_entropy(std: &Tensor) -> Result<Tensor> {
     let c = 0.5 + 0.5 * (2.0 * std::f64::consts::PI).ln();
@@ -479,6 +488,21 @@ mod tests {
         let (value, ch) = critic.step(&cv, &cg, &zeros(b, 256, &dev)?)?;
         assert_eq!(value.dims(), &[b]);
         assert_eq!(ch.dims(), &[b, 256]);
+        Ok(())
+    }
+
+    #[test]
+    fn gaussian_kl_is_zero_for_equal_and_matches_the_formula() -> Result<()> {
+        let dev = Device::Cpu;
+        let m = Tensor::new(&[[0.3f32, -0.2, 0.0]], &dev)?;
+        let s = Tensor::new(&[[0.5f32, 1.0, 2.0]], &dev)?;
+        assert!(gaussian_kl(&m, &s, &m, &s)?.to_vec1::<f32>()?[0].abs() < 1e-6);
+        let m2 = Tensor::new(&[[1.3f32, -0.2, 0.0]], &dev)?;
+        let s2 = Tensor::new(&[[1.0f32, 1.0, 2.0]], &dev)?;
+        // Only the first component differs: log(1/0.5) + (0.25 + 1) / 2 − 0.5
+        let expect = 2f32.ln() + 1.25 / 2.0 - 0.5;
+        let kl = gaussian_kl(&m, &s, &m2, &s2)?.to_vec1::<f32>()?[0];
+        assert!((kl - expect).abs() < 1e-5, "{kl} vs {expect}");
         Ok(())
     }
 

@@ -9,6 +9,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use crate::mappo::{PpoConfig, TrainError, Trainer, UpdateLog};
+use crate::nets::Actor;
+use crate::policy::load_actor;
 
 /// CSV header of `progress.csv` (the metric names).
 pub const CSV_HEADER: &str = "update,agent_steps,charts/success_rate,episodes,charts/episode_length,charts/reward,losses/policy_loss,losses/value_loss,losses/entropy,losses/approx_kl,charts/sps,time/env_s,time/learn_s";
@@ -32,6 +34,16 @@ fn row(l: &UpdateLog) -> String {
     )
 }
 
+/// Where a stage starts from: the previous stage's actor, and the frozen
+/// actors of every earlier stage to distil against.
+#[derive(Default)]
+pub struct StageStart {
+    /// Initial actor weights (a fresh actor when `None`).
+    pub init: Option<Actor>,
+    /// Distillation teachers.
+    pub teachers: Vec<Actor>,
+}
+
 /// Runs (or resumes) training in `dir` until the config's agent-step budget,
 /// `max_updates` more updates, or `stop` is set; checkpoints every
 /// `checkpoint_minutes` and at the end. `on_update` sees every update.
@@ -41,6 +53,7 @@ pub fn run(
     server: Option<(&str, &str)>,
     max_updates: Option<u64>,
     stop: &AtomicBool,
+    start: StageStart,
     mut on_update: impl FnMut(&Trainer, &UpdateLog),
 ) -> Result<Trainer, TrainError> {
     let io = |e: std::io::Error| TrainError::Checkpoint {
@@ -49,11 +62,15 @@ pub fn run(
     };
     std::fs::create_dir_all(dir).map_err(io)?;
     let mut trainer = if dir.join("checkpoint.json").exists() {
-        Trainer::resume(dir, server)?
+        let mut t = Trainer::resume(dir, server)?;
+        t.set_curriculum(None, start.teachers)?;
+        t
     } else {
         let text = serde_json::to_string_pretty(&config).map_err(|e| TrainError::Config(e.to_string()))?;
         std::fs::write(dir.join("config.json"), text).map_err(io)?;
-        Trainer::new(config, server)?
+        let mut t = Trainer::new(config, server)?;
+        t.set_curriculum(start.init.as_ref(), start.teachers)?;
+        t
     };
     let csv_path = dir.join("progress.csv");
     let new_file = !csv_path.exists();
@@ -84,6 +101,7 @@ pub fn run(
             ("losses/value_loss", log.value_loss),
             ("losses/entropy", log.entropy),
             ("losses/approx_kl", log.approx_kl),
+            ("losses/distill", log.distill_loss),
             ("curriculum/team_size", trainer.config.robots as f32),
         ];
         events.scalars(log.agent_steps as i64, &scalars).map_err(io)?;
@@ -96,4 +114,119 @@ pub fn run(
     }
     trainer.save(dir)?;
     Ok(trainer)
+}
+
+/// One curriculum stage: a team size and its agent-step budget.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Stage {
+    /// Team size.
+    pub robots: usize,
+    /// Agent-steps of this stage.
+    pub agent_steps: u64,
+}
+
+/// The paper's pipeline: 15 M / 10 M / 10 M / 15 M agent-steps for 1–4 robots.
+pub const PAPER_STAGES: [Stage; 4] = [
+    Stage {
+        robots: 1,
+        agent_steps: 15_000_000,
+    },
+    Stage {
+        robots: 2,
+        agent_steps: 10_000_000,
+    },
+    Stage {
+        robots: 3,
+        agent_steps: 10_000_000,
+    },
+    Stage {
+        robots: 4,
+        agent_steps: 15_000_000,
+    },
+];
+
+/// Parses `1:15000000,2:10000000,...` (robots:agent-steps).
+pub fn parse_stages(s: &str) -> Result<Vec<Stage>, String> {
+    s.split(',')
+        .map(|part| {
+            let (r, n) = part
+                .split_once(':')
+                .ok_or(format!("--curriculum: {part:?} is not ROBOTS:AGENT_STEPS"))?;
+            let robots = r
+                .trim()
+                .parse()
+                .map_err(|_| format!("--curriculum: {r:?} is not a team size"))?;
+            let agent_steps = n
+                .trim()
+                .replace('_', "")
+                .parse()
+                .map_err(|_| format!("--curriculum: {n:?} is not a step count"))?;
+            if !(1..=12).contains(&robots) {
+                return Err(format!("--curriculum: team size {robots} is outside 1..=12"));
+            }
+            Ok(Stage { robots, agent_steps })
+        })
+        .collect()
+}
+
+/// The folder of stage `k` (0-based) inside a curriculum run.
+pub fn stage_dir(dir: &Path, k: usize, stage: Stage) -> std::path::PathBuf {
+    dir.join(format!("stage{}-{}robots", k + 1, stage.robots))
+}
+
+/// Runs a curriculum in `dir`: stage k trains on its team size, starting
+/// from stage k−1's final actor with a fresh critic, distilling against the
+/// frozen final actors of every earlier stage. A finished stage leaves a
+/// `done` marker; a rerun resumes at the first unfinished stage. Returns the
+/// stages finished.
+pub fn run_curriculum(
+    dir: &Path,
+    base: PpoConfig,
+    stages: &[Stage],
+    server: Option<(&str, &str)>,
+    stop: &AtomicBool,
+    mut on_update: impl FnMut(usize, &Trainer, &UpdateLog),
+) -> Result<usize, TrainError> {
+    let mut finished = 0;
+    for (k, &stage) in stages.iter().enumerate() {
+        let sdir = stage_dir(dir, k, stage);
+        if sdir.join("done").exists() {
+            finished += 1;
+            continue;
+        }
+        let mut teachers = Vec::with_capacity(k);
+        for (j, &earlier) in stages[..k].iter().enumerate() {
+            teachers.push(load_actor(&stage_dir(dir, j, earlier))?);
+        }
+        let init = if k > 0 {
+            Some(load_actor(&stage_dir(dir, k - 1, stages[k - 1]))?)
+        } else {
+            None
+        };
+        let config = PpoConfig {
+            robots: stage.robots,
+            total_agent_steps: stage.agent_steps,
+            ..base.clone()
+        };
+        let trainer = run(
+            &sdir,
+            config,
+            server,
+            None,
+            stop,
+            StageStart { init, teachers },
+            |t, l| on_update(k, t, l),
+        )?;
+        if trainer.progress.agent_steps < stage.agent_steps {
+            break; // stopped from outside
+        }
+        std::fs::write(sdir.join("done"), format!("{}\n", trainer.progress.agent_steps)).map_err(|e| {
+            TrainError::Checkpoint {
+                path: sdir.display().to_string(),
+                problem: e.to_string(),
+            }
+        })?;
+        finished += 1;
+    }
+    Ok(finished)
 }

@@ -88,3 +88,62 @@ fn bad_configs_name_the_field() {
     };
     assert!(c.validate().unwrap_err().starts_with("robots:"));
 }
+
+#[test]
+fn two_stage_curriculum_starts_from_the_previous_actor_and_distils() {
+    use std::sync::atomic::AtomicBool;
+    use towline_trainer::run::{run_curriculum, stage_dir, Stage};
+    let dir = std::env::temp_dir().join(format!("towline-curriculum-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let stages = [
+        Stage {
+            robots: 1,
+            agent_steps: 40,
+        },
+        Stage {
+            robots: 2,
+            agent_steps: 80,
+        },
+    ];
+    let base = PpoConfig {
+        envs: 2,
+        rollout_steps: 10,
+        chunk_len: 5,
+        ppo_epochs: 2,
+        ..PpoConfig::default()
+    };
+    let mut distill = vec![Vec::new(), Vec::new()];
+    let mut first_actor_of_stage2 = None;
+    let stop = AtomicBool::new(false);
+    let done = run_curriculum(&dir, base, &stages, None, &stop, |k, t, log| {
+        distill[k].push(log.distill_loss);
+        if k == 1 && first_actor_of_stage2.is_none() {
+            first_actor_of_stage2 = Some(t.config.robots);
+        }
+    })
+    .expect("curriculum");
+    assert_eq!(done, 2);
+    assert_eq!(first_actor_of_stage2, Some(2));
+    assert_eq!(distill[0], vec![0.0, 0.0], "stage 1 has nothing to distil from");
+    assert_eq!(distill[1].len(), 2);
+    assert!(
+        distill[1].iter().all(|d| d.is_finite() && *d >= 0.0),
+        "{:?}",
+        distill[1]
+    );
+    assert!(
+        distill[1].iter().any(|d| *d > 0.0),
+        "the student drifts from its teacher: {:?}",
+        distill[1]
+    );
+    for (k, s) in stages.iter().enumerate() {
+        assert!(stage_dir(&dir, k, *s).join("done").exists());
+    }
+    // Rerunning finds both stages done and trains nothing.
+    let again = run_curriculum(&dir, PpoConfig::default(), &stages, None, &stop, |_, _, _| {
+        panic!("no training expected")
+    })
+    .expect("rerun");
+    assert_eq!(again, 2);
+    let _ = std::fs::remove_dir_all(&dir);
+}
