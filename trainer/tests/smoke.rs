@@ -112,7 +112,7 @@ fn two_stage_curriculum_starts_from_the_previous_actor_and_distils() {
         ppo_epochs: 2,
         ..PpoConfig::default()
     };
-    let mut distill = vec![Vec::new(), Vec::new()];
+    let mut distill = [Vec::new(), Vec::new()];
     let mut first_actor_of_stage2 = None;
     let stop = AtomicBool::new(false);
     let done = run_curriculum(&dir, base, &stages, None, &stop, |k, t, log| {
