@@ -4,7 +4,7 @@
 //! matmul (candle's conv2d weight gradient is a performance cliff); concat →
 //! one GRU layer (gate order r, z, n as PyTorch) with layer norm on its
 //! output; then heads of 2×128 ReLU. The actor's heads give the Gaussian's
-//! mean and std (std clipped below); the critic has hidden sizes doubled and
+//! mean and std (std clipped to [0.05, 1]); the critic has hidden sizes doubled and
 //! one value head. Orthogonal initialisation throughout.
 
 use candle_core::{DType, Device, Result, Tensor, Var, D};
@@ -334,8 +334,13 @@ impl Body {
     }
 }
 
-/// Lowest standard deviation of the action distribution.
+/// Lowest standard deviation of the action distribution (the paper's clip).
 pub const STD_MIN: f64 = 0.05;
+/// Highest standard deviation (ours): actions are in units of the robot's
+/// limits and clipped to them, so a wider Gaussian only adds noise while the
+/// entropy bonus keeps rewarding it (a first run's std grew to ~3 in 60 k
+/// steps).
+pub const STD_MAX: f64 = 1.0;
 
 /// The shared decentralized actor.
 pub struct Actor {
@@ -374,7 +379,7 @@ impl Actor {
         let mean = self.mean.forward(&f)?;
         // softplus(x) = log(1 + eˣ), then the lower bound.
         let raw = self.std.forward(&f)?;
-        let std = (raw.exp()? + 1.0)?.log()?.maximum(STD_MIN)?;
+        let std = (raw.exp()? + 1.0)?.log()?.clamp(STD_MIN, STD_MAX)?;
         Ok((mean, std, next))
     }
 }
@@ -472,7 +477,11 @@ mod tests {
         assert_eq!(mean.dims(), &[b, 3]);
         assert_eq!(next.dims(), &[b, 128]);
         let min = std.flatten_all()?.min(0)?.to_scalar::<f32>()?;
-        assert!(min >= STD_MIN as f32 - 1e-6, "std {min}");
+        let max = std.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+        assert!(
+            min >= STD_MIN as f32 - 1e-6 && max <= STD_MAX as f32 + 1e-6,
+            "std in [{min}, {max}]"
+        );
         // Every parameter gets a gradient (nothing silently detached).
         let loss = (mean.sqr()?.sum_all()? + std.sum_all()? + next.sum_all()?)?;
         let grads = loss.backward()?;
