@@ -8,6 +8,7 @@ pub mod env;
 pub mod eval;
 pub mod mappo;
 pub mod nets;
+pub mod onnx;
 pub mod policy;
 pub mod run;
 pub mod tensorboard;

@@ -342,6 +342,40 @@ pub const STD_MIN: f64 = 0.05;
 /// steps).
 pub const STD_MAX: f64 = 1.0;
 
+/// One convolution's tensors, for export.
+pub struct ConvParts<'a> {
+    /// Gather indices (u32).
+    pub idx: &'a Tensor,
+    /// Weight `[patch, filters]`.
+    pub w: &'a Tensor,
+    /// Bias.
+    pub b: &'a Tensor,
+    /// channels·k·k.
+    pub patch: usize,
+    /// Output positions.
+    pub positions: usize,
+    /// Filters.
+    pub filters: usize,
+}
+
+/// Every tensor of the actor, in forward order, for the ONNX exporter.
+pub struct ExportParts<'a> {
+    /// Vector MLP layer 1 (w, b).
+    pub mlp1: (&'a Tensor, &'a Tensor),
+    /// Vector MLP layer 2.
+    pub mlp2: (&'a Tensor, &'a Tensor),
+    /// CNN layers.
+    pub convs: Vec<ConvParts<'a>>,
+    /// GRU (w_i, w_h, b_i, b_h).
+    pub gru: (&'a Tensor, &'a Tensor, &'a Tensor, &'a Tensor),
+    /// Layer norm (g, b).
+    pub norm: (&'a Tensor, &'a Tensor),
+    /// Mean head: l1, l2, out.
+    pub mean: [(&'a Tensor, &'a Tensor); 3],
+    /// Std head: l1, l2, out.
+    pub std: [(&'a Tensor, &'a Tensor); 3],
+}
+
 /// The shared decentralized actor.
 pub struct Actor {
     /// Body.
@@ -370,6 +404,34 @@ impl Actor {
             std,
             params: p,
         })
+    }
+
+    /// The tensors in forward order, for export.
+    pub fn export_parts(&self) -> ExportParts<'_> {
+        let b = &self.body;
+        fn head(h: &Head) -> [(&Tensor, &Tensor); 3] {
+            [(&h.l1.w, &h.l1.b), (&h.l2.w, &h.l2.b), (&h.out.w, &h.out.b)]
+        }
+        ExportParts {
+            mlp1: (&b.mlp1.w, &b.mlp1.b),
+            mlp2: (&b.mlp2.w, &b.mlp2.b),
+            convs: b
+                .convs
+                .iter()
+                .map(|c| ConvParts {
+                    idx: &c.idx,
+                    w: &c.w,
+                    b: &c.b,
+                    patch: c.patch,
+                    positions: c.positions,
+                    filters: c.filters,
+                })
+                .collect(),
+            gru: (&b.gru.w_i, &b.gru.w_h, &b.gru.b_i, &b.gru.b_h),
+            norm: (&b.norm.g, &b.norm.b),
+            mean: head(&self.mean),
+            std: head(&self.std),
+        }
     }
 
     /// One step → (mean `[B, 3]`, std `[B, 3]`, next state `[B, 128]`).

@@ -1,6 +1,6 @@
 //! A training run on disk: its folder holds `config.json` (written first),
 //! `progress.csv` (one row per update), TensorBoard event files (the same
-//! figures) and the checkpoint. Starting a run in
+//! figures), the checkpoint, and the actor exported as `actor.onnx`. Starting a run in
 //! a folder that has a checkpoint resumes it.
 
 use std::io::Write;
@@ -113,6 +113,10 @@ pub fn run(
         }
     }
     trainer.save(dir)?;
+    crate::onnx::export_actor(&trainer.actor, &dir.join("actor.onnx")).map_err(|problem| TrainError::Checkpoint {
+        path: dir.join("actor.onnx").display().to_string(),
+        problem,
+    })?;
     Ok(trainer)
 }
 

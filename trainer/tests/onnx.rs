@@ -1,0 +1,53 @@
+//! The exported actor is valid ONNX (onnx.checker) and ONNX Runtime gives
+//! the trainer's outputs within 1e-5 on fresh random inputs, hidden state
+//! included. Needs python3 with onnx, onnxruntime and numpy (.ci/run
+//! installs them).
+
+use candle_core::{DType, Device, Tensor};
+use rand::SeedableRng;
+use towline_trainer::nets::Actor;
+
+#[test]
+fn exported_actor_matches_the_trainer_within_1e_5() {
+    let dev = Device::Cpu;
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
+    let actor = Actor::new(&mut rng, &dev).expect("actor");
+    let b = 4;
+    let v = Tensor::randn(0f32, 1.0, (b, 10), &dev).expect("v");
+    let g = Tensor::randn(0f32, 1.0, (b, 3 * 57 * 57), &dev)
+        .expect("g")
+        .ge(0.7)
+        .expect("ge")
+        .to_dtype(DType::F32)
+        .expect("f32");
+    let h = Tensor::randn(0f32, 0.5, (b, 128), &dev).expect("h");
+    let (mean, std, next) = actor.step(&v, &g, &h).expect("forward");
+    let flat = |t: &Tensor| -> Vec<f32> { t.flatten_all().expect("flat").to_vec1().expect("vec") };
+    let dir = std::env::temp_dir().join(format!("towline-onnx-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let model = dir.join("actor.onnx");
+    towline_trainer::onnx::export_actor(&actor, &model).expect("export");
+    let data = serde_json::json!({
+        "batch": b,
+        "vector": flat(&v), "grids": flat(&g), "hidden": flat(&h),
+        "mean": flat(&mean), "std": flat(&std), "hidden_out": flat(&next),
+    });
+    let data_path = dir.join("data.json");
+    std::fs::write(&data_path, data.to_string()).expect("write");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/onnx_check.py");
+    let out = std::process::Command::new("python3")
+        .arg(script)
+        .arg(&model)
+        .arg(&data_path)
+        .output()
+        .expect("python3");
+    let report = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "ONNX check failed:\n{report}");
+    assert!(report.contains("hidden_out: max"), "{report}");
+    println!("{report}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
