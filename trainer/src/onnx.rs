@@ -296,7 +296,7 @@ pub fn actor_model(actor: &Actor) -> candle_core::Result<Vec<u8>> {
     let rn = g.node("Mul", &[&r, &gh_n], vec![]);
     let n = g.node("Add", &[&gi_n, &rn], vec![]);
     let n = g.node("Tanh", &[&n], vec![]);
-    let d = g.node("Sub", &[&"hidden".to_string(), &n], vec![]);
+    let d = g.node("Sub", &["hidden", n.as_str()], vec![]);
     let zd = g.node("Mul", &[&z, &d], vec![]);
     let h_next = g.node("Add", &[&n, &zd], vec![]);
     let hidden_out = g.node("Identity", &[&h_next], vec![]);
