@@ -732,3 +732,32 @@ fn over_limit_episode_creation_is_resource_exhausted() {
         );
     });
 }
+
+#[test]
+fn an_agent_process_drives_its_robot_with_an_exported_onnx_actor() {
+    use rand::SeedableRng;
+    let server = ServerProcess::start("onnx-agent");
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+    let actor = towline_trainer::nets::Actor::new(&mut rng, &candle_core::Device::Cpu).expect("actor");
+    let model = server.dir.join("actor.onnx");
+    towline_trainer::onnx::export_actor(&actor, &model).expect("export");
+    rt().block_on(async {
+        let mut control = grpc::control(&server.url, Some(&server.operator)).await;
+        let created = control
+            .create_episode(create("random", 1, 9, pb::ClockMode::Lockstep))
+            .await
+            .expect("create")
+            .into_inner();
+        let mut agent = spawn_agent(
+            &server.url,
+            &created.seats[0].token,
+            &["--policy", model.to_str().expect("path")],
+        );
+        assert_exits_ok(&mut agent, 120.0);
+        let i = info(&server.url, &server.operator, &created.episode_id).await;
+        assert!(
+            i.end.is_some() && i.tick > 0,
+            "the ONNX agent drove the episode to its end"
+        );
+    });
+}

@@ -17,7 +17,8 @@ pub struct AgentArgs {
     /// The seat credential (from CreateEpisode).
     #[arg(long, env = "TOWLINE_SEAT_TOKEN", hide_env_values = true)]
     pub seat: String,
-    /// Policy: `baseline` (the non-learned controller).
+    /// Policy: `baseline` (the non-learned controller) or an exported actor
+    /// `FILE.onnx` (run by ONNX Runtime).
     #[arg(long, default_value = "baseline")]
     pub policy: String,
     /// Do not reconnect when the connection drops.
@@ -35,7 +36,10 @@ pub struct AgentArgs {
 pub fn run(args: AgentArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let mut policy: Box<dyn Policy> = match args.policy.as_str() {
         "baseline" => Box::new(Baseline::default()),
-        other => return Err(format!("--policy: unknown policy {other:?}; available: baseline").into()),
+        file if file.ends_with(".onnx") => Box::new(
+            crate::onnx_policy::OnnxPolicy::load(std::path::Path::new(file)).map_err(|e| format!("--policy: {e}"))?,
+        ),
+        other => return Err(format!("--policy: unknown policy {other:?}; use baseline or FILE.onnx").into()),
     };
     if !args.give_up_after.is_finite() || args.give_up_after < 0.0 {
         return Err(format!("--give-up-after: {} is not a duration", args.give_up_after).into());

@@ -5,6 +5,7 @@
 
 pub mod agent_cli;
 pub mod baseline;
+pub mod onnx_policy;
 pub mod policy;
 pub mod rollout;
 pub mod seat_client;

@@ -49,5 +49,20 @@ fn exported_actor_matches_the_trainer_within_1e_5() {
     assert!(out.status.success(), "ONNX check failed:\n{report}");
     assert!(report.contains("hidden_out: max"), "{report}");
     println!("{report}");
+
+    // The agent's runtime path: `ort` with the fetched ONNX Runtime library.
+    let mut policy = towline_agent::onnx_policy::OnnxPolicy::load(&model).expect("ort session");
+    let [m, s, hn] = policy.run(&flat(&v), &flat(&g), &flat(&h), b).expect("ort run");
+    let max_diff = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    for (name, got, want) in [
+        ("mean", &m, flat(&mean)),
+        ("std", &s, flat(&std)),
+        ("hidden_out", &hn, flat(&next)),
+    ] {
+        assert_eq!(got.len(), want.len());
+        let d = max_diff(got, &want);
+        println!("ort {name}: max diff {d:.3e}");
+        assert!(d <= 1e-5, "{name}: ort differs from the trainer by {d}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
