@@ -34,6 +34,8 @@ enum Command {
     Render(cmd::render::RenderArgs),
     /// Train the shared actor with MAPPO (one team size, resumable).
     Train(cmd::train::TrainArgs),
+    /// Export a training run's actor as ONNX (deployment form).
+    Export(cmd::train::ExportArgs),
     /// Draw a training run's curves (from its progress.csv) as PNG or SVG.
     Curves(cmd::train::CurvesArgs),
     /// Evaluate a policy on unseen random maps (the paper's Table I).
@@ -53,6 +55,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => cmd::eval::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Curves(args) => cmd::train::curves(args),
+        Command::Export(args) => cmd::train::export(args),
         Command::Bench(args) => cmd::bench::run(args),
     };
     match result {

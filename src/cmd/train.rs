@@ -161,3 +161,22 @@ pub fn curves(args: CurvesArgs) -> Result<()> {
     println!("{}", out.display());
     Ok(())
 }
+
+/// Arguments of `towline export`.
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// The run (or stage) folder with a checkpoint.
+    pub run: PathBuf,
+    /// Output model; default RUN/actor.onnx.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Writes the checkpoint's actor as ONNX.
+pub fn export(args: ExportArgs) -> Result<()> {
+    let out = args.out.unwrap_or_else(|| args.run.join("actor.onnx"));
+    let actor = towline_trainer::policy::load_actor(&args.run)?;
+    towline_trainer::onnx::export_actor(&actor, &out).map_err(|e| anyhow::anyhow!(e))?;
+    println!("{}", out.display());
+    Ok(())
+}
