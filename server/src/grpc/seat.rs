@@ -101,7 +101,15 @@ impl Seat for SeatService {
                             Some(Ok(cmd)) => {
                                 let twist = convert::twist_from(cmd.twist.as_ref());
                                 if let Err(e) = hosted.command(seat.robot, cmd.tick, twist) {
-                                    let _ = tx.send(Err(to_status(e))).await;
+                                    // A command racing the seat's end (its robot was
+                                    // just removed, or the episode ended): the end
+                                    // is the answer, not an error.
+                                    let last = updates.borrow().clone();
+                                    let reply = match last {
+                                        Some(u @ SeatUpdate::End(_)) => Ok(update(&u)),
+                                        _ => Err(to_status(e)),
+                                    };
+                                    let _ = tx.send(reply).await;
                                     break;
                                 }
                             }
