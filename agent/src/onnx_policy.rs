@@ -15,7 +15,7 @@ use ort::value::Tensor;
 use towline_server::world::observe::{Observation, GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 use towline_server::world::physics::Twist;
 
-use crate::policy::{Policy, PolicyOutput};
+use crate::policy::{action_to_twist, Policy, PolicyOutput};
 
 /// The ONNX Runtime release fetched.
 pub const ORT_VERSION: &str = "1.31.1";
@@ -166,15 +166,6 @@ impl OnnxPolicy {
     }
 }
 
-/// The same mapping as the trainer's: units of the robot's limits → command.
-fn twist(a: &[f32]) -> Twist {
-    Twist {
-        forward: a[0].clamp(-0.5, 1.0) * 0.6,
-        lateral: a[1].clamp(-1.0, 1.0) * 0.3,
-        yaw_rate: a[2].clamp(-1.0, 1.0),
-    }
-}
-
 impl Policy for OnnxPolicy {
     fn initial_hidden(&self) -> Vec<f32> {
         vec![0.0; HIDDEN]
@@ -189,7 +180,7 @@ impl Policy for OnnxPolicy {
         };
         match self.run(&o.vector, &grids, &h, 1) {
             Ok([mean, std, next]) => PolicyOutput {
-                mean: twist(&mean),
+                mean: action_to_twist(&mean),
                 std: [std[0], std[1], std[2]],
                 hidden: next,
             },

@@ -24,3 +24,15 @@ pub trait Policy: Send {
     /// One decision.
     fn act(&mut self, observation: &Observation, hidden: &[f32]) -> PolicyOutput;
 }
+
+/// A learned actor's action (units of the robot's limits) as a velocity
+/// command: forward ×0.6 m/s clipped to [−0.5, 1] (so backward tops at
+/// 0.3 m/s), lateral ×0.3 m/s and yaw ×1 rad/s clipped to [−1, 1]. The
+/// trainer and the agent's ONNX policy share this one mapping.
+pub fn action_to_twist(a: &[f32]) -> Twist {
+    Twist {
+        forward: a[0].clamp(-0.5, 1.0) * 0.6,
+        lateral: a[1].clamp(-1.0, 1.0) * 0.3,
+        yaw_rate: a[2].clamp(-1.0, 1.0),
+    }
+}

@@ -746,16 +746,7 @@ struct CheckpointMeta {
     critic_t: u64,
 }
 
-/// An action of the Gaussian (units of the robot's limits) as a velocity
-/// command: forward ×0.6 m/s clipped to [−0.5, 1], lateral ×0.3 m/s and yaw
-/// ×1 rad/s clipped to [−1, 1].
-pub fn action_to_twist(a: &[f32]) -> towline_server::world::physics::Twist {
-    towline_server::world::physics::Twist {
-        forward: a[0].clamp(-0.5, 1.0) * 0.6,
-        lateral: a[1].clamp(-1.0, 1.0) * 0.3,
-        yaw_rate: a[2].clamp(-1.0, 1.0),
-    }
-}
+pub use towline_agent::policy::action_to_twist;
 
 /// Huber loss, elementwise.
 fn huber(e: &Tensor, delta: f64) -> candle_core::Result<Tensor> {
