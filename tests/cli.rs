@@ -187,6 +187,33 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
     assert_eq!(table[0]["maps"], 3);
     let rate = table[0]["success_rate"].as_f64().expect("rate");
     assert!((0.0..=1.0).contains(&rate));
+    // The exported model runs through ONNX Runtime, as the agents run it.
+    // (Its outputs equal candle's within 1e-5, but episodes are chaotic:
+    // the tables need not be identical.)
+    let out = towline(
+        &dir,
+        &[
+            "eval",
+            "--policy",
+            "run/actor.onnx",
+            "--robots",
+            "1",
+            "--maps",
+            "3",
+            "--out",
+            "ev-onnx",
+        ],
+    );
+    assert!(out.status.success(), "{:?}", text(&out));
+    let onnx: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("ev-onnx/table.json")).expect("json")).expect("parse");
+    assert_eq!(onnx[0]["maps"], 3);
+    let out = towline(
+        &dir,
+        &["eval", "--policy", "missing.onnx", "--robots", "1", "--maps", "1"],
+    );
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out).1.contains("--policy: missing.onnx"), "{:?}", text(&out));
     // A typo in the config is refused, naming the field.
     std::fs::write(dir.join("typo.json"), r#"{"env": 2}"#).expect("config");
     let out = towline(

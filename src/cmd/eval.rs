@@ -12,8 +12,9 @@ use towline_trainer::eval::{self, TableRow};
 /// Arguments of `towline eval`.
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// Policy: `baseline` (the non-learned controller) or a training run
-    /// folder (its checkpoint's actor, deterministic).
+    /// Policy: `baseline` (the non-learned controller), a training run
+    /// folder (its checkpoint's actor in candle, deterministic) or an
+    /// exported `FILE.onnx` (run by ONNX Runtime, as the agents run it).
     #[arg(long, default_value = "baseline")]
     pub policy: String,
     /// Team sizes, comma separated.
@@ -35,7 +36,15 @@ pub struct EvalArgs {
 
 /// Runs the evaluation and writes the table.
 pub fn run(args: EvalArgs) -> Result<()> {
-    let learned = if args.policy == "baseline" {
+    let onnx = args
+        .policy
+        .ends_with(".onnx")
+        .then(|| std::path::PathBuf::from(&args.policy));
+    if let Some(path) = &onnx {
+        // Fail early, naming the file, rather than once per robot.
+        towline_agent::onnx_policy::OnnxPolicy::load(path).map_err(|e| anyhow::anyhow!("--policy: {e}"))?;
+    }
+    let learned = if args.policy == "baseline" || onnx.is_some() {
         None
     } else {
         let dir = std::path::Path::new(&args.policy);
@@ -49,6 +58,17 @@ pub fn run(args: EvalArgs) -> Result<()> {
     };
     let make =
         |learned: &Option<std::sync::Arc<towline_trainer::nets::Actor>>| -> Box<dyn towline_agent::policy::Policy> {
+            if let Some(path) = &onnx {
+                return match towline_agent::onnx_policy::OnnxPolicy::load(path) {
+                    Ok(p) => Box::new(p),
+                    // Loaded once already above; a robot whose session cannot be
+                    // made stands still rather than silently running another policy.
+                    Err(e) => {
+                        eprintln!("towline: warning: {e}: this robot stands still");
+                        Box::new(Idle)
+                    }
+                };
+            }
             match learned {
                 Some(a) => Box::new(towline_trainer::policy::ActorPolicy::new(std::sync::Arc::clone(a))),
                 None => Box::new(Baseline::default()),
@@ -77,6 +97,27 @@ pub fn run(args: EvalArgs) -> Result<()> {
     )?;
     println!("written: {}", args.out.join("table.md").display());
     Ok(())
+}
+
+/// A robot that never moves.
+struct Idle;
+
+impl towline_agent::policy::Policy for Idle {
+    fn initial_hidden(&self) -> Vec<f32> {
+        Vec::new()
+    }
+
+    fn act(
+        &mut self,
+        _: &towline_server::world::observe::Observation,
+        _: &[f32],
+    ) -> towline_agent::policy::PolicyOutput {
+        towline_agent::policy::PolicyOutput {
+            mean: Default::default(),
+            std: [0.0; 3],
+            hidden: Vec::new(),
+        }
+    }
 }
 
 /// Writes `bytes` to `path` through a temporary file and a rename.
