@@ -713,12 +713,8 @@ impl Trainer {
         t.config.seed = meta.config.seed;
         let weights = dir.join("checkpoint.safetensors");
         let tensors = candle_core::safetensors::load(&weights, &t.dev).map_err(|e| fail(e.to_string()))?;
-        for (name, var) in t.actor.params.vars.iter().chain(&t.critic.params.vars) {
-            let saved = tensors
-                .get(&format!("param/{name}"))
-                .ok_or_else(|| fail(format!("missing tensor param/{name}")))?;
-            var.set(saved)?;
-        }
+        t.actor.params.restore(&tensors, "param/").map_err(fail)?;
+        t.critic.params.restore(&tensors, "param/").map_err(fail)?;
         for (prefix, opt) in [("actor_opt", &mut t.actor_opt), ("critic_opt", &mut t.critic_opt)] {
             for (k, v) in &tensors {
                 if let Some(name) = k.strip_prefix(&format!("{prefix}/m/")) {

@@ -27,6 +27,21 @@ pub struct Params {
 }
 
 impl Params {
+    /// Sets every variable from `tensors[prefix + name]` (a checkpoint's).
+    /// The error names the first missing tensor.
+    pub fn restore(
+        &self,
+        tensors: &std::collections::HashMap<String, Tensor>,
+        prefix: &str,
+    ) -> std::result::Result<(), String> {
+        for (name, var) in &self.vars {
+            let key = format!("{prefix}{name}");
+            let saved = tensors.get(&key).ok_or_else(|| format!("missing tensor {key}"))?;
+            var.set(saved).map_err(|e| format!("{key}: {e}"))?;
+        }
+        Ok(())
+    }
+
     fn add(&mut self, name: String, data: Vec<f32>, shape: &[usize], dev: &Device) -> Result<Tensor> {
         let var = Var::from_tensor(&Tensor::from_vec(data, shape, dev)?)?;
         let t = var.as_tensor().clone();

@@ -23,12 +23,7 @@ pub fn load_actor(dir: &Path) -> Result<Actor, TrainError> {
     let tensors = candle_core::safetensors::load(&path, &Device::Cpu).map_err(|e| fail(e.to_string()))?;
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0);
     let actor = Actor::new(&mut rng, &Device::Cpu)?;
-    for (name, var) in &actor.params.vars {
-        let saved = tensors
-            .get(&format!("param/{name}"))
-            .ok_or_else(|| fail(format!("missing tensor param/{name}")))?;
-        var.set(saved)?;
-    }
+    actor.params.restore(&tensors, "param/").map_err(fail)?;
     Ok(actor)
 }
 
