@@ -8,6 +8,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
     tonic_prost_build::configure()
         .file_descriptor_set_path(out.join("towline_descriptor.bin"))
+        // Packed grids decode as slices of the received buffer, not copies.
+        .bytes(".towline.v1.Observation.grids")
         .compile_protos(&["towline/v1/towline.proto"], &["."])?;
     println!("cargo:rerun-if-changed=towline/v1/towline.proto");
     Ok(())

@@ -53,11 +53,19 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 "seat round trip (command sent -> next observation, lockstep, 1 robot): p50 {:.0} µs, p99 {:.0} µs",
                 b.seat_rtt_p50_us, b.seat_rtt_p99_us
             );
-            println!("\n| real-time 4-robot episodes at 10 Hz | p99 tick lateness ms | max ms |\n|---|---|---|");
-            for (n, p99, max) in &b.realtime {
-                println!("| {n} | {p99:.2} | {max:.2} |");
+            println!(
+                "\n| real-time 4-robot episodes at 10 Hz | p99 tick lateness ms | max ms | machine p99 ms |\n|---|---|---|---|"
+            );
+            for r in &b.realtime {
+                println!(
+                    "| {} | {:.2} | {:.2} | {:.2} |",
+                    r.episodes, r.p99_ms, r.max_ms, r.machine_p99_ms
+                );
             }
-            println!("capacity with p99 lateness < 10 ms: {} episodes", b.realtime_capacity);
+            println!(
+                "capacity with p99 lateness < machine p99 + 10 ms: {} episodes",
+                b.realtime_capacity
+            );
             println!(
                 "\ntraining plane, 64 episodes x 4 robots: {:.0} agent-steps/s over gRPC, {:.0} in-process ({:.0} %)",
                 b.training_grpc,

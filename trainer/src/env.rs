@@ -121,11 +121,8 @@ impl BatchEnv {
         };
         let channel = rt
             .block_on(
-                Channel::from_shared(url.clone())
+                grpc::bulk_endpoint(url.clone())
                     .map_err(|e| EnvError::Other(e.to_string()))?
-                    .initial_stream_window_size(grpc::WINDOW_BYTES)
-                    .initial_connection_window_size(2 * grpc::WINDOW_BYTES)
-                    .tcp_nodelay(true)
                     .connect(),
             )
             .map_err(|source| EnvError::Connect {

@@ -85,7 +85,13 @@ impl Control for ControlService {
             lockstep_deadline: seconds("lockstep_deadline_s", r.lockstep_deadline_s, 2.0, 0.01, 60.0)?,
             record: None,
         };
-        let created = self.host.create_episode(config, options, r.record).map_err(to_status)?;
+        // Map generation takes milliseconds: off the runtime's workers, so
+        // other episodes' ticks stay on time.
+        let host = Arc::clone(&self.host);
+        let created = tokio::task::spawn_blocking(move || host.create_episode(config, options, r.record))
+            .await
+            .map_err(|e| Status::internal(format!("creating the episode failed: {e}")))?
+            .map_err(to_status)?;
         Ok(Response::new(pb::CreateEpisodeResponse {
             episode_id: created.id.to_string(),
             seats: created

@@ -44,7 +44,7 @@ pub fn observation(o: &Observation, tick: u64, time: f32) -> pb::Observation {
         tick,
         time,
         vector: o.vector.to_vec(),
-        grids: pack_bits(&o.grids),
+        grids: pack_bits(&o.grids).into(),
         grid_channels: GRID_CHANNELS as u32,
         grid_size: GRID_SIZE as u32,
         grid_resolution: GRID_RESOLUTION,

@@ -25,8 +25,19 @@ use crate::host::HostError;
 /// HTTP/2 flow-control window per stream (bytes); clients should use it too.
 pub const WINDOW_BYTES: u32 = 8 << 20;
 
-/// Largest HTTP/2 frame the server accepts (bytes).
+/// Largest HTTP/2 frame either side accepts (bytes); a batched response in
+/// default 16 KiB frames costs ~20 frames' worth of wake-ups.
 pub const MAX_FRAME_BYTES: u32 = 1 << 20;
+
+/// A client endpoint for bulk traffic (the training plane): the server's
+/// flow-control windows and frame size, and TCP_NODELAY.
+pub fn bulk_endpoint(url: String) -> Result<tonic::transport::Endpoint, tonic::transport::Error> {
+    Ok(tonic::transport::Endpoint::from_shared(url)?
+        .initial_stream_window_size(WINDOW_BYTES)
+        .initial_connection_window_size(2 * WINDOW_BYTES)
+        .max_frame_size(MAX_FRAME_BYTES)
+        .tcp_nodelay(true))
+}
 
 /// Maps a host error to its gRPC status (one place sets every code).
 pub fn to_status(e: HostError) -> tonic::Status {

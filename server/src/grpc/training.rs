@@ -50,33 +50,12 @@ fn episode_step(e: &SimEpisode, seed: u64, r: Option<&StepResult>) -> pb::Episod
     }
 }
 
-/// Every episode's state after a reset or step, encoded on the batch's
-/// threads (packing the grids is most of the work).
-fn state(batch: &TrainingBatch, results: Option<&[StepResult]>) -> pb::BatchState {
-    let eps = &batch.sim.episodes;
-    let chunk = eps.len().div_ceil(batch.sim.threads()).max(1);
-    let mut episodes: Vec<pb::EpisodeStep> = Vec::with_capacity(eps.len());
-    std::thread::scope(|s| {
-        let parts: Vec<_> = eps
-            .chunks(chunk)
-            .enumerate()
-            .map(|(c, part)| {
-                s.spawn(move || {
-                    part.iter()
-                        .enumerate()
-                        .map(|(k, e)| {
-                            let i = c * chunk + k;
-                            episode_step(e, batch.seeds[i], results.and_then(|r| r.get(i)))
-                        })
-                        .collect::<Vec<_>>()
-                })
-            })
-            .collect();
-        for p in parts {
-            episodes.extend(p.join().unwrap_or_default());
-        }
-    });
-    pb::BatchState { episodes }
+/// Every episode's state after a create or reset, encoded on the batch's
+/// threads.
+fn state(batch: &TrainingBatch) -> pb::BatchState {
+    pb::BatchState {
+        episodes: batch.map(|e, seed| episode_step(e, seed, None)),
+    }
 }
 
 #[tonic::async_trait]
@@ -112,7 +91,7 @@ impl Training for TrainingService {
             .await
             .map_err(|e| Status::internal(format!("creating the batch failed: {e}")))?
             .map_err(to_status)?;
-        let initial = state(&batch, None);
+        let initial = state(&batch);
         let id = self.host.create_batch(batch).map_err(to_status)?;
         Ok(Response::new(pb::CreateBatchResponse {
             batch_id: id.to_string(),
@@ -126,7 +105,7 @@ impl Training for TrainingService {
         let mut guard = batch.lock_owned().await;
         let out = tokio::task::spawn_blocking(move || -> Result<pb::BatchState, Status> {
             guard.reset(&r.seeds).map_err(to_status)?;
-            Ok(state(&guard, None))
+            Ok(state(&guard))
         })
         .await
         .map_err(|e| Status::internal(format!("reset failed: {e}")))??;
@@ -139,8 +118,11 @@ impl Training for TrainingService {
         let actions: Vec<_> = r.actions.iter().map(|a| convert::twist_from(Some(a))).collect();
         let mut guard = batch.lock_owned().await;
         let out = tokio::task::spawn_blocking(move || -> Result<pb::BatchState, Status> {
-            let results = guard.step(&actions).map_err(to_status)?;
-            Ok(state(&guard, Some(&results)))
+            // Each episode is encoded by the worker that stepped it.
+            let episodes = guard
+                .step_map(&actions, |e, seed, r| episode_step(e, seed, Some(r)))
+                .map_err(to_status)?;
+            Ok(pb::BatchState { episodes })
         })
         .await
         .map_err(|e| Status::internal(format!("step failed: {e}")))??;

@@ -63,7 +63,7 @@ impl TrainingBatch {
         self.template.robots
     }
 
-    /// Resets every episode to `seeds` (one each).
+    /// Resets every episode to `seeds` (one each), on the batch's threads.
     pub fn reset(&mut self, seeds: &[u64]) -> Result<(), HostError> {
         if seeds.len() != self.sim.episodes.len() {
             return Err(HostError::InvalidArgument {
@@ -71,22 +71,44 @@ impl TrainingBatch {
                 problem: format!("{} seeds for {} episodes", seeds.len(), self.sim.episodes.len()),
             });
         }
-        for (k, &seed) in seeds.iter().enumerate() {
-            self.sim.episodes[k] = SimEpisode::new(EpisodeConfig {
-                seed,
-                ..self.template.clone()
-            })
+        let template = &self.template;
+        let fresh = self.sim.map_mut(|k, e| {
+            *e = SimEpisode::new(EpisodeConfig {
+                seed: seeds[k],
+                ..template.clone()
+            })?;
+            Ok(())
+        });
+        fresh
+            .into_iter()
+            .collect::<Result<(), EpisodeError>>()
             .map_err(invalid)?;
-        }
         self.seeds = seeds.to_vec();
         Ok(())
     }
 
+    /// `f(episode i, its seed)` for every episode, on the batch's threads.
+    pub fn map<T: Send>(&self, f: impl Fn(&SimEpisode, u64) -> T + Sync) -> Vec<T> {
+        let seeds = &self.seeds;
+        self.sim.map(|i, e| f(e, seeds[i]))
+    }
+
     /// Steps every episode with `actions` (episodes × robots, episode-major,
     /// robots in observation order); ended episodes are reset to the next
-    /// seed. Every action is checked first: one bad value rejects the whole
+    /// seed (in episode order). Every action is checked first: one bad value rejects the whole
     /// call, naming it, and no episode moves.
     pub fn step(&mut self, actions: &[Twist]) -> Result<Vec<StepResult>, HostError> {
+        self.step_map(actions, |_, _, r| r.clone())
+    }
+
+    /// [`Self::step`], then `encode(episode, seed, result)` for every episode
+    /// on the batch's threads, after the ended ones were reset (so it sees
+    /// the state the caller's next actions answer).
+    pub fn step_map<T: Send>(
+        &mut self,
+        actions: &[Twist],
+        encode: impl Fn(&SimEpisode, u64, &StepResult) -> T + Sync,
+    ) -> Result<Vec<T>, HostError> {
         let expect = self.sim.episodes.iter().map(|e| e.observations().len()).sum::<usize>();
         if actions.len() != expect {
             return Err(HostError::InvalidArgument {
@@ -125,27 +147,38 @@ impl TrainingBatch {
             })
             .collect();
         let outcomes = self.sim.step(&commands);
+        // Seeds for the episodes that ended, in episode order, as if they
+        // were reset one after another.
         let mut results = Vec::with_capacity(outcomes.len());
+        let mut reseed = vec![None; outcomes.len()];
         for (i, outcome) in outcomes.into_iter().enumerate() {
             let outcome = outcome.map_err(|e| HostError::Internal(format!("episode {i}: {e}")))?;
-            let mut r = StepResult {
+            if outcome.end.is_some() {
+                reseed[i] = Some(self.next_seed);
+                self.seeds[i] = self.next_seed;
+                self.next_seed += 1;
+            }
+            results.push(StepResult {
                 reward: outcome.reward,
                 end: outcome.end,
                 final_metrics: None,
-            };
-            if outcome.end.is_some() {
-                r.final_metrics = Some(self.sim.episodes[i].metrics());
-                let seed = self.next_seed;
-                self.next_seed += 1;
-                self.sim.episodes[i] = SimEpisode::new(EpisodeConfig {
-                    seed,
-                    ..self.template.clone()
-                })
-                .map_err(invalid)?;
-                self.seeds[i] = seed;
-            }
-            results.push(r);
+            });
         }
-        Ok(results)
+        let (template, seeds) = (&self.template, &self.seeds);
+        let encoded = self.sim.map_mut(|i, e| {
+            let mut r = results[i].clone();
+            if let Some(seed) = reseed[i] {
+                r.final_metrics = Some(e.metrics());
+                *e = SimEpisode::new(EpisodeConfig {
+                    seed,
+                    ..template.clone()
+                })?;
+            }
+            Ok(encode(e, seeds[i], &r))
+        });
+        encoded
+            .into_iter()
+            .collect::<Result<Vec<T>, EpisodeError>>()
+            .map_err(invalid)
     }
 }

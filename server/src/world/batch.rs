@@ -1,6 +1,12 @@
 //! Many episodes stepped at once, for trainers: one call steps every episode,
-//! split over worker threads when asked (episodes are independent, so the
-//! result is the same for any thread count).
+//! spread over a persistent pool of worker threads when asked (episodes are
+//! independent, so the result is the same for any thread count).
+//!
+//! The pool is rayon's: its threads live as long as the batch, so a step costs
+//! no thread spawns, and work stealing evens out episodes of unequal cost (one
+//! that ends and regenerates its map takes longer than one that only steps).
+
+use rayon::prelude::*;
 
 use super::episode::{Command, EpisodeError, SimEpisode, StepOutcome};
 
@@ -8,55 +14,50 @@ use super::episode::{Command, EpisodeError, SimEpisode, StepOutcome};
 pub struct BatchSim {
     /// The episodes, in a fixed order.
     pub episodes: Vec<SimEpisode>,
-    threads: usize,
+    pool: Option<rayon::ThreadPool>,
 }
 
 impl BatchSim {
-    /// A batch stepping on `threads` threads (1 = the calling thread only).
+    /// A batch stepping on `threads` threads (1 = the calling thread only; a
+    /// pool that cannot be started also falls back to the calling thread).
     pub fn new(episodes: Vec<SimEpisode>, threads: usize) -> Self {
-        Self {
-            episodes,
-            threads: threads.max(1),
-        }
+        let pool = (threads > 1)
+            .then(|| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .thread_name(|k| format!("towline-batch-{k}"))
+                    .build()
+                    .ok()
+            })
+            .flatten();
+        Self { episodes, pool }
     }
 
     /// Worker threads used per step.
     pub fn threads(&self) -> usize {
-        self.threads
+        self.pool.as_ref().map_or(1, |p| p.current_num_threads())
     }
 
-    /// Steps episode i with `commands[i]` for every i. Each result is that
-    /// episode's alone: one episode's error never touches another.
-    pub fn step(&mut self, commands: &[Vec<Command>]) -> Vec<Result<StepOutcome, EpisodeError>> {
-        let n = self.episodes.len();
-        let mut results: Vec<Option<Result<StepOutcome, EpisodeError>>> = (0..n).map(|_| None).collect();
-        let empty: Vec<Command> = Vec::new();
-        let cmd = |i: usize| commands.get(i).unwrap_or(&empty);
-        if self.threads == 1 || n < 2 {
-            for (i, (e, r)) in self.episodes.iter_mut().zip(results.iter_mut()).enumerate() {
-                *r = Some(e.step(cmd(i)));
-            }
-        } else {
-            let chunk = n.div_ceil(self.threads);
-            std::thread::scope(|s| {
-                for (c, (eps, res)) in self
-                    .episodes
-                    .chunks_mut(chunk)
-                    .zip(results.chunks_mut(chunk))
-                    .enumerate()
-                {
-                    let cmd = &cmd;
-                    s.spawn(move || {
-                        for (k, (e, r)) in eps.iter_mut().zip(res.iter_mut()).enumerate() {
-                            *r = Some(e.step(cmd(c * chunk + k)));
-                        }
-                    });
-                }
-            });
+    /// `f(i, episode i)` for every episode, on the pool; results in episode order.
+    pub fn map_mut<T: Send>(&mut self, f: impl Fn(usize, &mut SimEpisode) -> T + Sync) -> Vec<T> {
+        match &self.pool {
+            Some(pool) => pool.install(|| self.episodes.par_iter_mut().enumerate().map(|(i, e)| f(i, e)).collect()),
+            None => self.episodes.iter_mut().enumerate().map(|(i, e)| f(i, e)).collect(),
         }
-        results
-            .into_iter()
-            .map(|r| r.unwrap_or(Err(EpisodeError::Ended("not stepped"))))
-            .collect()
+    }
+
+    /// `f(i, episode i)` for every episode, read-only, on the pool.
+    pub fn map<T: Send>(&self, f: impl Fn(usize, &SimEpisode) -> T + Sync) -> Vec<T> {
+        match &self.pool {
+            Some(pool) => pool.install(|| self.episodes.par_iter().enumerate().map(|(i, e)| f(i, e)).collect()),
+            None => self.episodes.iter().enumerate().map(|(i, e)| f(i, e)).collect(),
+        }
+    }
+
+    /// Steps episode i with `commands[i]` for every i (missing = no
+    /// commands). Each result is that episode's alone: one episode's error
+    /// never touches another.
+    pub fn step(&mut self, commands: &[Vec<Command>]) -> Vec<Result<StepOutcome, EpisodeError>> {
+        self.map_mut(|i, e| e.step(commands.get(i).map_or(&[], Vec::as_slice)))
     }
 }
