@@ -53,9 +53,16 @@ impl Progress {
     }
 }
 
+/// One panel of a figure: a title and labelled lines of (x, y) points.
+pub struct Panel {
+    /// Caption.
+    pub title: String,
+    /// (legend label, points); non-finite points are skipped.
+    pub series: Vec<(String, Vec<(f64, f64)>)>,
+}
+
 /// Writes `curves.png` (or .svg) for the run whose CSV is `csv`.
 pub fn write(csv: &Path, out: &Path) -> Result<()> {
-    register_font();
     let p = Progress::read(csv)?;
     let x = p.column("agent_steps")?;
     if x.is_empty() {
@@ -66,67 +73,103 @@ pub fn write(csv: &Path, out: &Path) -> Result<()> {
         ("reward per step (m)", "charts/reward"),
         ("value loss", "losses/value_loss"),
         ("entropy", "losses/entropy"),
-    ];
-    let series: Vec<Vec<f64>> = panels.iter().map(|(_, c)| p.column(c)).collect::<Result<_>>()?;
+    ]
+    .iter()
+    .map(|(title, column)| {
+        Ok(Panel {
+            title: title.to_string(),
+            series: vec![(String::new(), x.iter().copied().zip(p.column(column)?).collect())],
+        })
+    })
+    .collect::<Result<Vec<_>>>()?;
+    write_panels(out, "agent-steps", &panels)
+}
+
+/// Writes panels side by side (two per row) as PNG or SVG, atomically.
+pub fn write_panels(out: &Path, x_label: &str, panels: &[Panel]) -> Result<()> {
+    register_font();
     let tmp = out.with_extension(format!(
         "tmp.{}",
         out.extension().and_then(|e| e.to_str()).unwrap_or("png")
     ));
+    let rows = panels.len().div_ceil(2).max(1) as u32;
+    let size = (1000, 350 * rows);
     match out.extension().and_then(|e| e.to_str()) {
-        Some("svg") => draw(
-            SVGBackend::new(&tmp, (1000, 700)).into_drawing_area(),
-            &x,
-            &panels,
-            &series,
-        )?,
-        Some("png") => draw(
-            BitMapBackend::new(&tmp, (1000, 700)).into_drawing_area(),
-            &x,
-            &panels,
-            &series,
-        )?,
-        _ => bail!("{}: curves must be .png or .svg", out.display()),
+        Some("svg") => draw(SVGBackend::new(&tmp, size).into_drawing_area(), x_label, panels)?,
+        Some("png") => draw(BitMapBackend::new(&tmp, size).into_drawing_area(), x_label, panels)?,
+        _ => bail!("{}: pictures must be .png or .svg", out.display()),
     }
     std::fs::rename(&tmp, out).with_context(|| format!("writing {}", out.display()))
 }
 
+const COLORS: [RGBColor; 4] = [BLUE, RED, RGBColor(0, 140, 0), RGBColor(200, 120, 0)];
+
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
-    x: &[f64],
-    panels: &[(&str, &str)],
-    series: &[Vec<f64>],
+    x_label: &str,
+    panels: &[Panel],
 ) -> Result<()> {
     let err = |e: &dyn std::fmt::Debug| anyhow::anyhow!("drawing curves: {e:?}");
     root.fill(&WHITE).map_err(|e| err(&e))?;
-    let areas = root.split_evenly((2, 2));
-    let xmax = x.iter().cloned().fold(1.0, f64::max);
-    for ((area, (title, _)), ys) in areas.iter().zip(panels.iter()).zip(series) {
-        let finite: Vec<f64> = ys.iter().copied().filter(|v| v.is_finite()).collect();
-        let (lo, hi) = finite
-            .iter()
-            .fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+    let areas = root.split_evenly((panels.len().div_ceil(2).max(1), 2));
+    for (area, panel) in areas.iter().zip(panels) {
+        let points = || {
+            panel
+                .series
+                .iter()
+                .flat_map(|(_, p)| p.iter())
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+        };
+        let (xlo, xhi) = points().fold((f64::MAX, f64::MIN), |(a, b), &(x, _)| (a.min(x), b.max(x)));
+        let (lo, hi) = points().fold((f64::MAX, f64::MIN), |(a, b), &(_, y)| (a.min(y), b.max(y)));
+        let (xlo, xhi) = if xlo < xhi { (xlo, xhi) } else { (xlo.min(0.0), xlo.max(0.0) + 1.0) };
         let (lo, hi) = if lo < hi {
             (lo, hi + 0.05 * (hi - lo))
         } else {
-            (lo - 1.0, lo + 1.0)
+            (lo.min(0.0) - 0.5, lo.max(0.0) + 0.5)
         };
         let mut chart = ChartBuilder::on(area)
-            .caption(*title, ("sans-serif", 18))
+            .caption(&panel.title, ("sans-serif", 18))
             .margin(8)
             .x_label_area_size(30)
             .y_label_area_size(55)
-            .build_cartesian_2d(0.0..xmax, lo..hi)
+            .build_cartesian_2d(xlo..xhi, lo..hi)
             .map_err(|e| err(&e))?;
         chart
             .configure_mesh()
-            .x_desc("agent-steps")
+            .x_desc(x_label)
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(|e| err(&e))?;
-        let points = x.iter().zip(ys).filter(|(_, y)| y.is_finite()).map(|(a, b)| (*a, *b));
-        chart
-            .draw_series(LineSeries::new(points, BLUE.stroke_width(2)))
-            .map_err(|e| err(&e))?;
+        for (k, (label, pts)) in panel.series.iter().enumerate() {
+            let color = COLORS[k % COLORS.len()];
+            let line = pts
+                .iter()
+                .copied()
+                .filter(|(x, y)| x.is_finite() && y.is_finite());
+            let drawn = chart
+                .draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))
+                .map_err(|e| err(&e))?;
+            if !label.is_empty() {
+                drawn
+                    .label(label.as_str())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+            }
+            if pts.len() < 30 {
+                chart
+                    .draw_series(line.map(|p| Circle::new(p, 3, color.filled())))
+                    .map_err(|e| err(&e))?;
+            }
+        }
+        if panel.series.iter().any(|(l, _)| !l.is_empty()) {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 12))
+                .draw()
+                .map_err(|e| err(&e))?;
+        }
     }
     root.present().map_err(|e| err(&e))?;
     Ok(())

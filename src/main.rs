@@ -42,6 +42,10 @@ enum Command {
     Eval(cmd::eval::EvalArgs),
     /// Benchmarks of the hot paths.
     Bench(cmd::bench::BenchArgs),
+    /// Success against network faults: real-time episodes, each agent behind its own faulty proxy.
+    Robustness(cmd::robustness::RobustnessArgs),
+    /// A fault-injecting TCP proxy in front of a server, one listener per seat.
+    Chaos(cmd::chaos::ChaosArgs),
 }
 
 fn main() -> ExitCode {
@@ -57,6 +61,8 @@ fn main() -> ExitCode {
         Command::Curves(args) => cmd::train::curves(args),
         Command::Export(args) => cmd::train::export(args),
         Command::Bench(args) => cmd::bench::run(args),
+        Command::Robustness(args) => cmd::robustness::run(args),
+        Command::Chaos(args) => cmd::chaos::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -4,7 +4,7 @@
 //! scheduled events, and writes the trajectory picture and the replay.
 
 use std::path::PathBuf;
-use std::process::{Child, Stdio};
+use std::process::Child;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -192,7 +192,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         let exe = std::env::current_exe().context("finding this program")?;
         let mut agents: Vec<(u32, Child)> = Vec::new();
         for seat in &created.seats {
-            agents.push((seat.robot_id, spawn_agent(&exe, &url, &seat.token, &args.policy)?));
+            agents.push((seat.robot_id, super::spawn_agent(&exe, &url, &seat.token, &args.policy, false)?));
         }
         println!(
             "spawned {} agent processes: {:?}",
@@ -215,7 +215,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                     Ok(r) => {
                         println!("t = {:.1} s: {} applied", frame.time, s.text);
                         if let Some(seat) = r.into_inner().added_seat {
-                            agents.push((seat.robot_id, spawn_agent(&exe, &url, &seat.token, &args.policy)?));
+                            agents.push((seat.robot_id, super::spawn_agent(&exe, &url, &seat.token, &args.policy, false)?));
                         }
                     }
                     Err(e) => println!("t = {:.1} s: {} refused: {}", frame.time, s.text, e.message()),
@@ -232,7 +232,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         // 5. Agents exit by themselves when the episode ends.
         let mut failed = Vec::new();
         for (robot, mut child) in agents {
-            let status = wait_child(&mut child, Duration::from_secs(10));
+            let status = super::wait_child(&mut child, Duration::from_secs(10));
             if !status.is_some_and(|s| s.success()) {
                 failed.push((robot, status));
             }
@@ -284,32 +284,6 @@ pub fn run(args: DemoArgs) -> Result<()> {
 
 fn kind(b: &pb::BodyRef) -> pb::body_ref::Kind {
     pb::body_ref::Kind::try_from(b.kind).unwrap_or(pb::body_ref::Kind::Unspecified)
-}
-
-fn spawn_agent(exe: &std::path::Path, url: &str, token: &str, policy: &str) -> Result<Child> {
-    std::process::Command::new(exe)
-        .args(["agent", "--server", url, "--policy", policy])
-        .env("TOWLINE_SEAT_TOKEN", token)
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .context("spawning an agent process")
-}
-
-/// Waits for `child` up to `limit`, then kills it. The exit status, if any.
-fn wait_child(child: &mut Child, limit: Duration) -> Option<std::process::ExitStatus> {
-    let deadline = std::time::Instant::now() + limit;
-    loop {
-        match child.try_wait() {
-            Ok(Some(s)) => return Some(s),
-            Ok(None) if std::time::Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
-            _ => {
-                let _ = child.kill();
-                let _ = child.wait();
-                return None;
-            }
-        }
-    }
 }
 
 #[cfg(test)]

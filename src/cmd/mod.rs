@@ -2,15 +2,19 @@
 //! `--help`) and a `run` that calls into the libraries.
 
 pub mod bench;
+pub mod chaos;
 pub mod demo;
 pub mod eval;
 pub mod render;
 pub mod replay;
+pub mod robustness;
 pub mod train;
 
 use std::path::PathBuf;
+use std::process::{Child, Stdio};
+use std::time::Duration;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use towline_server::world::params::RandomizationParams;
 use towline_server::world::scenario::Scenario;
@@ -43,5 +47,33 @@ impl EpisodeArgs {
             config.randomization = RandomizationParams::load(path)?;
         }
         Ok(config)
+    }
+}
+
+/// Spawns `towline agent` (this same binary) for one seat, its token in the
+/// environment rather than on the command line; `quiet` drops its stderr.
+pub fn spawn_agent(exe: &std::path::Path, url: &str, token: &str, policy: &str, quiet: bool) -> Result<Child> {
+    std::process::Command::new(exe)
+        .args(["agent", "--server", url, "--policy", policy])
+        .env("TOWLINE_SEAT_TOKEN", token)
+        .stdout(Stdio::null())
+        .stderr(if quiet { Stdio::null() } else { Stdio::inherit() })
+        .spawn()
+        .context("spawning an agent process")
+}
+
+/// Waits for `child` up to `limit`, then kills it. The exit status, if any.
+pub fn wait_child(child: &mut Child, limit: Duration) -> Option<std::process::ExitStatus> {
+    let deadline = std::time::Instant::now() + limit;
+    loop {
+        match child.try_wait() {
+            Ok(Some(s)) => return Some(s),
+            Ok(None) if std::time::Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+            _ => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return None;
+            }
+        }
     }
 }

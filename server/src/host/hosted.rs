@@ -429,6 +429,11 @@ impl HostedEpisode {
         }
     }
 
+    /// The episode's time limit T_max (s of simulated time).
+    pub fn time_limit(&self) -> f32 {
+        self.lock().episode.time_limit()
+    }
+
     /// Every real-time tick lateness sample so far (ms), warm-up excluded.
     pub fn lateness_samples(&self) -> Vec<f32> {
         self.lock().lateness_ms.clone()
