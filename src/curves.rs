@@ -122,7 +122,11 @@ fn draw<DB: DrawingBackend>(
         };
         let (xlo, xhi) = points().fold((f64::MAX, f64::MIN), |(a, b), &(x, _)| (a.min(x), b.max(x)));
         let (lo, hi) = points().fold((f64::MAX, f64::MIN), |(a, b), &(_, y)| (a.min(y), b.max(y)));
-        let (xlo, xhi) = if xlo < xhi { (xlo, xhi) } else { (xlo.min(0.0), xlo.max(0.0) + 1.0) };
+        let (xlo, xhi) = if xlo < xhi {
+            (xlo, xhi)
+        } else {
+            (xlo.min(0.0), xlo.max(0.0) + 1.0)
+        };
         let (lo, hi) = if lo < hi {
             (lo, hi + 0.05 * (hi - lo))
         } else {
@@ -143,10 +147,7 @@ fn draw<DB: DrawingBackend>(
             .map_err(|e| err(&e))?;
         for (k, (label, pts)) in panel.series.iter().enumerate() {
             let color = COLORS[k % COLORS.len()];
-            let line = pts
-                .iter()
-                .copied()
-                .filter(|(x, y)| x.is_finite() && y.is_finite());
+            let line = pts.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite());
             let drawn = chart
                 .draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))
                 .map_err(|e| err(&e))?;

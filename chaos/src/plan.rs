@@ -182,7 +182,10 @@ mod tests {
             ],
             ..FaultPlan::default()
         };
-        assert_eq!(plan.reset_times(), vec![Duration::from_secs(4), Duration::from_secs(13)]);
+        assert_eq!(
+            plan.reset_times(),
+            vec![Duration::from_secs(4), Duration::from_secs(13)]
+        );
         let bad = FaultPlan {
             latency_ms: f64::NAN,
             ..FaultPlan::default()

@@ -196,8 +196,13 @@ async fn pump(rd: &mut OwnedReadHalf, wr: &mut OwnedWriteHalf, link: &Link, seed
             while let Some(w) = plan.active(WindowKind::Stall, Instant::now() - link.start) {
                 tokio::time::sleep_until(link.start + w.end()).await;
             }
-            if plan.active(WindowKind::Blackhole, Instant::now() - link.start).is_some() {
-                link.counters.bytes_dropped.fetch_add(bytes.len() as u64, Ordering::Relaxed);
+            if plan
+                .active(WindowKind::Blackhole, Instant::now() - link.start)
+                .is_some()
+            {
+                link.counters
+                    .bytes_dropped
+                    .fetch_add(bytes.len() as u64, Ordering::Relaxed);
                 continue;
             }
             if plan.bandwidth_bytes_per_s > 0 {

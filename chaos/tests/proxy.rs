@@ -1,6 +1,8 @@
 //! The proxy's faults, measured on real loopback sockets against an echo
 //! server.
 
+#![allow(clippy::unwrap_used)] // a failed setup step is the test failing
+
 use std::time::{Duration, Instant};
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -137,13 +139,18 @@ async fn a_blackhole_drops_bytes_then_resets() {
     .await;
     tokio::time::sleep_until((before_start + Duration::from_millis(300)).into()).await;
     c.write_all(b"lost").await.unwrap();
-    assert!(before_start.elapsed() < Duration::from_millis(1200), "written after the window");
+    assert!(
+        before_start.elapsed() < Duration::from_millis(1200),
+        "written after the window"
+    );
     let mut buf = [0u8; 4];
     let read = tokio::time::timeout(Duration::from_millis(250), c.read(&mut buf)).await;
     assert!(read.is_err(), "nothing comes back from a blackhole: {read:?}");
     assert_eq!(p.stats().bytes_dropped, 4);
     // At its end (1.2 s) the connection is reset.
-    let r = tokio::time::timeout(Duration::from_secs(2), c.read(&mut buf)).await.unwrap();
+    let r = tokio::time::timeout(Duration::from_secs(2), c.read(&mut buf))
+        .await
+        .unwrap();
     assert!(matches!(r, Ok(0) | Err(_)), "{r:?}");
     assert_eq!(p.stats().resets, 1);
 }

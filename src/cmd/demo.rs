@@ -192,7 +192,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
         let exe = std::env::current_exe().context("finding this program")?;
         let mut agents: Vec<(u32, Child)> = Vec::new();
         for seat in &created.seats {
-            agents.push((seat.robot_id, super::spawn_agent(&exe, &url, &seat.token, &args.policy, false)?));
+            agents.push((
+                seat.robot_id,
+                super::spawn_agent(&exe, &url, &seat.token, &args.policy, false)?,
+            ));
         }
         println!(
             "spawned {} agent processes: {:?}",
@@ -215,7 +218,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
                     Ok(r) => {
                         println!("t = {:.1} s: {} applied", frame.time, s.text);
                         if let Some(seat) = r.into_inner().added_seat {
-                            agents.push((seat.robot_id, super::spawn_agent(&exe, &url, &seat.token, &args.policy, false)?));
+                            agents.push((
+                                seat.robot_id,
+                                super::spawn_agent(&exe, &url, &seat.token, &args.policy, false)?,
+                            ));
                         }
                     }
                     Err(e) => println!("t = {:.1} s: {} refused: {}", frame.time, s.text, e.message()),

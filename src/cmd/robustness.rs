@@ -119,7 +119,11 @@ fn levels(args: &RobustnessArgs) -> Result<(&'static str, Vec<(f64, FaultPlan)>)
     };
     let (lat, jit, bw) = (args.latency[0], args.jitter[0], args.bandwidth[0]);
     Ok(if args.jitter.len() > 1 {
-        let l = args.jitter.iter().map(|&j| Ok((j, plan(lat, j, bw)?))).collect::<Result<_>>()?;
+        let l = args
+            .jitter
+            .iter()
+            .map(|&j| Ok((j, plan(lat, j, bw)?)))
+            .collect::<Result<_>>()?;
         ("jitter (ms)", l)
     } else if args.bandwidth.len() > 1 {
         let l = args
@@ -129,7 +133,11 @@ fn levels(args: &RobustnessArgs) -> Result<(&'static str, Vec<(f64, FaultPlan)>)
             .collect::<Result<_>>()?;
         ("bandwidth (bytes/s)", l)
     } else {
-        let l = args.latency.iter().map(|&l| Ok((l, plan(l, jit, bw)?))).collect::<Result<_>>()?;
+        let l = args
+            .latency
+            .iter()
+            .map(|&l| Ok((l, plan(l, jit, bw)?)))
+            .collect::<Result<_>>()?;
         ("latency (ms)", l)
     })
 }
@@ -166,8 +174,13 @@ pub fn run(args: RobustnessArgs) -> Result<()> {
                     config.sim.timeout_per_metre = 0.0;
                     config.sim.timeout_offset = t;
                 }
-                let (host, plan, exe, policy, gate) =
-                    (host.clone(), plan.clone(), exe.clone(), args.policy.clone(), gate.clone());
+                let (host, plan, exe, policy, gate) = (
+                    host.clone(),
+                    plan.clone(),
+                    exe.clone(),
+                    args.policy.clone(),
+                    gate.clone(),
+                );
                 jobs.spawn(async move {
                     let _permit = gate.acquire_owned().await;
                     (li, run_episode(&host, addr, &exe, &policy, config, plan).await)
@@ -307,8 +320,10 @@ fn report(args: &RobustnessArgs, axis: &str, table: &[LevelResult]) -> Result<()
     write_atomic(&args.out.join("robustness.md"), md.as_bytes())?;
     write_atomic(
         &args.out.join("robustness.json"),
-        serde_json::to_string_pretty(&serde_json::json!({ "axis": axis, "policy": args.policy, "robots": args.robots, "levels": table }))?
-            .as_bytes(),
+        serde_json::to_string_pretty(
+            &serde_json::json!({ "axis": axis, "policy": args.policy, "robots": args.robots, "levels": table }),
+        )?
+        .as_bytes(),
     )?;
     let line = |f: fn(&LevelResult) -> f64| table.iter().map(|r| (r.level, f(r))).collect::<Vec<_>>();
     let panels = [
@@ -327,10 +342,7 @@ fn report(args: &RobustnessArgs, axis: &str, table: &[LevelResult]) -> Result<()
     ];
     let png = args.out.join("robustness.png");
     curves::write_panels(&png, axis, &panels)?;
-    println!(
-        "\nwritten: {}, robustness.md, robustness.json",
-        png.display()
-    );
+    println!("\nwritten: {}, robustness.md, robustness.json", png.display());
     Ok(())
 }
 
@@ -360,13 +372,21 @@ mod tests {
     fn one_axis_is_swept_and_faults_reach_every_level() {
         let (axis, l) = levels(&parse(&["--fault", "stall@5+2"])).unwrap();
         assert_eq!(axis, "latency (ms)");
-        assert_eq!(l.iter().map(|(v, _)| *v).collect::<Vec<_>>(), vec![0.0, 50.0, 100.0, 200.0, 400.0]);
+        assert_eq!(
+            l.iter().map(|(v, _)| *v).collect::<Vec<_>>(),
+            vec![0.0, 50.0, 100.0, 200.0, 400.0]
+        );
         assert!(l.iter().all(|(_, p)| p.windows.len() == 1));
         let (axis, l) = levels(&parse(&["--latency", "100", "--jitter", "0,10,50"])).unwrap();
-        assert_eq!((axis, l.len(), l[2].1.latency_ms, l[2].1.jitter_ms), ("jitter (ms)", 3, 100.0, 50.0));
+        assert_eq!(
+            (axis, l.len(), l[2].1.latency_ms, l[2].1.jitter_ms),
+            ("jitter (ms)", 3, 100.0, 50.0)
+        );
         let e = levels(&parse(&["--jitter", "0,10"])).unwrap_err().to_string();
         assert!(e.contains("sweep one of"), "{e}");
-        let e = levels(&parse(&["--latency", "0", "--fault", "melt@1"])).unwrap_err().to_string();
+        let e = levels(&parse(&["--latency", "0", "--fault", "melt@1"]))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("unknown fault 'melt'"), "{e}");
     }
 
@@ -378,7 +398,15 @@ mod tests {
             timeout: !success && !collision,
             duration,
         };
-        let r = summarize(50.0, &[o(true, false, 10.0), o(true, false, 20.0), o(false, true, 3.0), o(false, false, 40.0)]);
+        let r = summarize(
+            50.0,
+            &[
+                o(true, false, 10.0),
+                o(true, false, 20.0),
+                o(false, true, 3.0),
+                o(false, false, 40.0),
+            ],
+        );
         assert_eq!((r.success_rate, r.collision_rate, r.timeout_rate), (0.5, 0.25, 0.25));
         assert_eq!((r.time_to_goal_s, r.time_to_goal_sd), (15.0, 5.0));
     }
