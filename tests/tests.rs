@@ -3,5 +3,6 @@
 mod cli;
 mod faults;
 mod grpc;
+mod security;
 mod service;
 mod util;

@@ -27,6 +27,15 @@ pub struct ServeArgs {
     /// Most episodes at once.
     #[arg(long, default_value_t = 512)]
     pub max_episodes: usize,
+    /// Largest gRPC message accepted (bytes); larger ones get OUT_OF_RANGE naming both sizes.
+    #[arg(long, default_value_t = 64 << 20)]
+    pub max_message_bytes: usize,
+    /// Bad credentials from one address within 10 s before it is refused for 10 s.
+    #[arg(long, default_value_t = 20)]
+    pub max_bad_credentials: u32,
+    /// Seconds a seat may leave an observation unanswered before its stream is closed.
+    #[arg(long, default_value_t = 30.0)]
+    pub seat_idle_timeout: f32,
     /// TLS certificate chain (PEM); with --tls-key, the server accepts TLS only.
     #[arg(long, requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
@@ -79,6 +88,12 @@ pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Syn
         };
         let limits = Limits {
             max_episodes: args.max_episodes,
+            max_bad_credentials: args.max_bad_credentials,
+            max_message_bytes: args.max_message_bytes,
+            seat_idle_timeout: std::time::Duration::try_from_secs_f32(args.seat_idle_timeout)
+                .ok()
+                .filter(|d| !d.is_zero())
+                .ok_or_else(|| format!("--seat-idle-timeout: {} is not a time > 0 s", args.seat_idle_timeout))?,
             ..Limits::default()
         };
         let host = Arc::new(Host::new(tokens.clone(), limits, Some(args.record_dir.clone())));

@@ -7,6 +7,7 @@ use std::sync::Arc;
 
 use tonic::{Request, Status};
 
+use super::limiter::FailureLimiter;
 use crate::host::credentials::Principal;
 use crate::host::registry::Host;
 
@@ -21,11 +22,31 @@ pub enum Plane {
     Training,
 }
 
-/// The interceptor for one plane.
-pub fn plane(host: Arc<Host>, plane: Plane) -> impl FnMut(Request<()>) -> Result<Request<()>, Status> + Clone {
+/// The interceptor for one plane; bad credentials count against the
+/// caller's address in `limiter`.
+pub fn plane(
+    host: Arc<Host>,
+    plane: Plane,
+    limiter: Arc<FailureLimiter>,
+) -> impl FnMut(Request<()>) -> Result<Request<()>, Status> + Clone {
     move |mut req: Request<()>| {
-        let token = bearer(&req)?;
-        let principal = host.authenticate(token).map_err(super::to_status)?;
+        let addr = req.remote_addr().map(|a| a.ip());
+        if let Some(left) = addr.and_then(|a| limiter.locked(a)) {
+            return Err(Status::resource_exhausted(format!(
+                "authorization: too many bad credentials from this address; retry in {:.0} s",
+                left.as_secs_f32().ceil()
+            )));
+        }
+        let checked = bearer(&req).and_then(|token| host.authenticate(token).map_err(super::to_status));
+        let principal = match checked {
+            Ok(p) => p,
+            Err(status) => {
+                if let Some(a) = addr {
+                    limiter.fail(a);
+                }
+                return Err(status);
+            }
+        };
         let allowed = matches!(
             (plane, principal),
             (Plane::Control, Principal::Operator)

@@ -6,6 +6,7 @@
 pub mod auth;
 pub mod control;
 pub mod convert;
+pub mod limiter;
 pub mod seat;
 pub mod training;
 
@@ -107,18 +108,23 @@ pub async fn serve(
         Some(tls) => base.tls_config(tls)?,
         None => base,
     };
+    let limiter = Arc::new(limiter::FailureLimiter::new(
+        host.limits().max_bad_credentials,
+        std::time::Duration::from_secs(10),
+        std::time::Duration::from_secs(10),
+    ));
     let router = builder
         .add_service(InterceptedService::new(
             control,
-            auth::plane(Arc::clone(&host), auth::Plane::Control),
+            auth::plane(Arc::clone(&host), auth::Plane::Control, Arc::clone(&limiter)),
         ))
         .add_service(InterceptedService::new(
             seat,
-            auth::plane(Arc::clone(&host), auth::Plane::Seat),
+            auth::plane(Arc::clone(&host), auth::Plane::Seat, Arc::clone(&limiter)),
         ))
         .add_service(InterceptedService::new(
             training,
-            auth::plane(Arc::clone(&host), auth::Plane::Training),
+            auth::plane(Arc::clone(&host), auth::Plane::Training, Arc::clone(&limiter)),
         ))
         .add_service(health_service);
     let router = match reflection {

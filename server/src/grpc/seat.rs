@@ -1,7 +1,10 @@
 //! The seat plane: one bidirectional stream per robot seat.
 //!
-//! The token says which seat; an optional `x-towline-robot-id` metadata
-//! value must agree with it (asking for another robot is PERMISSION_DENIED).
+//! The token says which seat; optional `x-towline-robot-id` and
+//! `x-towline-episode-id` metadata values must agree with it (asking for
+//! another robot or episode is PERMISSION_DENIED). A seat that leaves an
+//! observation unanswered for the server's idle timeout is closed with
+//! DEADLINE_EXCEEDED.
 //! The server sends the current observation at once and each new one after
 //! every tick; each command names the observation tick it answers. A command
 //! with a non-finite value ends the stream with INVALID_ARGUMENT naming the
@@ -66,12 +69,24 @@ impl Seat for SeatService {
                 )));
             }
         }
+        if let Some(asked) = req.metadata().get("x-towline-episode-id") {
+            let asked = asked.to_str().unwrap_or("?");
+            if asked != seat.episode.to_string() {
+                return Err(Status::permission_denied(format!(
+                    "x-towline-episode-id: this credential opens a seat of {}, not of {asked}",
+                    seat.episode
+                )));
+            }
+        }
         let hosted = self.host.episode(seat.episode).map_err(to_status)?;
         let mut updates = hosted.connect(seat.robot).map_err(to_status)?;
         let mut inbound = req.into_inner();
         let (tx, out) = tokio::sync::mpsc::channel(4);
+        let idle = self.host.limits().seat_idle_timeout;
         tokio::spawn(async move {
             let mut send_current = true;
+            // Since when an observation has waited for a command.
+            let mut unanswered: Option<tokio::time::Instant> = None;
             loop {
                 if send_current {
                     let current = updates.borrow_and_update().clone();
@@ -80,9 +95,20 @@ impl Seat for SeatService {
                         if tx.send(Ok(update(&u))).await.is_err() || end {
                             break;
                         }
+                        unanswered.get_or_insert_with(tokio::time::Instant::now);
                     }
                 }
+                let silent_until = unanswered.map(|t| t + idle);
                 tokio::select! {
+                    _ = async { tokio::time::sleep_until(silent_until.unwrap_or_else(tokio::time::Instant::now)).await }, if silent_until.is_some() => {
+                        let _ = tx
+                            .send(Err(Status::deadline_exceeded(format!(
+                                "seat: no command for {:.1} s after an observation; the stream is closed and the robot stops",
+                                idle.as_secs_f32()
+                            ))))
+                            .await;
+                        break;
+                    }
                     changed = updates.changed() => {
                         if changed.is_err() {
                             // The seat is gone (its robot was removed): its last
@@ -97,6 +123,7 @@ impl Seat for SeatService {
                     }
                     msg = inbound.next() => {
                         send_current = false;
+                        unanswered = None;
                         match msg {
                             Some(Ok(cmd)) => {
                                 let twist = convert::twist_from(cmd.twist.as_ref());

@@ -22,6 +22,12 @@ pub struct Limits {
     pub max_batch_episodes: usize,
     /// Largest gRPC message (bytes, default 64 MiB).
     pub max_message_bytes: usize,
+    /// Bad credentials from one address within 10 s before it is refused
+    /// for 10 s (default 20).
+    pub max_bad_credentials: u32,
+    /// A seat stream sent an observation and silent this long is closed
+    /// with DEADLINE_EXCEEDED (default 30 s).
+    pub seat_idle_timeout: std::time::Duration,
 }
 
 impl Default for Limits {
@@ -31,6 +37,8 @@ impl Default for Limits {
             max_batches: 16,
             max_batch_episodes: 1024,
             max_message_bytes: 64 << 20,
+            max_bad_credentials: 20,
+            seat_idle_timeout: std::time::Duration::from_secs(30),
         }
     }
 }
