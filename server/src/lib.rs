@@ -11,6 +11,7 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod fuzzing;
 pub mod grpc;
 pub mod host;
 pub mod serve_cli;

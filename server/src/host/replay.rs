@@ -8,7 +8,7 @@
 //! header's configuration reproduces the recorded states exactly
 //! ([`verify`]).
 
-use std::io::{BufRead, BufWriter, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -150,32 +150,33 @@ pub struct Replay {
 /// Reads a replay file.
 pub fn read(path: &Path) -> Result<Replay, ReplayError> {
     let name = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|source| ReplayError::Io {
+    let text = std::fs::read_to_string(path).map_err(|source| ReplayError::Io {
         path: name.clone(),
         source,
     })?;
+    parse(&text, &name)
+}
+
+/// Parses replay JSON lines; `name` names the source in errors, which give
+/// the line.
+pub fn parse(text: &str, name: &str) -> Result<Replay, ReplayError> {
     let mut header = None;
     let mut ticks = Vec::new();
-    for (k, line) in std::io::BufReader::new(file).lines().enumerate() {
-        let line = line.map_err(|source| ReplayError::Io {
-            path: name.clone(),
-            source,
-        })?;
+    for (k, line) in text.lines().enumerate() {
         let malformed = |problem: String| ReplayError::Malformed {
-            path: name.clone(),
+            path: name.to_string(),
             line: k + 1,
             problem,
         };
         if k == 0 {
-            header = Some(
-                serde_json::from_str::<Header>(&line).map_err(|e| malformed(format!("not a replay header: {e}")))?,
-            );
+            header =
+                Some(serde_json::from_str::<Header>(line).map_err(|e| malformed(format!("not a replay header: {e}")))?);
         } else if !line.trim().is_empty() {
-            ticks.push(serde_json::from_str::<TickRecord>(&line).map_err(|e| malformed(format!("not a tick: {e}")))?);
+            ticks.push(serde_json::from_str::<TickRecord>(line).map_err(|e| malformed(format!("not a tick: {e}")))?);
         }
     }
     let header = header.ok_or(ReplayError::Malformed {
-        path: name,
+        path: name.to_string(),
         line: 1,
         problem: "empty file".into(),
     })?;

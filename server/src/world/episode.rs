@@ -217,6 +217,14 @@ impl SimEpisode {
                 field: "randomization".into(),
                 problem,
             })?;
+        // A config can come from anywhere (a replay header, a client): the
+        // scenario and the physics are checked here too, not only on parse.
+        let invalid = |(field, problem): (String, String)| EpisodeError::InvalidConfig { field, problem };
+        config
+            .scenario
+            .validate()
+            .map_err(|(f, p)| invalid((format!("scenario.{f}"), p)))?;
+        config.sim.validate().map_err(invalid)?;
         let mut dyn_rng = randomize::rng_for(config.seed, Stream::Dynamics);
         let robots: Vec<RobotDynamics> = (0..config.robots)
             .map(|_| RobotDynamics::draw(&mut dyn_rng, &config.randomization))

@@ -72,6 +72,49 @@ impl Default for SimParams {
 }
 
 impl SimParams {
+    /// Checks that every value is finite and physically meaningful; the
+    /// error names the field.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let positive = [
+            ("control_dt", self.control_dt),
+            ("robot_length", self.robot_length),
+            ("robot_width", self.robot_width),
+            ("robot_mass", self.robot_mass),
+            ("robot_max_force", self.robot_max_force),
+            ("robot_max_torque", self.robot_max_torque),
+            ("max_forward_speed", self.max_forward_speed),
+            ("load_size", self.load_size),
+            ("gravity", self.gravity),
+            ("goal_threshold", self.goal_threshold),
+            ("lookahead", self.lookahead),
+        ];
+        let non_negative = [
+            ("max_backward_speed", self.max_backward_speed),
+            ("max_lateral_speed", self.max_lateral_speed),
+            ("max_yaw_rate", self.max_yaw_rate),
+            ("timeout_per_metre", self.timeout_per_metre),
+            ("timeout_offset", self.timeout_offset),
+        ];
+        let bad = |name: &str, problem: String| Err((format!("sim.{name}"), problem));
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0 && v < 1e6) {
+                return bad(name, format!("{v} is not a number in (0, 1e6)"));
+            }
+        }
+        for (name, v) in non_negative {
+            if !(v.is_finite() && (0.0..1e6).contains(&v)) {
+                return bad(name, format!("{v} is not a number in [0, 1e6)"));
+            }
+        }
+        if !(1..=1000).contains(&self.substeps) {
+            return bad("substeps", format!("{} is outside 1..=1000", self.substeps));
+        }
+        if self.control_dt > 10.0 {
+            return bad("control_dt", format!("{} s is longer than 10 s", self.control_dt));
+        }
+        Ok(())
+    }
+
     /// The physics step (s): control period / substeps.
     pub fn physics_dt(&self) -> f32 {
         self.control_dt / self.substeps as f32
@@ -226,14 +269,21 @@ pub struct ConfigError {
 /// Reads a JSON parameter file (e.g. [`RandomizationParams`]); unset fields
 /// keep their defaults, unknown fields are errors.
 pub fn load_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T, ConfigError> {
-    let file = path.display().to_string();
-    let fail = |field: &str, problem: String| ConfigError {
-        file: file.clone(),
-        field: field.into(),
-        problem,
-    };
-    let text = std::fs::read_to_string(path).map_err(|e| fail("(file)", format!("cannot read: {e}")))?;
-    let de = &mut serde_json::Deserializer::from_str(&text);
+    parse_json(&read_text(path)?, &path.display().to_string())
+}
+
+fn read_text(path: &std::path::Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|e| ConfigError {
+        file: path.display().to_string(),
+        field: "(file)".into(),
+        problem: format!("cannot read: {e}"),
+    })
+}
+
+/// Parses JSON parameters from `text`; `file` names the source in errors,
+/// and the error names the offending field.
+pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str, file: &str) -> Result<T, ConfigError> {
+    let de = &mut serde_json::Deserializer::from_str(text);
     serde_path_to_error::deserialize(de).map_err(|e| {
         let path = e.path().to_string();
         let field = if path == "." || path == "?" {
@@ -241,21 +291,30 @@ pub fn load_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Resu
         } else {
             path
         };
-        fail(&field, e.into_inner().to_string())
+        ConfigError {
+            file: file.to_string(),
+            field,
+            problem: e.into_inner().to_string(),
+        }
     })
 }
 
 impl RandomizationParams {
     /// Reads and validates a randomization file.
     pub fn load(path: &std::path::Path) -> Result<Self, ConfigError> {
-        let p: Self = load_json(path)?;
+        Self::parse(&read_text(path)?, &path.display().to_string())
+    }
+
+    /// Parses and validates randomization JSON; `file` names the source in errors.
+    pub fn parse(text: &str, file: &str) -> Result<Self, ConfigError> {
+        let p: Self = parse_json(text, file)?;
         p.validate().map_err(|problem| {
             let (field, problem) = problem
                 .split_once(": ")
                 .map(|(f, p)| (f.to_string(), p.to_string()))
                 .unwrap_or(("(document)".into(), problem));
             ConfigError {
-                file: path.display().to_string(),
+                file: file.to_string(),
                 field,
                 problem,
             }

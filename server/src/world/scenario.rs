@@ -220,7 +220,8 @@ impl Scenario {
 
     /// Semantic checks beyond the schema: finite, positive, inside the arena,
     /// not inside an obstacle. The error is `(field path, problem)`.
-    fn validate(&self) -> Result<(), (String, String)> {
+    /// Checks the scenario; the error is (field, problem).
+    pub fn validate(&self) -> Result<(), (String, String)> {
         let err = |f: &str, p: String| Err((f.to_string(), p));
         if self.name.trim().is_empty() {
             return err("name", "must not be empty".into());

@@ -1,0 +1,89 @@
+//! Byte-level entry points to every decoder the server owns, for fuzzing
+//! (`fuzz/` with cargo-fuzz, and the mutation test in `tests/decoders.rs`).
+//! Each decodes, then builds what the decoded value configures (an
+//! episode), so a value that passes validation but breaks the world is
+//! found too. Ok(()) = accepted; Err = the error message users would see.
+
+use crate::host::replay::{self, Header, TickRecord};
+use crate::world::params::RandomizationParams;
+use crate::world::physics::Twist;
+use crate::world::scenario::Scenario;
+use crate::world::{Command, EpisodeConfig, SimEpisode};
+
+fn text(data: &[u8]) -> Result<&str, String> {
+    std::str::from_utf8(data).map_err(|e| format!("(document): not UTF-8: {e}"))
+}
+
+/// Scenario JSON, then a one-robot episode on it.
+pub fn scenario(data: &[u8]) -> Result<(), String> {
+    let s = Scenario::parse(text(data)?, "fuzz").map_err(|e| e.to_string())?;
+    SimEpisode::new(EpisodeConfig::new(s, 1, 0)).map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// Domain-randomization JSON, then a one-robot episode with it.
+pub fn randomization(data: &[u8]) -> Result<(), String> {
+    let r = RandomizationParams::parse(text(data)?, "fuzz").map_err(|e| e.to_string())?;
+    let mut config = EpisodeConfig::new(Scenario::named("random").map_err(|e| e.to_string())?, 1, 0);
+    config.randomization = r;
+    SimEpisode::new(config).map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// A replay file, then its episode rebuilt from the header and stepped
+/// with the first recorded commands.
+pub fn replay(data: &[u8]) -> Result<(), String> {
+    let r = replay::parse(text(data)?, "fuzz").map_err(|e| e.to_string())?;
+    let mut episode = SimEpisode::new(r.header.config).map_err(|e| e.to_string())?;
+    for t in r.ticks.iter().take(3) {
+        episode.step(&t.commands).map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+/// A valid replay of `ticks` ticks of a two-robot random episode, as text:
+/// the seed of the replay fuzzers.
+pub fn sample_replay(ticks: usize) -> String {
+    let Ok(scenario) = Scenario::named("random") else {
+        return String::new();
+    };
+    let config = EpisodeConfig::new(scenario, 2, 7);
+    let Ok(mut episode) = SimEpisode::new(config.clone()) else {
+        return String::new();
+    };
+    let header = Header {
+        kind: "header".into(),
+        version: 1,
+        episode: "ep-1".into(),
+        clock: "lockstep".into(),
+        control_dt: config.sim.control_dt,
+        start: episode.snapshot(),
+        config,
+    };
+    let mut lines = vec![serde_json::to_string(&header).unwrap_or_default()];
+    for tick in 0..ticks {
+        let commands: Vec<Command> = episode
+            .observations()
+            .iter()
+            .map(|o| Command {
+                robot: o.robot,
+                twist: Twist {
+                    forward: 0.3,
+                    lateral: 0.0,
+                    yaw_rate: 0.1,
+                },
+            })
+            .collect();
+        let Ok(outcome) = episode.step(&commands) else { break };
+        let record = TickRecord {
+            tick: tick as u64 + 1,
+            events: Vec::new(),
+            commands,
+            reward: outcome.reward,
+            state: episode.snapshot(),
+            end: outcome.end.map(|e| e.name().to_string()),
+        };
+        lines.push(serde_json::to_string(&record).unwrap_or_default());
+    }
+    lines.join("\n") + "\n"
+}
