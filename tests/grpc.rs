@@ -22,11 +22,13 @@ impl tonic::service::Interceptor for Bearer {
     }
 }
 
-fn bearer(token: Option<&str>) -> Bearer {
+/// The interceptor that sends `token` (None: no credential).
+pub fn bearer(token: Option<&str>) -> Bearer {
     Bearer(token.map(|t| format!("Bearer {t}").parse().expect("metadata")))
 }
 
-async fn channel(url: &str) -> Channel {
+/// A plaintext channel to `url`.
+pub async fn channel(url: &str) -> Channel {
     Channel::from_shared(url.to_string())
         .expect("url")
         .connect()

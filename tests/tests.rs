@@ -3,6 +3,7 @@
 mod cli;
 mod faults;
 mod grpc;
+mod hardening;
 mod security;
 mod service;
 mod util;

@@ -216,10 +216,11 @@ pub fn frame(f: &Frame) -> pb::WatchFrame {
 /// The scenario a request names (by name or inline JSON).
 pub fn scenario(name: Option<&str>, json: Option<&str>) -> Result<Scenario, Status> {
     match (name, json) {
-        (Some(n), _) => {
-            Scenario::named(n).map_err(|e| Status::invalid_argument(format!("scenario_name: {}", e.problem)))
+        (Some(n), _) => Scenario::named(n)
+            .map_err(|e| Status::invalid_argument(super::bounded(format!("scenario_name: {}", e.problem)))),
+        (None, Some(j)) => {
+            Scenario::parse(j, "scenario_json").map_err(|e| Status::invalid_argument(super::bounded(e.to_string())))
         }
-        (None, Some(j)) => Scenario::parse(j, "scenario_json").map_err(|e| Status::invalid_argument(e.to_string())),
         (None, None) => Err(Status::invalid_argument("scenario: set scenario_name or scenario_json")),
     }
 }
@@ -279,7 +280,7 @@ pub fn randomization(r: Option<&pb::Randomization>) -> Result<RandomizationParam
         set(&mut p.obs_noise, &r.obs_noise);
     }
     p.validate()
-        .map_err(|e| Status::invalid_argument(format!("randomization.{e}")))?;
+        .map_err(|e| Status::invalid_argument(super::bounded(format!("randomization.{e}"))))?;
     Ok(p)
 }
 

@@ -44,15 +44,34 @@ pub fn bulk_endpoint(url: String) -> Result<tonic::transport::Endpoint, tonic::t
 pub fn to_status(e: HostError) -> tonic::Status {
     use tonic::Status;
     match e {
-        HostError::InvalidArgument { field, problem } => Status::invalid_argument(format!("{field}: {problem}")),
-        HostError::NotFound(m) => Status::not_found(m),
-        HostError::PermissionDenied(m) => Status::permission_denied(m),
-        HostError::Unauthenticated(m) => Status::unauthenticated(m),
-        HostError::AlreadyConnected(m) => Status::already_exists(m),
-        HostError::ResourceExhausted(m) => Status::resource_exhausted(m),
-        HostError::FailedPrecondition(m) => Status::failed_precondition(m),
-        HostError::Internal(m) => Status::internal(m),
+        HostError::InvalidArgument { field, problem } => {
+            Status::invalid_argument(bounded(format!("{field}: {problem}")))
+        }
+        HostError::NotFound(m) => Status::not_found(bounded(m)),
+        HostError::PermissionDenied(m) => Status::permission_denied(bounded(m)),
+        HostError::Unauthenticated(m) => Status::unauthenticated(bounded(m)),
+        HostError::AlreadyConnected(m) => Status::already_exists(bounded(m)),
+        HostError::ResourceExhausted(m) => Status::resource_exhausted(bounded(m)),
+        HostError::FailedPrecondition(m) => Status::failed_precondition(bounded(m)),
+        HostError::Internal(m) => Status::internal(bounded(m)),
     }
+}
+
+/// Longest status message sent (bytes). Messages travel in an HTTP/2
+/// header: one that echoes a huge bad input would exceed the client's
+/// header-list limit and reach it as a protocol error instead of the status.
+pub const MAX_STATUS_MESSAGE: usize = 1024;
+
+/// `msg`, cut to [`MAX_STATUS_MESSAGE`] bytes at a character boundary.
+pub fn bounded(msg: String) -> String {
+    if msg.len() <= MAX_STATUS_MESSAGE {
+        return msg;
+    }
+    let mut end = MAX_STATUS_MESSAGE - 40;
+    while !msg.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}… ({} bytes in all)", &msg[..end], msg.len())
 }
 
 /// Serves every plane, health and reflection on `listener` until `shutdown`

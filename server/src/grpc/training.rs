@@ -81,10 +81,12 @@ impl Training for TrainingService {
                 r.episodes
             )));
         }
+        // More threads than cores only costs: a request for more gets every core.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let threads = if r.threads == 0 {
-            std::thread::available_parallelism().map_or(1, |n| n.get())
+            cores
         } else {
-            r.threads as usize
+            (r.threads as usize).min(cores)
         };
         let (episodes, seed_base) = (r.episodes as usize, r.seed_base);
         let batch = tokio::task::spawn_blocking(move || TrainingBatch::new(template, episodes, seed_base, threads))

@@ -31,8 +31,19 @@ impl std::str::FromStr for EpisodeId {
             .map(EpisodeId)
             .ok_or_else(|| HostError::InvalidArgument {
                 field: "episode_id".into(),
-                problem: format!("{s:?} is not an episode id (ep-N)"),
+                problem: format!("{} is not an episode id (ep-N)", quoted(s)),
             })
+    }
+}
+
+/// `s` quoted for an error message, cut after 40 characters.
+pub fn quoted(s: &str) -> String {
+    let mut chars = s.chars();
+    let head: String = chars.by_ref().take(40).collect();
+    if chars.next().is_some() {
+        format!("{head:?}… ({} bytes)", s.len())
+    } else {
+        format!("{head:?}")
     }
 }
 
@@ -54,7 +65,7 @@ impl std::str::FromStr for BatchId {
             .map(BatchId)
             .ok_or_else(|| HostError::InvalidArgument {
                 field: "batch_id".into(),
-                problem: format!("{s:?} is not a batch id (batch-N)"),
+                problem: format!("{} is not a batch id (batch-N)", quoted(s)),
             })
     }
 }
