@@ -153,3 +153,110 @@ fn a_seat_whose_connection_is_reset_reconnects_and_drives_again() {
         }
     });
 }
+
+/// A small, fast PPO config for the training fault tests.
+fn tiny_config(dir: &std::path::Path) -> std::path::PathBuf {
+    let path = dir.join("tiny.json");
+    std::fs::write(
+        &path,
+        r#"{"envs": 6, "rollout_steps": 10, "chunk_len": 5, "ppo_epochs": 1, "minibatches": 1}"#,
+    )
+    .expect("config");
+    path
+}
+
+/// Starts `towline train` on `urls`, for `updates` updates, into `dir/run`.
+fn spawn_trainer(dir: &std::path::Path, urls: &[&str], token: &str, updates: u32) -> std::process::Child {
+    std::process::Command::new(env!("CARGO_BIN_EXE_towline"))
+        .args([
+            "train",
+            "--robots",
+            "1",
+            "--server-grace",
+            "2",
+            "--updates",
+            &updates.to_string(),
+        ])
+        .arg("--config")
+        .arg(tiny_config(dir))
+        .arg("--out")
+        .arg(dir.join("run"))
+        .args(["--servers", &urls.join(",")])
+        .env("TOWLINE_TRAINER_TOKEN", token)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start towline train")
+}
+
+/// Updates written to the run's progress.csv so far.
+fn updates_done(dir: &std::path::Path) -> usize {
+    std::fs::read_to_string(dir.join("run/progress.csv"))
+        .map(|t| t.lines().count().saturating_sub(1))
+        .unwrap_or(0)
+}
+
+fn wait_until(what: &str, secs: u64, mut done: impl FnMut() -> bool) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+    while !done() {
+        assert!(std::time::Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+/// Waits for the trainer to exit 0 and returns its stderr.
+fn trainer_finishes(trainer: &mut std::process::Child) -> String {
+    use std::io::Read;
+    let status = crate::util::wait_for(trainer, 240.0);
+    let mut err = String::new();
+    if let Some(e) = trainer.stderr.as_mut() {
+        let _ = e.read_to_string(&mut err);
+    }
+    assert!(status.is_some_and(|s| s.success()), "trainer {status:?}: {err}");
+    err
+}
+
+#[test]
+fn a_server_restarted_during_training_is_waited_for_and_training_goes_on() {
+    let dir = crate::util::fresh_dir("restart-training");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("free port")
+        .port();
+    let listen = format!("127.0.0.1:{port}");
+    let mut server = ServerProcess::start_on(dir.join("."), "restart-training", &listen, &[]);
+    let mut trainer = spawn_trainer(&dir, &[&server.url], &server.trainer, 6);
+    wait_until("the first update", 120, || updates_done(&dir) >= 1);
+    server.kill();
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    let _restarted = ServerProcess::start_on(dir.join("."), "restart-training", &listen, &[]);
+    let err = trainer_finishes(&mut trainer);
+    assert!(err.contains("restarting the rollout's episodes"), "{err}");
+    assert_eq!(updates_done(&dir), 6, "every update ran once");
+    // The checkpoint is whole: it resumes.
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run/checkpoint.json")).expect("checkpoint written"))
+            .expect("checkpoint json");
+    assert_eq!(meta["progress"]["updates"], 6, "{meta}");
+}
+
+#[test]
+fn one_of_three_servers_killed_during_training_leaves_two() {
+    let dir = crate::util::fresh_dir("three-servers");
+    let mut servers: Vec<ServerProcess> = (0..3)
+        .map(|k| {
+            let d = dir.join(format!("server{k}"));
+            std::fs::create_dir_all(&d).expect("dir");
+            ServerProcess::start_on(d, "three-servers", "127.0.0.1:0", &[])
+        })
+        .collect();
+    let urls: Vec<&str> = servers.iter().map(|s| s.url.as_str()).collect();
+    let mut trainer = spawn_trainer(&dir, &urls, &servers[0].trainer, 5);
+    wait_until("the first update", 120, || updates_done(&dir) >= 1);
+    let gone = servers[1].url.clone();
+    servers[1].kill();
+    let err = trainer_finishes(&mut trainer);
+    assert!(err.contains(&format!("{gone} is gone; going on without it")), "{err}");
+    assert_eq!(updates_done(&dir), 5);
+    assert!(servers[0].alive() && servers[2].alive());
+}

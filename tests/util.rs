@@ -53,11 +53,17 @@ impl ServerProcess {
 
     /// Starts a server in `dir` with extra `towline serve` arguments.
     pub fn start_in(dir: PathBuf, name: &str, extra: &[&str]) -> Self {
+        Self::start_on(dir, name, "127.0.0.1:0", extra)
+    }
+
+    /// Starts a server listening on `listen`, its tokens derived from
+    /// `name` (so a restart with the same name takes the same tokens).
+    pub fn start_on(dir: PathBuf, name: &str, listen: &str, extra: &[&str]) -> Self {
         use std::io::BufRead;
         let operator = format!("op-{name}-{}", std::process::id());
         let trainer = format!("tr-{name}-{}", std::process::id());
         let mut child = Command::new(env!("CARGO_BIN_EXE_towline"))
-            .args(["serve", "--listen", "127.0.0.1:0", "--record-dir", "replays"])
+            .args(["serve", "--listen", listen, "--record-dir", "replays"])
             .args(extra)
             .env("TOWLINE_OPERATOR_TOKEN", &operator)
             .env("TOWLINE_TRAINER_TOKEN", &trainer)
@@ -82,6 +88,12 @@ impl ServerProcess {
             trainer,
             dir,
         }
+    }
+
+    /// SIGKILLs the server and waits for it.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
     }
 
     /// Whether the server process is still running.

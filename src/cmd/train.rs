@@ -7,6 +7,7 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+use towline_trainer::env::ServerSpec;
 use towline_trainer::mappo::PpoConfig;
 
 /// Arguments of `towline train`.
@@ -22,10 +23,16 @@ pub struct TrainArgs {
     /// Team size (overrides the config).
     #[arg(long)]
     pub robots: Option<usize>,
-    /// Training-plane server URL; none starts an embedded server on loopback.
-    #[arg(long)]
-    pub server: Option<String>,
-    /// Trainer token for --server.
+    /// Training-plane server URLs, comma-separated (the episodes are split
+    /// over them; a lost server is waited for, then left out); none starts
+    /// an embedded server on loopback.
+    #[arg(long, alias = "server", value_delimiter = ',')]
+    pub servers: Vec<String>,
+    /// Seconds a lost server gets to come back before training goes on
+    /// without it (when others remain; with none left it waits 10 min).
+    #[arg(long, default_value_t = 10.0)]
+    pub server_grace: f32,
+    /// Trainer token for --servers (the same on every server).
     #[arg(long, env = "TOWLINE_TRAINER_TOKEN", hide_env_values = true)]
     pub trainer_token: Option<String>,
     /// Stop after this many updates (the budget otherwise).
@@ -48,10 +55,17 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(n) = args.robots {
         config.robots = n;
     }
-    let server = match (&args.server, &args.trainer_token) {
-        (Some(u), Some(t)) => Some((u.as_str(), t.as_str())),
-        (Some(_), None) => anyhow::bail!("--server needs --trainer-token (or TOWLINE_TRAINER_TOKEN)"),
-        _ => None,
+    let servers: Vec<ServerSpec> = match (&args.servers[..], &args.trainer_token) {
+        ([], _) => Vec::new(),
+        (urls, Some(t)) => urls
+            .iter()
+            .map(|u| ServerSpec {
+                url: u.clone(),
+                token: t.clone(),
+                grace_s: args.server_grace,
+            })
+            .collect(),
+        (_, None) => anyhow::bail!("--servers needs --trainer-token (or TOWLINE_TRAINER_TOKEN)"),
     };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
@@ -89,7 +103,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 Some(o)
             })
             .collect();
-        let done = towline_trainer::run::run_curriculum(&args.out, config, &stages, server, &stop, |k, t, log| {
+        let done = towline_trainer::run::run_curriculum(&args.out, config, &stages, &servers, &stop, |k, t, log| {
             bar.set_position(offsets[k] + t.progress.agent_steps);
             bar.set_message(format!(
                 "stage {}/{} ({} robots), update {}, success {:.0} %",
@@ -117,7 +131,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let csv = args.out.join("progress.csv");
     let curves = args.out.join("curves.png");
     let start = towline_trainer::run::StageStart::default();
-    let trainer = towline_trainer::run::run(&args.out, config, server, args.updates, &stop, start, |t, log| {
+    let trainer = towline_trainer::run::run(&args.out, config, &servers, args.updates, &stop, start, |t, log| {
         bar.set_position(t.progress.agent_steps);
         if log.update % 10 == 0 {
             if let Err(e) = crate::curves::write(&csv, &curves) {

@@ -1,6 +1,13 @@
-//! The trainer's view of its environments: one batch of episodes on a
-//! towline server's training plane, over gRPC (an embedded server on
-//! loopback when no server is given).
+//! The trainer's view of its environments: batches of episodes on the
+//! training planes of one or more towline servers, over gRPC (an embedded
+//! server on loopback when none is given).
+//!
+//! The episodes are split evenly over the servers and stepped on all of
+//! them at once. When a server stops answering, [`BatchEnv::recover`] waits
+//! a grace period for it (a restarted server is back within it), drops the
+//! servers still gone when others remain, spreads the episodes over the
+//! live ones and starts them afresh; the trainer discards the rollout in
+//! flight, so no transition straddles the fault.
 
 use std::sync::Arc;
 
@@ -39,9 +46,33 @@ pub enum EnvError {
         /// Why.
         source: tonic::transport::Error,
     },
+    /// A server stopped answering (connection lost, restarted, or its
+    /// batch is gone): [`BatchEnv::recover`] can go on without it.
+    #[error("lost {url}: {status}")]
+    Lost {
+        /// The server.
+        url: String,
+        /// What the call got.
+        status: tonic::Status,
+    },
+    /// No server came back within the patience.
+    #[error("no training server answered for {0:.0} s")]
+    Gone(f32),
     /// Something local.
     #[error("{0}")]
     Other(String),
+}
+
+/// A training server to use: URL and trainer token.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ServerSpec {
+    /// e.g. `http://127.0.0.1:50051`.
+    pub url: String,
+    /// Its trainer token.
+    pub token: String,
+    /// Seconds it gets to come back after it stops answering before the
+    /// trainer goes on without it (when other servers remain).
+    pub grace_s: f32,
 }
 
 /// The decoded state of every episode after a reset or step.
@@ -63,15 +94,31 @@ pub struct Batch {
     pub finished: Vec<pb::Metrics>,
 }
 
-/// A batch of training episodes on a server.
+/// One server's share of the episodes.
+struct Shard {
+    spec: ServerSpec,
+    client: Client,
+    batch_id: Option<String>,
+    envs: usize,
+}
+
+/// Batches of training episodes on one or more servers, seen as one.
 pub struct BatchEnv {
     rt: tokio::runtime::Runtime,
-    client: Client,
-    batch_id: String,
+    shards: Vec<Shard>,
+    scenario: String,
     /// Episodes.
     pub envs: usize,
     /// Robots per episode.
     pub robots: usize,
+    /// Seed base of the next batches (fresh seeds after every recovery).
+    next_seed: u64,
+    /// How long a lost server gets to come back before it is dropped.
+    pub grace: std::time::Duration,
+    /// How long to wait when every server is lost.
+    pub patience: std::time::Duration,
+    /// Recoveries so far.
+    pub recoveries: usize,
     _server: Option<EmbeddedServer>,
 }
 
@@ -87,94 +134,304 @@ impl Drop for EmbeddedServer {
     }
 }
 
+/// Whether a failed call means the server (or its batch) is gone, rather
+/// than a bad request.
+fn lost(status: &tonic::Status) -> bool {
+    use tonic::Code;
+    matches!(
+        status.code(),
+        Code::Unavailable | Code::Cancelled | Code::Unknown | Code::NotFound | Code::DeadlineExceeded | Code::Internal
+    )
+}
+
+/// `total` episodes split over `parts` servers, the first ones one more.
+fn split(total: usize, parts: usize) -> Vec<usize> {
+    (0..parts)
+        .map(|k| total / parts + usize::from(k < total % parts))
+        .collect()
+}
+
 impl BatchEnv {
-    /// Connects to `server` (URL and trainer token), or starts an embedded
-    /// server on loopback when `None`, and creates the batch.
+    /// Connects to `servers` (an embedded loopback server when empty) and
+    /// creates the batches: `envs` episodes of `robots` robots, seeds from
+    /// `seed_base`.
     pub fn new(
-        server: Option<(&str, &str)>,
+        servers: &[ServerSpec],
         scenario: &str,
         robots: usize,
         envs: usize,
         seed_base: u64,
     ) -> Result<Self, EnvError> {
         let rt = tokio::runtime::Runtime::new().map_err(|e| EnvError::Other(e.to_string()))?;
-        let (url, token, embedded) = match server {
-            Some((u, t)) => (u.to_string(), t.to_string(), None),
-            None => {
-                let tokens = ServerTokens::generate();
-                let host = Arc::new(Host::new(tokens.clone(), Limits::default(), None));
-                let (listener, addr) = rt
-                    .block_on(grpc::bind(
-                        "127.0.0.1:0".parse().map_err(|e| EnvError::Other(format!("{e}")))?,
-                    ))
-                    .map_err(|e| EnvError::Other(e.to_string()))?;
-                let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-                rt.spawn(grpc::serve(host, listener, None, async {
-                    let _ = stopped.await;
-                }));
-                (
-                    format!("http://{addr}"),
-                    tokens.trainer,
-                    Some(EmbeddedServer { stop: Some(stop) }),
-                )
-            }
+        let (specs, embedded) = if servers.is_empty() {
+            let tokens = ServerTokens::generate();
+            let host = Arc::new(Host::new(tokens.clone(), Limits::default(), None));
+            let (listener, addr) = rt
+                .block_on(grpc::bind(
+                    "127.0.0.1:0".parse().map_err(|e| EnvError::Other(format!("{e}")))?,
+                ))
+                .map_err(|e| EnvError::Other(e.to_string()))?;
+            let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+            rt.spawn(grpc::serve(host, listener, None, async {
+                let _ = stopped.await;
+            }));
+            let spec = ServerSpec {
+                url: format!("http://{addr}"),
+                token: tokens.trainer,
+                grace_s: 10.0,
+            };
+            (vec![spec], Some(EmbeddedServer { stop: Some(stop) }))
+        } else {
+            (servers.to_vec(), None)
         };
-        let channel = rt
-            .block_on(
-                grpc::bulk_endpoint(url.clone())
-                    .map_err(|e| EnvError::Other(e.to_string()))?
-                    .connect(),
-            )
-            .map_err(|source| EnvError::Connect {
-                url: url.clone(),
-                source,
-            })?;
-        let auth = Bearer(
-            format!("Bearer {token}")
-                .parse()
-                .map_err(|_| EnvError::Other("bad token".into()))?,
-        );
-        let mut client = TrainingClient::with_interceptor(channel, auth)
-            .max_decoding_message_size(256 << 20)
-            .max_encoding_message_size(256 << 20);
-        let created = rt
-            .block_on(client.create_batch(pb::CreateBatchRequest {
-                scenario: Some(pb::create_batch_request::Scenario::ScenarioName(scenario.into())),
-                robots: robots as u32,
-                episodes: envs as u32,
-                seed_base,
-                ..Default::default()
-            }))?
-            .into_inner();
-        let _ = created.state;
-        Ok(Self {
+        let grace = specs.iter().map(|s| s.grace_s).fold(0.0f32, f32::max);
+        let mut shards = Vec::new();
+        for spec in specs {
+            let channel = rt
+                .block_on(
+                    grpc::bulk_endpoint(spec.url.clone())
+                        .map_err(|e| EnvError::Other(e.to_string()))?
+                        .connect_timeout(std::time::Duration::from_secs(2))
+                        .timeout(std::time::Duration::from_secs(120))
+                        .connect(),
+                )
+                .map_err(|source| EnvError::Connect {
+                    url: spec.url.clone(),
+                    source,
+                })?;
+            let auth = Bearer(
+                format!("Bearer {}", spec.token)
+                    .parse()
+                    .map_err(|_| EnvError::Other(format!("{}: the trainer token is not valid metadata", spec.url)))?,
+            );
+            let client = TrainingClient::with_interceptor(channel, auth)
+                .max_decoding_message_size(256 << 20)
+                .max_encoding_message_size(256 << 20);
+            shards.push(Shard {
+                spec,
+                client,
+                batch_id: None,
+                envs: 0,
+            });
+        }
+        let mut env = Self {
             rt,
-            client,
-            batch_id: created.batch_id,
+            shards,
+            scenario: scenario.to_string(),
             envs,
             robots,
+            next_seed: seed_base,
+            grace: std::time::Duration::try_from_secs_f32(grace).unwrap_or(std::time::Duration::from_secs(10)),
+            patience: std::time::Duration::from_secs(600),
+            recoveries: 0,
             _server: embedded,
-        })
+        };
+        env.create_batches()?;
+        Ok(env)
     }
 
-    /// Resets every episode to the given seeds.
+    /// The servers in use.
+    pub fn servers(&self) -> Vec<String> {
+        self.shards.iter().map(|s| s.spec.url.clone()).collect()
+    }
+
+    /// Creates every shard's batch, the episodes split evenly.
+    fn create_batches(&mut self) -> Result<(), EnvError> {
+        let sizes = split(self.envs, self.shards.len());
+        let (scenario, robots) = (self.scenario.clone(), self.robots as u32);
+        let mut base = self.next_seed;
+        for (shard, n) in self.shards.iter_mut().zip(sizes) {
+            shard.envs = n;
+            shard.batch_id = None;
+            if n == 0 {
+                continue;
+            }
+            let req = pb::CreateBatchRequest {
+                scenario: Some(pb::create_batch_request::Scenario::ScenarioName(scenario.clone())),
+                robots,
+                episodes: n as u32,
+                seed_base: base,
+                ..Default::default()
+            };
+            base += n as u64;
+            let created = self
+                .rt
+                .block_on(shard.client.create_batch(req))
+                .map_err(|status| classify(&shard.spec.url, status))?
+                .into_inner();
+            shard.batch_id = Some(created.batch_id);
+        }
+        self.next_seed = base;
+        Ok(())
+    }
+
+    /// Resets every episode to the given seeds (one per episode, in order).
     pub fn reset(&mut self, seeds: Vec<u64>) -> Result<Batch, EnvError> {
-        let req = pb::ResetBatchRequest {
-            batch_id: self.batch_id.clone(),
-            seeds,
-        };
-        let state = self.rt.block_on(self.client.reset_batch(req))?.into_inner();
-        decode(&state, self.robots)
+        let mut rest = seeds.as_slice();
+        let calls: Vec<_> = self
+            .shards
+            .iter()
+            .filter(|s| s.envs > 0)
+            .map(|s| {
+                let (mine, others) = rest.split_at(s.envs.min(rest.len()));
+                rest = others;
+                let req = pb::ResetBatchRequest {
+                    batch_id: s.batch_id.clone().unwrap_or_default(),
+                    seeds: mine.to_vec(),
+                };
+                let (mut client, url) = (s.client.clone(), s.spec.url.clone());
+                async move { (url, client.reset_batch(req).await) }
+            })
+            .collect();
+        self.gather(calls)
     }
 
     /// Steps with actions `[E·n]` (robot-frame twists, within the limits).
     pub fn step(&mut self, actions: Vec<pb::Twist>) -> Result<Batch, EnvError> {
-        let req = pb::StepBatchRequest {
-            batch_id: self.batch_id.clone(),
-            actions,
-        };
-        let state = self.rt.block_on(self.client.step_batch(req))?.into_inner();
-        decode(&state, self.robots)
+        let mut rest = actions.as_slice();
+        let n = self.robots;
+        let calls: Vec<_> = self
+            .shards
+            .iter()
+            .filter(|s| s.envs > 0)
+            .map(|s| {
+                let (mine, others) = rest.split_at((s.envs * n).min(rest.len()));
+                rest = others;
+                let req = pb::StepBatchRequest {
+                    batch_id: s.batch_id.clone().unwrap_or_default(),
+                    actions: mine.to_vec(),
+                };
+                let (mut client, url) = (s.client.clone(), s.spec.url.clone());
+                async move { (url, client.step_batch(req).await) }
+            })
+            .collect();
+        self.gather(calls)
+    }
+
+    /// Runs the shards' calls at once and joins their states in order.
+    fn gather<F>(&self, calls: Vec<F>) -> Result<Batch, EnvError>
+    where
+        F: std::future::Future<Output = (String, Result<tonic::Response<pb::BatchState>, tonic::Status>)>,
+    {
+        let results = self.rt.block_on(futures_join(calls));
+        let mut batch = Batch::default();
+        for (url, r) in results {
+            let state = r.map_err(|status| classify(&url, status))?.into_inner();
+            batch.append(decode(&state, self.robots)?);
+        }
+        Ok(batch)
+    }
+
+    /// After a [`EnvError::Lost`]: waits up to the grace period for every
+    /// server to answer, drops those that do not while others do (waiting
+    /// up to the patience when none does), creates fresh batches with the
+    /// same number of episodes on the live servers, and returns their
+    /// first state. Episodes restart from new seeds.
+    pub fn recover(&mut self) -> Result<Batch, EnvError> {
+        self.recoveries += 1;
+        let started = std::time::Instant::now();
+        loop {
+            let alive: Vec<bool> = self
+                .shards
+                .iter()
+                .map(|s| {
+                    let mut health = s.client.clone();
+                    let probe = pb::CloseBatchRequest {
+                        batch_id: s.batch_id.clone().unwrap_or_else(|| "batch-0".into()),
+                    };
+                    // Any answer from the server itself (even NOT_FOUND for a
+                    // batch a restarted server never had) means it is up.
+                    match self.rt.block_on(async {
+                        tokio::time::timeout(std::time::Duration::from_secs(2), health.close_batch(probe)).await
+                    }) {
+                        Ok(Ok(_)) => true,
+                        Ok(Err(status)) => !matches!(
+                            status.code(),
+                            tonic::Code::Unavailable | tonic::Code::Cancelled | tonic::Code::Unknown
+                        ),
+                        Err(_) => false,
+                    }
+                })
+                .collect();
+            let waited = started.elapsed();
+            let all = alive.iter().all(|&a| a);
+            let some = alive.iter().any(|&a| a);
+            if all || (some && waited >= self.grace) {
+                let mut k = 0;
+                self.shards.retain(|s| {
+                    let keep = alive[k];
+                    if !keep {
+                        eprintln!("towline train: {} is gone; going on without it", s.spec.url);
+                    }
+                    k += 1;
+                    keep
+                });
+                match self.create_batches() {
+                    Ok(()) => {}
+                    Err(EnvError::Lost { .. }) => continue,
+                    Err(e) => return Err(e),
+                }
+                let seeds: Vec<u64> = (0..self.envs as u64).map(|i| self.next_seed + i).collect();
+                self.next_seed += self.envs as u64;
+                return match self.reset(seeds) {
+                    Err(EnvError::Lost { .. }) => continue,
+                    other => other,
+                };
+            }
+            if !some && waited >= self.patience {
+                return Err(EnvError::Gone(waited.as_secs_f32()));
+            }
+            std::thread::sleep(std::time::Duration::from_millis(250));
+        }
+    }
+}
+
+/// A failed call as an error: [`EnvError::Lost`] when the server is gone.
+fn classify(url: &str, status: tonic::Status) -> EnvError {
+    if lost(&status) {
+        EnvError::Lost {
+            url: url.to_string(),
+            status,
+        }
+    } else {
+        EnvError::Status(status)
+    }
+}
+
+/// Awaits every future concurrently, results in order.
+async fn futures_join<F: std::future::Future>(calls: Vec<F>) -> Vec<F::Output> {
+    let mut pinned: Vec<_> = calls.into_iter().map(Box::pin).collect();
+    let mut out: Vec<Option<F::Output>> = (0..pinned.len()).map(|_| None).collect();
+    std::future::poll_fn(|cx| {
+        let mut pending = false;
+        for (f, slot) in pinned.iter_mut().zip(out.iter_mut()) {
+            if slot.is_none() {
+                match f.as_mut().poll(cx) {
+                    std::task::Poll::Ready(v) => *slot = Some(v),
+                    std::task::Poll::Pending => pending = true,
+                }
+            }
+        }
+        if pending {
+            std::task::Poll::Pending
+        } else {
+            std::task::Poll::Ready(())
+        }
+    })
+    .await;
+    out.into_iter().flatten().collect()
+}
+
+impl Batch {
+    /// Appends another shard's episodes after these.
+    fn append(&mut self, other: Batch) {
+        self.vectors.extend(other.vectors);
+        self.grids.extend(other.grids);
+        self.global_vectors.extend(other.global_vectors);
+        self.rewards.extend(other.rewards);
+        self.terminated.extend(other.terminated);
+        self.truncated.extend(other.truncated);
+        self.finished.extend(other.finished);
     }
 }
 

@@ -26,7 +26,7 @@ use towline_proto::v1 as pb;
 use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 
 use crate::adam::Adam;
-use crate::env::{Batch, BatchEnv, EnvError};
+use crate::env::{Batch, BatchEnv, EnvError, ServerSpec};
 use crate::nets::{gaussian_entropy, gaussian_kl, gaussian_log_prob, Actor, Critic};
 use crate::value_norm::ValueNorm;
 
@@ -290,8 +290,8 @@ fn u8_tensor(data: &[u8], rows: usize, cols: usize, dev: &Device) -> candle_core
 }
 
 impl Trainer {
-    /// A fresh run on `server` (URL, trainer token) or an embedded server.
-    pub fn new(config: PpoConfig, server: Option<(&str, &str)>) -> Result<Self, TrainError> {
+    /// A fresh run on `servers` (an embedded server when empty).
+    pub fn new(config: PpoConfig, servers: &[ServerSpec]) -> Result<Self, TrainError> {
         config.validate().map_err(TrainError::Config)?;
         let dev = Device::Cpu;
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(config.seed);
@@ -299,7 +299,7 @@ impl Trainer {
         let critic = Critic::new(config.robots, &mut rng, &dev)?;
         // Training episodes draw seeds below the evaluation range.
         let seed_base = (config.seed << 20) % crate::eval::EVAL_SEED_BASE;
-        let mut env = BatchEnv::new(server, &config.scenario, config.robots, config.envs, seed_base)?;
+        let mut env = BatchEnv::new(servers, &config.scenario, config.robots, config.envs, seed_base)?;
         let seeds = (0..config.envs as u64).map(|i| seed_base + i).collect();
         let batch = env.reset(seeds)?;
         let agents = config.envs * config.robots;
@@ -348,8 +348,38 @@ impl Trainer {
 
     // -------------------------------------------------------------- rollout
 
-    /// Collects one rollout of T steps.
+    /// Collects one rollout of T steps. When a server is lost mid-rollout,
+    /// the rollout is discarded, the episodes restart on the servers that
+    /// remain (see [`BatchEnv::recover`]) and the rollout starts over.
     fn collect(&mut self, log: &mut UpdateLog) -> Result<Rollout, TrainError> {
+        loop {
+            match self.collect_once(log) {
+                Err(TrainError::Env(EnvError::Lost { url, status })) => {
+                    eprintln!(
+                        "towline train: lost {url} ({}); restarting the rollout's episodes",
+                        status.message()
+                    );
+                    self.batch = self.env.recover()?;
+                    self.mask_privileged();
+                    self.actor_h.fill(0.0);
+                    self.critic_h.fill(0.0);
+                    for th in &mut self.teacher_h {
+                        th.fill(0.0);
+                    }
+                    self.starts.fill(true);
+                }
+                other => return other,
+            }
+        }
+    }
+
+    /// Servers lost and recovered from so far.
+    pub fn recoveries(&self) -> usize {
+        self.env.recoveries
+    }
+
+    /// One attempt at a rollout.
+    fn collect_once(&mut self, log: &mut UpdateLog) -> Result<Rollout, TrainError> {
         let (e, n, a) = (self.config.envs, self.config.robots, self.agents());
         let dc = self.critic.body.shape.vector;
         let mut r = Rollout::new();
@@ -423,8 +453,8 @@ impl Trainer {
             r.rewards.push(self.batch.rewards.clone());
             r.terminated.push(self.batch.terminated.clone());
             r.truncated.push(self.batch.truncated.clone());
-            self.progress.agent_steps += a as u64;
         }
+        self.progress.agent_steps += (r.rewards.len() * a) as u64;
         self.progress.episodes += finished as u64;
         log.episodes = finished;
         log.success_rate = if finished > 0 {
@@ -694,7 +724,7 @@ impl Trainer {
     /// Resumes a run from `dir`'s checkpoint on `server`. Episodes restart
     /// from fresh seeds after the saved progress (the rollout in flight at
     /// save time is not part of a checkpoint).
-    pub fn resume(dir: &Path, server: Option<(&str, &str)>) -> Result<Self, TrainError> {
+    pub fn resume(dir: &Path, servers: &[ServerSpec]) -> Result<Self, TrainError> {
         let json = dir.join("checkpoint.json");
         let fail = |e: String| TrainError::Checkpoint {
             path: json.display().to_string(),
@@ -709,7 +739,7 @@ impl Trainer {
             .config
             .seed
             .wrapping_add(meta.progress.updates.wrapping_mul(0x9E37_79B9));
-        let mut t = Self::new(config, server)?;
+        let mut t = Self::new(config, servers)?;
         t.config.seed = meta.config.seed;
         let weights = dir.join("checkpoint.safetensors");
         let tensors = candle_core::safetensors::load(&weights, &t.dev).map_err(|e| fail(e.to_string()))?;

@@ -8,6 +8,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+use crate::env::ServerSpec;
 use crate::mappo::{PpoConfig, TrainError, Trainer, UpdateLog};
 use crate::nets::Actor;
 use crate::policy::load_actor;
@@ -50,7 +51,7 @@ pub struct StageStart {
 pub fn run(
     dir: &Path,
     config: PpoConfig,
-    server: Option<(&str, &str)>,
+    servers: &[ServerSpec],
     max_updates: Option<u64>,
     stop: &AtomicBool,
     start: StageStart,
@@ -62,13 +63,13 @@ pub fn run(
     };
     std::fs::create_dir_all(dir).map_err(io)?;
     let mut trainer = if dir.join("checkpoint.json").exists() {
-        let mut t = Trainer::resume(dir, server)?;
+        let mut t = Trainer::resume(dir, servers)?;
         t.set_curriculum(None, start.teachers)?;
         t
     } else {
         let text = serde_json::to_string_pretty(&config).map_err(|e| TrainError::Config(e.to_string()))?;
         std::fs::write(dir.join("config.json"), text).map_err(io)?;
-        let mut t = Trainer::new(config, server)?;
+        let mut t = Trainer::new(config, servers)?;
         t.set_curriculum(start.init.as_ref(), start.teachers)?;
         t
     };
@@ -187,7 +188,7 @@ pub fn run_curriculum(
     dir: &Path,
     base: PpoConfig,
     stages: &[Stage],
-    server: Option<(&str, &str)>,
+    servers: &[ServerSpec],
     stop: &AtomicBool,
     mut on_update: impl FnMut(usize, &Trainer, &UpdateLog),
 ) -> Result<usize, TrainError> {
@@ -215,7 +216,7 @@ pub fn run_curriculum(
         let trainer = run(
             &sdir,
             config,
-            server,
+            servers,
             None,
             stop,
             StageStart { init, teachers },

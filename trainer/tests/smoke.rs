@@ -18,7 +18,7 @@ fn tiny(robots: usize) -> PpoConfig {
 
 #[test]
 fn tiny_run_trains_and_resumes_exactly() {
-    let mut t = Trainer::new(tiny(2), None).expect("trainer");
+    let mut t = Trainer::new(tiny(2), &[]).expect("trainer");
     let before: Vec<f32> = t.actor.params.vars[0]
         .1
         .as_tensor()
@@ -55,7 +55,7 @@ fn tiny_run_trains_and_resumes_exactly() {
 
     let dir = std::env::temp_dir().join(format!("towline-ckpt-{}", std::process::id()));
     t.save(&dir).expect("save");
-    let r = Trainer::resume(&dir, None).expect("resume");
+    let r = Trainer::resume(&dir, &[]).expect("resume");
     assert_eq!(r.progress, t.progress);
     for ((n1, v1), (n2, v2)) in t
         .actor
@@ -115,7 +115,7 @@ fn two_stage_curriculum_starts_from_the_previous_actor_and_distils() {
     let mut distill = [Vec::new(), Vec::new()];
     let mut first_actor_of_stage2 = None;
     let stop = AtomicBool::new(false);
-    let done = run_curriculum(&dir, base, &stages, None, &stop, |k, t, log| {
+    let done = run_curriculum(&dir, base, &stages, &[], &stop, |k, t, log| {
         distill[k].push(log.distill_loss);
         if k == 1 && first_actor_of_stage2.is_none() {
             first_actor_of_stage2 = Some(t.config.robots);
@@ -140,7 +140,7 @@ fn two_stage_curriculum_starts_from_the_previous_actor_and_distils() {
         assert!(stage_dir(&dir, k, *s).join("done").exists());
     }
     // Rerunning finds both stages done and trains nothing.
-    let again = run_curriculum(&dir, PpoConfig::default(), &stages, None, &stop, |_, _, _| {
+    let again = run_curriculum(&dir, PpoConfig::default(), &stages, &[], &stop, |_, _, _| {
         panic!("no training expected")
     })
     .expect("rerun");
