@@ -21,6 +21,7 @@ use tonic::Request;
 use towline_proto::v1 as pb;
 use towline_server::grpc;
 use towline_server::host::hosted::{ClockMode, EpisodeOptions};
+use towline_server::host::EpisodeId;
 use towline_server::host::registry::{Host, Limits, ServerTokens};
 use towline_server::host::training::TrainingBatch;
 use towline_server::world::physics::Twist;
@@ -196,6 +197,40 @@ async fn seat_round_trip(server: &Server, ticks: usize) -> Result<(f64, f64), Er
     Ok((quantile(&mut rtts, 0.5), quantile(&mut rtts, 0.99)))
 }
 
+/// Creates a real-time 4-robot episode of `scenario` and drives each seat
+/// with a baseline seat client on `agents_rt`.
+fn start_realtime_episode(
+    server: &Server,
+    agents_rt: &tokio::runtime::Runtime,
+    scenario: &str,
+    seed: u64,
+) -> Result<(EpisodeId, Vec<tokio::task::JoinHandle<()>>), Err> {
+    let config = EpisodeConfig::new(Scenario::named(scenario)?, 4, seed);
+    let options = EpisodeOptions {
+        clock: ClockMode::RealTime,
+        ..EpisodeOptions::default()
+    };
+    let created = tokio::task::block_in_place(|| server.host.create_episode(config, options, false))?;
+    let agents = created
+        .seats
+        .iter()
+        .map(|(_, token)| {
+            let cfg = SeatConfig {
+                server: server.url.clone(),
+                token: token.clone(),
+                reconnect: false,
+                give_up_after: Duration::from_secs(1),
+                tls_ca: None,
+            };
+            agents_rt.spawn(async move {
+                let mut policy = Baseline::default();
+                let _ = run_seat(&cfg, &mut policy).await;
+            })
+        })
+        .collect();
+    Ok((created.id, agents))
+}
+
 /// Runs `episodes` real-time 4-robot episodes for `seconds` with baseline
 /// agents on `agents_rt` (their own threads, as agent processes would be);
 /// returns the tick lateness over all episodes, next to the machine's own.
@@ -209,26 +244,9 @@ async fn realtime_load(
     let mut agents = Vec::new();
     for k in 0..episodes {
         // u-turn has room; long enough to outlast the run.
-        let config = EpisodeConfig::new(Scenario::named("u-turn")?, 4, k as u64);
-        let options = EpisodeOptions {
-            clock: ClockMode::RealTime,
-            ..EpisodeOptions::default()
-        };
-        let created = server.host.create_episode(config, options, false)?;
-        for (_, token) in &created.seats {
-            let cfg = SeatConfig {
-                server: server.url.clone(),
-                token: token.clone(),
-                reconnect: false,
-                give_up_after: Duration::from_secs(1),
-                tls_ca: None,
-            };
-            agents.push(agents_rt.spawn(async move {
-                let mut policy = Baseline::default();
-                let _ = run_seat(&cfg, &mut policy).await;
-            }));
-        }
-        ids.push(created.id);
+        let (id, seats) = start_realtime_episode(server, agents_rt, "u-turn", k as u64)?;
+        ids.push(id);
+        agents.extend(seats);
     }
     let probe = StallProbe::start();
     tokio::time::sleep(Duration::from_secs_f32(seconds)).await;
@@ -337,6 +355,122 @@ pub fn run(seconds: f32, capacity_steps: &[usize]) -> Result<ServiceBench, Err> 
             training_grpc: g,
             training_in_process: l,
             training_ratio: g / l,
+        })
+    })
+}
+
+/// What a soak measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct SoakReport {
+    /// Real-time 4-robot episodes kept running at once.
+    pub episodes: usize,
+    /// Minutes it ran.
+    pub minutes: f32,
+    /// Episodes run in all (each one that ends is replaced by a new one).
+    pub episodes_run: usize,
+    /// Ticks measured.
+    pub ticks: usize,
+    /// p99 tick lateness (ms).
+    pub p99_ms: f32,
+    /// Worst tick lateness (ms).
+    pub max_ms: f32,
+    /// Ticks later than the budget (one control period, 100 ms: a tick
+    /// that late is a missed tick).
+    pub ticks_over_budget: usize,
+    /// The machine's own p99 (ms), as in the capacity benchmark.
+    pub machine_p99_ms: f32,
+    /// Resident memory after the first minute's warm-up (MiB).
+    pub rss_start_mib: f64,
+    /// Resident memory at the end, episodes still running (MiB).
+    pub rss_end_mib: f64,
+    /// Runtime tasks alive before the soak.
+    pub tasks_before: usize,
+    /// Runtime tasks alive after every episode closed and its agents ended.
+    pub tasks_after: usize,
+}
+
+/// The process's resident memory (MiB), from /proc (0 where there is none).
+fn rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// A bounded soak: `episodes` real-time 4-robot episodes on the random
+/// scenario for `minutes`, each ended one replaced at once by a new one.
+/// `progress` is called about once a second with the elapsed fraction.
+pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Result<SoakReport, Err> {
+    let rt = tokio::runtime::Runtime::new()?;
+    let agents_rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let agents_rt = &agents_rt;
+    rt.block_on(async {
+        let server = start_server().await?;
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        let metrics = tokio::runtime::Handle::current().metrics();
+        let tasks_before = metrics.num_alive_tasks();
+        let total = Duration::from_secs_f32(minutes * 60.0);
+        let warm_up = total.min(Duration::from_secs(60)) / 2;
+        let started = Instant::now();
+        let mut seed = 0u64;
+        let mut running = Vec::new();
+        for _ in 0..episodes {
+            running.push(start_realtime_episode(&server, agents_rt, "random", seed)?);
+            seed += 1;
+        }
+        let probe = StallProbe::start();
+        let (mut samples, mut agents_done) = (Vec::new(), Vec::new());
+        let mut rss_start = None;
+        while started.elapsed() < total {
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            progress(started.elapsed().as_secs_f32() / total.as_secs_f32());
+            if rss_start.is_none() && started.elapsed() >= warm_up {
+                rss_start = Some(rss_mib());
+            }
+            for slot in running.iter_mut() {
+                if server.host.episode(slot.0)?.ended() {
+                    samples.extend(server.host.close_episode(slot.0)?.lateness_samples());
+                    let fresh = start_realtime_episode(&server, agents_rt, "random", seed)?;
+                    seed += 1;
+                    agents_done.extend(std::mem::replace(slot, fresh).1);
+                }
+            }
+        }
+        let rss_end = rss_mib();
+        let machine_p99_ms = probe.finish();
+        for (id, agents) in running {
+            samples.extend(server.host.close_episode(id)?.lateness_samples());
+            agents_done.extend(agents);
+        }
+        for a in agents_done {
+            let _ = a.await;
+        }
+        // Let closed episodes' clocks and streams wind down.
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let tasks_after = metrics.num_alive_tasks();
+        samples.sort_by(f32::total_cmp);
+        let budget = 100.0;
+        Ok(SoakReport {
+            episodes,
+            minutes,
+            episodes_run: seed as usize,
+            ticks: samples.len(),
+            p99_ms: percentile(&samples, 0.99),
+            max_ms: samples.last().copied().unwrap_or(0.0),
+            ticks_over_budget: samples.iter().filter(|&&l| l > budget).count(),
+            machine_p99_ms,
+            rss_start_mib: rss_start.unwrap_or(rss_end),
+            rss_end_mib: rss_end,
+            tasks_before,
+            tasks_after,
         })
     })
 }

@@ -25,6 +25,18 @@ pub enum BenchKind {
         #[arg(long, value_delimiter = ',', default_value = "25,50,100,150,200")]
         episodes: Vec<usize>,
     },
+    /// A bounded soak: N real-time 4-robot episodes for some minutes.
+    Soak {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Episodes kept running at once.
+        #[arg(long, default_value_t = 25)]
+        episodes: usize,
+        /// Minutes to run.
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f32,
+    },
     /// World stepping, observations, map generation and batched stepping.
     World {
         /// Print JSON instead of a table.
@@ -71,6 +83,36 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 b.training_grpc,
                 b.training_in_process,
                 100.0 * b.training_ratio
+            );
+            Ok(())
+        }
+        BenchKind::Soak {
+            json,
+            episodes,
+            minutes,
+        } => {
+            let bar = indicatif::ProgressBar::new(1000).with_style(
+                indicatif::ProgressStyle::with_template("soak [{bar:30}] {percent} %  eta {eta}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            let r = towline_agent::service_bench::soak(episodes, minutes, |f| bar.set_position((f * 1000.0) as u64))
+                .map_err(|e| anyhow::anyhow!(e))?;
+            bar.finish_and_clear();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+                return Ok(());
+            }
+            println!(
+                "soak: {} real-time 4-robot episodes at once for {} min ({} episodes in all, {} ticks)",
+                r.episodes, r.minutes, r.episodes_run, r.ticks
+            );
+            println!(
+                "tick lateness p99 {:.1} ms, max {:.1} ms, {} ticks over the 100 ms budget (machine p99 {:.1} ms)",
+                r.p99_ms, r.max_ms, r.ticks_over_budget, r.machine_p99_ms
+            );
+            println!(
+                "memory: {:.1} MiB after warm-up, {:.1} MiB at the end; runtime tasks {} before, {} after closing",
+                r.rss_start_mib, r.rss_end_mib, r.tasks_before, r.tasks_after
             );
             Ok(())
         }
