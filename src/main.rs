@@ -46,6 +46,8 @@ enum Command {
     Robustness(cmd::robustness::RobustnessArgs),
     /// A fault-injecting TCP proxy in front of a server, one listener per seat.
     Chaos(cmd::chaos::ChaosArgs),
+    /// Play a real-world config's robots and motion capture with the simulation, over zenoh.
+    FakeRobots(cmd::fake_robots::FakeRobotsArgs),
 }
 
 fn main() -> ExitCode {
@@ -63,6 +65,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => cmd::bench::run(args),
         Command::Robustness(args) => cmd::robustness::run(args),
         Command::Chaos(args) => cmd::chaos::run(args),
+        Command::FakeRobots(args) => cmd::fake_robots::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -12,7 +12,7 @@ use towline_agent::rollout::run_episode;
 use towline_proto::v1 as pb;
 use towline_server::host::replay;
 use towline_server::world::scenario::Scenario;
-use towline_server::world::{EpisodeConfig, SimEpisode};
+use towline_server::world::{Episode, EpisodeConfig};
 
 use crate::grpc::{self, create, open_seat};
 use crate::util::{assert_exits_ok, spawn_agent, wait_for, ServerProcess};
@@ -94,7 +94,7 @@ fn four_agent_processes_finish_an_episode_and_lockstep_matches_in_process() {
         // … and equals the same episode run in-process with the same policy.
         let rec = replay::read(&path).expect("read replay");
         let config = EpisodeConfig::new(Scenario::named("narrow-gap").expect("scenario"), 4, 8);
-        let mut local = SimEpisode::new(config).expect("episode");
+        let mut local = Episode::new(config).expect("episode");
         let mut states = Vec::new();
         run_episode(&mut local, &|| Box::new(Baseline::default()), |e| {
             states.push(e.snapshot())

@@ -2,7 +2,7 @@
 //! the decentralized agents would (each sees only its own observation).
 
 use towline_server::world::metrics::EpisodeMetrics;
-use towline_server::world::{Command, EpisodeError, RobotId, SimEpisode};
+use towline_server::world::{Command, Episode, EpisodeError, RobotId};
 
 use crate::policy::Policy;
 
@@ -19,9 +19,9 @@ pub struct Seat {
 /// Runs `episode` to its end, each robot acting on its own observation with
 /// a policy made by `make_policy`; `on_step` sees the episode after every step.
 pub fn run_episode(
-    episode: &mut SimEpisode,
+    episode: &mut Episode,
     make_policy: &dyn Fn() -> Box<dyn Policy>,
-    mut on_step: impl FnMut(&SimEpisode),
+    mut on_step: impl FnMut(&Episode),
 ) -> Result<EpisodeMetrics, EpisodeError> {
     let mut seats: Vec<Seat> = Vec::new();
     on_step(episode);

@@ -14,7 +14,7 @@ use crate::world::params::SimParams;
 use crate::world::physics::Twist;
 use crate::world::randomize::{self, RobotDynamics, Stream};
 use crate::world::scenario::Scenario;
-use crate::world::{Command, EpisodeConfig, EpisodeError, SimEpisode};
+use crate::world::{Command, Episode, EpisodeConfig, EpisodeError};
 
 /// Stepping speed for one team size, one thread.
 #[derive(Clone, Debug, Serialize)]
@@ -85,7 +85,7 @@ fn pattern(robot: u32, t: f32) -> Twist {
     }
 }
 
-fn commands(e: &SimEpisode) -> Vec<Command> {
+fn commands(e: &Episode) -> Vec<Command> {
     e.observations()
         .iter()
         .map(|o| Command {
@@ -101,7 +101,7 @@ fn commands(e: &SimEpisode) -> Vec<Command> {
 pub fn stepping(robots: usize, seconds: f64) -> Result<StepRow, EpisodeError> {
     let scenario = random_scenario()?;
     let mut seed = 0u64;
-    let mut episode = SimEpisode::new(EpisodeConfig::new(scenario.clone(), robots, seed))?;
+    let mut episode = Episode::new(EpisodeConfig::new(scenario.clone(), robots, seed))?;
     let mut blocks: Vec<(f64, f64, f64)> = Vec::with_capacity(BLOCKS);
     for _ in 0..BLOCKS {
         let (mut steps, mut busy) = (0u64, Duration::ZERO);
@@ -117,7 +117,7 @@ pub fn stepping(robots: usize, seconds: f64) -> Result<StepRow, EpisodeError> {
                 physics += episode.stage_times().physics - base.physics;
                 observe += episode.stage_times().observe - base.observe;
                 seed += 1;
-                episode = SimEpisode::new(EpisodeConfig::new(scenario.clone(), robots, seed))?;
+                episode = Episode::new(EpisodeConfig::new(scenario.clone(), robots, seed))?;
                 base = episode.stage_times();
             }
         }
@@ -172,7 +172,7 @@ pub fn map_generation(robots: usize, count: usize) -> Result<MapRow, EpisodeErro
 pub fn batched_rate(episodes: usize, robots: usize, steps: usize, threads: usize) -> Result<f64, EpisodeError> {
     let scenario = random_scenario()?;
     let eps = (0..episodes as u64)
-        .map(|s| SimEpisode::new(EpisodeConfig::new(scenario.clone(), robots, s)))
+        .map(|s| Episode::new(EpisodeConfig::new(scenario.clone(), robots, s)))
         .collect::<Result<Vec<_>, _>>()?;
     let mut batch = BatchSim::new(eps, threads);
     let mut next_seed = episodes as u64;
@@ -184,7 +184,7 @@ pub fn batched_rate(episodes: usize, robots: usize, steps: usize, threads: usize
         busy += t.elapsed();
         agent_steps += cmds.iter().map(|c| c.len() as u64).sum::<u64>();
         for e in batch.episodes.iter_mut().filter(|e| e.end().is_some()) {
-            *e = SimEpisode::new(EpisodeConfig::new(scenario.clone(), robots, next_seed))?;
+            *e = Episode::new(EpisodeConfig::new(scenario.clone(), robots, next_seed))?;
             next_seed += 1;
         }
     }

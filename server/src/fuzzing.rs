@@ -8,7 +8,7 @@ use crate::host::replay::{self, Header, TickRecord};
 use crate::world::params::RandomizationParams;
 use crate::world::physics::Twist;
 use crate::world::scenario::Scenario;
-use crate::world::{Command, EpisodeConfig, SimEpisode};
+use crate::world::{Command, Episode, EpisodeConfig};
 
 fn text(data: &[u8]) -> Result<&str, String> {
     std::str::from_utf8(data).map_err(|e| format!("(document): not UTF-8: {e}"))
@@ -17,7 +17,7 @@ fn text(data: &[u8]) -> Result<&str, String> {
 /// Scenario JSON, then a one-robot episode on it.
 pub fn scenario(data: &[u8]) -> Result<(), String> {
     let s = Scenario::parse(text(data)?, "fuzz").map_err(|e| e.to_string())?;
-    SimEpisode::new(EpisodeConfig::new(s, 1, 0)).map_err(|e| e.to_string())?;
+    Episode::new(EpisodeConfig::new(s, 1, 0)).map_err(|e| e.to_string())?;
     Ok(())
 }
 
@@ -26,7 +26,7 @@ pub fn randomization(data: &[u8]) -> Result<(), String> {
     let r = RandomizationParams::parse(text(data)?, "fuzz").map_err(|e| e.to_string())?;
     let mut config = EpisodeConfig::new(Scenario::named("random").map_err(|e| e.to_string())?, 1, 0);
     config.randomization = r;
-    SimEpisode::new(config).map_err(|e| e.to_string())?;
+    Episode::new(config).map_err(|e| e.to_string())?;
     Ok(())
 }
 
@@ -34,7 +34,7 @@ pub fn randomization(data: &[u8]) -> Result<(), String> {
 /// with the first recorded commands.
 pub fn replay(data: &[u8]) -> Result<(), String> {
     let r = replay::parse(text(data)?, "fuzz").map_err(|e| e.to_string())?;
-    let mut episode = SimEpisode::new(r.header.config).map_err(|e| e.to_string())?;
+    let mut episode = Episode::new(r.header.config).map_err(|e| e.to_string())?;
     for t in r.ticks.iter().take(3) {
         episode.step(&t.commands).map_err(|e| e.to_string())?;
     }
@@ -48,7 +48,7 @@ pub fn sample_replay(ticks: usize) -> String {
         return String::new();
     };
     let config = EpisodeConfig::new(scenario, 2, 7);
-    let Ok(mut episode) = SimEpisode::new(config.clone()) else {
+    let Ok(mut episode) = Episode::new(config.clone()) else {
         return String::new();
     };
     let header = Header {

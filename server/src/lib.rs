@@ -14,5 +14,6 @@ pub mod bench;
 pub mod fuzzing;
 pub mod grpc;
 pub mod host;
+pub mod mocap;
 pub mod serve_cli;
 pub mod world;

@@ -7,7 +7,9 @@ use std::sync::Arc;
 use clap::Args;
 
 use crate::grpc;
-use crate::host::registry::{Host, Limits, ServerTokens};
+use crate::host::registry::{Host, Limits, RealWorld, ServerTokens};
+use crate::mocap::config::RealConfig;
+use crate::mocap::link::MocapLink;
 
 /// Arguments of `towline serve`.
 #[derive(Args, Debug, Clone)]
@@ -27,6 +29,13 @@ pub struct ServeArgs {
     /// Most episodes at once.
     #[arg(long, default_value_t = 512)]
     pub max_episodes: usize,
+    /// The world episodes run in: `sim` (rapier2d) or `zenoh` (the real
+    /// world: motion capture in, commands out, as ROS 2 messages; needs --config).
+    #[arg(long, default_value = "sim", value_parser = ["sim", "zenoh"])]
+    pub world: String,
+    /// Real-world configuration (JSON, see docs/real-world.md) for --world zenoh.
+    #[arg(long, required_if_eq("world", "zenoh"))]
+    pub config: Option<PathBuf>,
     /// Largest gRPC message accepted (bytes); larger ones get OUT_OF_RANGE naming both sizes.
     #[arg(long, default_value_t = 64 << 20)]
     pub max_message_bytes: usize,
@@ -96,7 +105,17 @@ pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Syn
                 .ok_or_else(|| format!("--seat-idle-timeout: {} is not a time > 0 s", args.seat_idle_timeout))?,
             ..Limits::default()
         };
-        let host = Arc::new(Host::new(tokens.clone(), limits, Some(args.record_dir.clone())));
+        let mut host = Host::new(tokens.clone(), limits, Some(args.record_dir.clone()));
+        if args.world == "zenoh" {
+            let path = args.config.clone().ok_or("--world zenoh needs --config")?;
+            let config = Arc::new(RealConfig::load(&path)?);
+            let mut keys = vec![config.load_pose_key()];
+            keys.extend((0..config.robots.len()).map(|k| config.robot_pose_key(k)));
+            keys.extend((0..config.obstacle_bodies.len()).map(|k| config.obstacle_pose_key(k)));
+            let link = MocapLink::open(&config.zenoh, &keys, &config.frame).await?;
+            host = host.with_real_world(RealWorld { link, config });
+        }
+        let host = Arc::new(host);
         let (listener, addr) = grpc::bind(args.listen)
             .await
             .map_err(|e| format!("--listen {}: {e}", args.listen))?;
@@ -104,6 +123,14 @@ pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Syn
             "towline server listening on {addr}{}",
             if tls.is_some() { " (TLS only)" } else { "" }
         );
+        if let Some(real) = host.real_world() {
+            println!(
+                "real world over zenoh ({} robots; listening on {:?}, connecting to {:?})",
+                real.config.robots.len(),
+                real.config.zenoh.listen,
+                real.config.zenoh.connect
+            );
+        }
         if args.operator_token.is_none() {
             println!("operator token: {}", tokens.operator);
         }

@@ -8,13 +8,13 @@ use towline_server::world::geometry::{Rect, Vec2};
 use towline_server::world::physics::Twist;
 use towline_server::world::planner::{inflation_for, OccupancyGrid, GRID_RESOLUTION};
 use towline_server::world::scenario::Scenario;
-use towline_server::world::{Command, EndCause, EpisodeConfig, EpisodeError, RobotId, SimEpisode};
+use towline_server::world::{Command, EndCause, Episode, EpisodeConfig, EpisodeError, RobotId};
 
-fn episode(name: &str, robots: usize, seed: u64) -> SimEpisode {
-    SimEpisode::new(EpisodeConfig::new(Scenario::named(name).expect("named"), robots, seed)).expect("episode")
+fn episode(name: &str, robots: usize, seed: u64) -> Episode {
+    Episode::new(EpisodeConfig::new(Scenario::named(name).expect("named"), robots, seed)).expect("episode")
 }
 
-fn wiggle(e: &SimEpisode) -> Vec<Command> {
+fn wiggle(e: &Episode) -> Vec<Command> {
     e.observations()
         .iter()
         .map(|o| {
@@ -66,7 +66,7 @@ fn random_maps_are_always_feasible_over_1000_seeds() {
     let scenario = Scenario::named("random").expect("random");
     for seed in 0..1000u64 {
         let n = 1 + (seed % 12) as usize;
-        let e = SimEpisode::new(EpisodeConfig::new(scenario.clone(), n, seed))
+        let e = Episode::new(EpisodeConfig::new(scenario.clone(), n, seed))
             .unwrap_or_else(|err| panic!("seed {seed}: {err}"));
         let map = e.map();
         let sim = &e.config().sim;
@@ -107,8 +107,9 @@ fn random_maps_are_always_feasible_over_1000_seeds() {
                 !bodies[k + 1..].iter().any(|o| o.overlaps(b)),
                 "seed {seed}: robot {k} on a robot"
             );
-            let r = &e.physics().robots()[k];
-            let reach = (map.robots[k].position() - e.physics().attachment_point(r)).length();
+            let robots = e.world().robots();
+            let r = &robots[k];
+            let reach = (map.robots[k].position() - e.world().attachment_point(r)).length();
             assert!(
                 reach <= r.dynamics.cable_length,
                 "seed {seed}: robot {k} beyond its cable"
@@ -123,13 +124,13 @@ fn reward_is_the_load_progress_toward_the_local_goal() {
     let mut total_progress = 0.0;
     for _ in 0..60 {
         let lg = e.local_goal();
-        let before = e.physics().load_pose().position();
+        let before = e.world().load_pose().position();
         let cmds = wiggle(&e);
         let out = e.step(&cmds).expect("step");
         if out.end.is_some() {
             break;
         }
-        let after = e.physics().load_pose().position();
+        let after = e.world().load_pose().position();
         let progress = (lg - before).length() - (lg - after).length();
         assert!(
             (out.reward - progress).abs() < 1e-6,
@@ -226,23 +227,23 @@ fn out_of_range_commands_are_clipped_to_the_robot_limits() {
 #[test]
 fn events_push_add_mass_remove_and_add_robots() {
     let mut e = episode("random", 3, 11);
-    let start = e.physics().robot_pose(RobotId(1)).expect("robot 1").position();
+    let start = e.world().robot_pose(RobotId(1)).expect("robot 1").position();
     // Push: 0.36 m along +x within 1.5 s while the robot holds still.
     assert_eq!(e.apply(Event::paper_push(RobotId(1), 0.0)), Ok(EventOutcome::Applied));
     for _ in 0..15 {
         e.step(&[]).expect("step");
     }
-    let moved = e.physics().robot_pose(RobotId(1)).expect("robot 1").position() - start;
+    let moved = e.world().robot_pose(RobotId(1)).expect("robot 1").position() - start;
     assert!(
         (moved.x - 0.36).abs() < 0.03 && moved.y.abs() < 0.03,
         "push moved {moved:?}"
     );
 
-    let mass = e.physics().load_mass();
+    let mass = e.world().load_mass();
     e.apply(Event::AddLoadMass { kg: 3.6 }).expect("mass");
-    assert!((e.physics().load_mass() - mass - 3.6).abs() < 1e-5);
+    assert!((e.world().load_mass() - mass - 3.6).abs() < 1e-5);
     assert!(
-        (e.privileged()[1] - e.physics().load_mass()).abs() < 1e-6,
+        (e.privileged()[1] - e.world().load_mass()).abs() < 1e-6,
         "critic sees the new mass"
     );
 
@@ -290,12 +291,12 @@ fn scenario_with_no_path_is_an_error_not_a_hang() {
         "obstacles": [{"x": 5, "y": 5, "length": 1, "width": 10}],
         "load": {"x": 2, "y": 5}, "goal": {"x": 8, "y": 5}}"#;
     let s = Scenario::parse(text, "walled.json").expect("schema ok");
-    let err = SimEpisode::new(EpisodeConfig::new(s, 1, 0)).err().expect("no path");
+    let err = Episode::new(EpisodeConfig::new(s, 1, 0)).err().expect("no path");
     assert_eq!(
         err.to_string(),
         "scenario walled: no collision-free path for the load from its start to the goal"
     );
-    let err = SimEpisode::new(EpisodeConfig::new(Scenario::named("narrow-gap").expect("ng"), 5, 0))
+    let err = Episode::new(EpisodeConfig::new(Scenario::named("narrow-gap").expect("ng"), 5, 0))
         .err()
         .expect("too many");
     assert_eq!(
@@ -324,7 +325,7 @@ fn observation_vector_is_relative_to_the_local_goal() {
     let e = episode("narrow-gap", 2, 3);
     let o = &e.observations()[0];
     let lg = e.local_goal();
-    let pose = e.physics().robot_pose(RobotId(0)).expect("robot 0");
+    let pose = e.world().robot_pose(RobotId(0)).expect("robot 0");
     // Noise is at most a few cm with the default std of at most 2 cm.
     let own = Vec2::new(o.vector[0], o.vector[1]) + lg;
     assert!((own - pose.position()).length() < 0.15);

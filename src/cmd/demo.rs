@@ -16,7 +16,7 @@ use towline_proto::v1::control_client::ControlClient;
 use towline_server::grpc::{self, convert};
 use towline_server::host::registry::{Host, Limits, ServerTokens};
 use towline_server::host::replay;
-use towline_server::world::SimEpisode;
+use towline_server::world::Episode;
 
 use crate::picture;
 
@@ -173,7 +173,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
             args.policy
         );
         if args.grids {
-            let local = SimEpisode::new(config.clone())?;
+            let local = Episode::new(config.clone())?;
             let path = args.out.join("grids.png");
             picture::write_grids(&path, &local.observations()[0])?;
             println!(
@@ -271,7 +271,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         }
         let replay_path = PathBuf::from(&created.replay_path);
         let rec = replay::read(&replay_path)?;
-        let local = SimEpisode::new(rec.header.config.clone())?;
+        let local = Episode::new(rec.header.config.clone())?;
         let mut frames = vec![rec.header.start.clone()];
         frames.extend(rec.ticks.iter().map(|t| t.state.clone()));
         let picked = picture::pick_frames(&frames, 8);

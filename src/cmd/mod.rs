@@ -5,6 +5,7 @@ pub mod bench;
 pub mod chaos;
 pub mod demo;
 pub mod eval;
+pub mod fake_robots;
 pub mod render;
 pub mod replay;
 pub mod robustness;

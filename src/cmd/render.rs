@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Args;
-use towline_server::world::SimEpisode;
+use towline_server::world::Episode;
 
 use crate::picture;
 
@@ -27,7 +27,7 @@ pub struct RenderArgs {
 pub fn run(args: RenderArgs) -> Result<()> {
     if let Some(path) = &args.replay {
         let rec = towline_server::host::replay::read(path)?;
-        let episode = SimEpisode::new(rec.header.config.clone())?;
+        let episode = Episode::new(rec.header.config.clone())?;
         let mut frames = vec![rec.header.start.clone()];
         frames.extend(rec.ticks.iter().map(|t| t.state.clone()));
         let sim = &episode.config().sim;
@@ -37,7 +37,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
     }
     let config = args.episode.config()?;
     let sim = config.sim.clone();
-    let episode = SimEpisode::new(config)?;
+    let episode = Episode::new(config)?;
     picture::write_trajectory(&args.out, episode.map(), &[episode.snapshot()], &sim)?;
     println!("{}", args.out.display());
     Ok(())

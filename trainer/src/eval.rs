@@ -9,7 +9,7 @@ use towline_agent::policy::Policy;
 use towline_agent::rollout::run_episode;
 use towline_server::world::metrics::EpisodeMetrics;
 use towline_server::world::scenario::Scenario;
-use towline_server::world::{EpisodeConfig, EpisodeError, SimEpisode};
+use towline_server::world::{Episode, EpisodeConfig, EpisodeError};
 
 /// First seed of the evaluation maps (map i uses seed base + i).
 pub const EVAL_SEED_BASE: u64 = 1 << 40;
@@ -92,7 +92,7 @@ pub fn evaluate(
                 for (k, slot) in out.iter_mut().enumerate() {
                     let seed = EVAL_SEED_BASE + (c * chunk + k) as u64;
                     let config = EpisodeConfig::new(scenario.clone(), robots, seed);
-                    *slot = Some(SimEpisode::new(config).and_then(|mut e| run_episode(&mut e, make_policy, |_| {})));
+                    *slot = Some(Episode::new(config).and_then(|mut e| run_episode(&mut e, make_policy, |_| {})));
                     progress();
                 }
             });

@@ -130,6 +130,7 @@ pub fn end(e: &HostEnd) -> pb::EpisodeEnd {
         HostEnd::Episode(EndCause::Timeout) => (C::Timeout, None),
         HostEnd::Episode(EndCause::Collision { contact }) => (C::Collision, Some(*contact)),
         HostEnd::Episode(EndCause::Aborted) => (C::Aborted, None),
+        HostEnd::Episode(EndCause::MocapLost) => (C::MocapLost, None),
         HostEnd::Closed => (C::Closed, None),
         HostEnd::RobotRemoved => (C::RobotRemoved, None),
         HostEnd::Failed(_) => (C::Failed, None),

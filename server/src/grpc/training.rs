@@ -12,7 +12,7 @@ use super::{convert, to_status};
 use crate::host::registry::Host;
 use crate::host::training::{StepResult, TrainingBatch};
 use crate::host::BatchId;
-use crate::world::{EndCause, SimEpisode};
+use crate::world::{EndCause, Episode};
 
 /// The training service.
 pub struct TrainingService {
@@ -31,7 +31,7 @@ fn batch_id(s: &str) -> Result<BatchId, Status> {
 }
 
 /// One episode's state on the wire.
-fn episode_step(e: &SimEpisode, seed: u64, r: Option<&StepResult>) -> pb::EpisodeStep {
+fn episode_step(e: &Episode, seed: u64, r: Option<&StepResult>) -> pb::EpisodeStep {
     let end = r.and_then(|r| r.end);
     let tick = e.metrics().steps;
     pb::EpisodeStep {

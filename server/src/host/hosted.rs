@@ -31,7 +31,7 @@ use crate::world::events::{Event, EventOutcome};
 use crate::world::metrics::EpisodeMetrics;
 use crate::world::observe::Observation;
 use crate::world::physics::Twist;
-use crate::world::{Command, EndCause, EpisodeConfig, RobotId, SimEpisode};
+use crate::world::{Command, EndCause, Episode, EpisodeConfig, RobotId};
 
 /// How a hosted episode advances.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -163,7 +163,7 @@ struct Seat {
 }
 
 struct State {
-    episode: SimEpisode,
+    episode: Episode,
     tick: u64,
     seats: Vec<Seat>,
     end: Option<HostEnd>,
@@ -193,11 +193,17 @@ pub struct HostedEpisode {
 impl HostedEpisode {
     /// Creates the episode (not yet ticking) and a token per robot seat.
     pub fn new(id: EpisodeId, config: EpisodeConfig, options: EpisodeOptions) -> Result<Arc<Self>, HostError> {
-        let scenario = config.scenario.name.clone();
-        let episode = SimEpisode::new(config.clone()).map_err(|e| HostError::InvalidArgument {
+        let episode = Episode::new(config).map_err(|e| HostError::InvalidArgument {
             field: "scenario".into(),
             problem: e.to_string(),
         })?;
+        Self::from_episode(id, episode, options)
+    }
+
+    /// Hosts an episode built elsewhere (a real-world one, say).
+    pub fn from_episode(id: EpisodeId, episode: Episode, options: EpisodeOptions) -> Result<Arc<Self>, HostError> {
+        let config = episode.config().clone();
+        let scenario = config.scenario.name.clone();
         let recorder = match &options.record {
             Some(path) => {
                 let header = Header {
@@ -393,6 +399,8 @@ impl HostedEpisode {
         if s.end.is_none() {
             s.end = Some(HostEnd::Closed);
         }
+        // Every robot stops at once (in the real world: zero commands out).
+        s.episode.halt();
         drop(s);
         self.wake.notify_waiters();
     }
@@ -629,7 +637,7 @@ fn new_seat(robot: RobotId, tick: u64, time: f32, o: &Observation) -> Seat {
     }
 }
 
-fn publish_observations(episode: &SimEpisode, seats: &mut [Seat], tick: u64) {
+fn publish_observations(episode: &Episode, seats: &mut [Seat], tick: u64) {
     let time = episode.time();
     for o in episode.observations() {
         if let Some(seat) = seats.iter().find(|x| x.robot == o.robot) {

@@ -88,7 +88,17 @@ pub struct Host {
     tokens: ServerTokens,
     limits: Limits,
     record_dir: Option<PathBuf>,
+    real: Option<RealWorld>,
     inner: Mutex<Inner>,
+}
+
+/// The real world episodes are created in, instead of the simulation.
+#[derive(Clone)]
+pub struct RealWorld {
+    /// The zenoh link to robots and mocap.
+    pub link: Arc<crate::mocap::link::MocapLink>,
+    /// The real-world configuration.
+    pub config: Arc<crate::mocap::config::RealConfig>,
 }
 
 impl Host {
@@ -98,8 +108,23 @@ impl Host {
             tokens,
             limits,
             record_dir,
+            real: None,
             inner: Mutex::new(Inner::default()),
         }
+    }
+
+    /// The same host, creating its episodes in the real world: the map from
+    /// the real config, the start and every pose from motion capture, the
+    /// commands out to the robots. A create request's team size must match
+    /// the config's robots; its scenario and seed are not used.
+    pub fn with_real_world(mut self, real: RealWorld) -> Self {
+        self.real = Some(real);
+        self
+    }
+
+    /// The real world, when episodes are created in it.
+    pub fn real_world(&self) -> Option<&RealWorld> {
+        self.real.as_ref()
     }
 
     fn lock(&self) -> MutexGuard<'_, Inner> {
@@ -150,7 +175,24 @@ impl Host {
             options.record = Some(dir.join(format!("{id}.jsonl")));
         }
         let replay = options.record.clone();
-        let hosted = HostedEpisode::new(id, config, options)?;
+        let hosted = match &self.real {
+            None => HostedEpisode::new(id, config, options)?,
+            Some(real) => {
+                let n = real.config.robots.len();
+                if config.robots != n {
+                    return Err(HostError::InvalidArgument {
+                        field: "robots".into(),
+                        problem: format!("{} asked, but this server's real world has {n} robots", config.robots),
+                    });
+                }
+                options.watchdog = options
+                    .watchdog
+                    .min(std::time::Duration::from_secs_f32(real.config.limits.watchdog_s));
+                let episode = crate::mocap::world::episode(Arc::clone(&real.link), Arc::clone(&real.config))
+                    .map_err(|e| HostError::FailedPrecondition(e.to_string()))?;
+                HostedEpisode::from_episode(id, episode, options)?
+            }
+        };
         let seats = hosted.seat_tokens();
         {
             let mut inner = self.lock();

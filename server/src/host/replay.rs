@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::world::episode::Snapshot;
 use crate::world::events::Event;
-use crate::world::{Command, EpisodeConfig, SimEpisode};
+use crate::world::{Command, Episode, EpisodeConfig};
 
 /// The first line of a replay.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -188,7 +188,7 @@ pub fn parse(text: &str, name: &str) -> Result<Replay, ReplayError> {
 pub fn verify(path: &Path) -> Result<usize, ReplayError> {
     let replay = read(path)?;
     let name = path.display().to_string();
-    let mut episode = SimEpisode::new(replay.header.config.clone()).map_err(|e| ReplayError::Malformed {
+    let mut episode = Episode::new(replay.header.config.clone()).map_err(|e| ReplayError::Malformed {
         path: name.clone(),
         line: 1,
         problem: e.to_string(),

@@ -4,7 +4,7 @@
 use crate::world::batch::BatchSim;
 use crate::world::metrics::EpisodeMetrics;
 use crate::world::physics::Twist;
-use crate::world::{Command, EndCause, EpisodeConfig, EpisodeError, SimEpisode};
+use crate::world::{Command, EndCause, Episode, EpisodeConfig, EpisodeError};
 
 use super::HostError;
 
@@ -43,7 +43,7 @@ impl TrainingBatch {
         let eps = seeds
             .iter()
             .map(|&seed| {
-                SimEpisode::new(EpisodeConfig {
+                Episode::new(EpisodeConfig {
                     seed,
                     ..template.clone()
                 })
@@ -73,7 +73,7 @@ impl TrainingBatch {
         }
         let template = &self.template;
         let fresh = self.sim.map_mut(|k, e| {
-            *e = SimEpisode::new(EpisodeConfig {
+            *e = Episode::new(EpisodeConfig {
                 seed: seeds[k],
                 ..template.clone()
             })?;
@@ -88,7 +88,7 @@ impl TrainingBatch {
     }
 
     /// `f(episode i, its seed)` for every episode, on the batch's threads.
-    pub fn map<T: Send>(&self, f: impl Fn(&SimEpisode, u64) -> T + Sync) -> Vec<T> {
+    pub fn map<T: Send>(&self, f: impl Fn(&Episode, u64) -> T + Sync) -> Vec<T> {
         let seeds = &self.seeds;
         self.sim.map(|i, e| f(e, seeds[i]))
     }
@@ -107,7 +107,7 @@ impl TrainingBatch {
     pub fn step_map<T: Send>(
         &mut self,
         actions: &[Twist],
-        encode: impl Fn(&SimEpisode, u64, &StepResult) -> T + Sync,
+        encode: impl Fn(&Episode, u64, &StepResult) -> T + Sync,
     ) -> Result<Vec<T>, HostError> {
         let expect = self.sim.episodes.iter().map(|e| e.observations().len()).sum::<usize>();
         if actions.len() != expect {
@@ -169,7 +169,7 @@ impl TrainingBatch {
             let mut r = results[i].clone();
             if let Some(seed) = reseed[i] {
                 r.final_metrics = Some(e.metrics());
-                *e = SimEpisode::new(EpisodeConfig {
+                *e = Episode::new(EpisodeConfig {
                     seed,
                     ..template.clone()
                 })?;

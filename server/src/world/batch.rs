@@ -8,19 +8,19 @@
 
 use rayon::prelude::*;
 
-use super::episode::{Command, EpisodeError, SimEpisode, StepOutcome};
+use super::episode::{Command, Episode, EpisodeError, StepOutcome};
 
 /// A batch of independent episodes.
 pub struct BatchSim {
     /// The episodes, in a fixed order.
-    pub episodes: Vec<SimEpisode>,
+    pub episodes: Vec<Episode>,
     pool: Option<rayon::ThreadPool>,
 }
 
 impl BatchSim {
     /// A batch stepping on `threads` threads (1 = the calling thread only; a
     /// pool that cannot be started also falls back to the calling thread).
-    pub fn new(episodes: Vec<SimEpisode>, threads: usize) -> Self {
+    pub fn new(episodes: Vec<Episode>, threads: usize) -> Self {
         let pool = (threads > 1)
             .then(|| {
                 rayon::ThreadPoolBuilder::new()
@@ -39,7 +39,7 @@ impl BatchSim {
     }
 
     /// `f(i, episode i)` for every episode, on the pool; results in episode order.
-    pub fn map_mut<T: Send>(&mut self, f: impl Fn(usize, &mut SimEpisode) -> T + Sync) -> Vec<T> {
+    pub fn map_mut<T: Send>(&mut self, f: impl Fn(usize, &mut Episode) -> T + Sync) -> Vec<T> {
         match &self.pool {
             Some(pool) => pool.install(|| self.episodes.par_iter_mut().enumerate().map(|(i, e)| f(i, e)).collect()),
             None => self.episodes.iter_mut().enumerate().map(|(i, e)| f(i, e)).collect(),
@@ -47,7 +47,7 @@ impl BatchSim {
     }
 
     /// `f(i, episode i)` for every episode, read-only, on the pool.
-    pub fn map<T: Send>(&self, f: impl Fn(usize, &SimEpisode) -> T + Sync) -> Vec<T> {
+    pub fn map<T: Send>(&self, f: impl Fn(usize, &Episode) -> T + Sync) -> Vec<T> {
         match &self.pool {
             Some(pool) => pool.install(|| self.episodes.par_iter().enumerate().map(|(i, e)| f(i, e)).collect()),
             None => self.episodes.iter().enumerate().map(|(i, e)| f(i, e)).collect(),

@@ -2,9 +2,9 @@
 //! termination, metrics, events and every robot's observation.
 //!
 //! ```
-//! use towline_server::world::{Command, EpisodeConfig, SimEpisode, scenario::Scenario};
+//! use towline_server::world::{Command, EpisodeConfig, Episode, scenario::Scenario};
 //! let config = EpisodeConfig::new(Scenario::named("narrow-gap").unwrap(), 4, 7);
-//! let mut episode = SimEpisode::new(config).unwrap();
+//! let mut episode = Episode::new(config).unwrap();
 //! assert_eq!(episode.observations().len(), 4);
 //! let outcome = episode.step(&[]).unwrap(); // no commands: every robot holds still
 //! assert!(outcome.end.is_none());
@@ -27,6 +27,7 @@ use super::randomize::{self, LoadDynamics, RobotDynamics, Stream, WorldRng};
 use super::reward;
 pub use super::reward::EndCause;
 use super::scenario::{Scenario, MAX_TEAM};
+use super::worlds::{World, WorldFault};
 
 /// Everything that determines an episode (with the commands sent to it).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -172,10 +173,10 @@ pub fn checked_twist(t: Twist, sim: &SimParams, index: usize) -> Result<Twist, E
 }
 
 /// One simulated episode.
-pub struct SimEpisode {
+pub struct Episode {
     config: EpisodeConfig,
     map: MapInstance,
-    physics: Physics,
+    world: Box<dyn World>,
     load_dynamics: LoadDynamics,
     noise_rng: WorldRng,
     event_rng: WorldRng,
@@ -185,6 +186,7 @@ pub struct SimEpisode {
     local_goal: Vec2,
     metrics: MetricsAccumulator,
     end: Option<EndCause>,
+    fault: Option<WorldFault>,
     observations: Vec<Observation>,
     // Workspace only: rebuilt every step, not part of the episode's record.
     scene_robots: Vec<(RobotId, Pose2, Vec2)>,
@@ -192,7 +194,7 @@ pub struct SimEpisode {
     stage_times: StageTimes,
 }
 
-/// Wall time spent in each stage of [`SimEpisode::step`] so far (for benchmarks).
+/// Wall time spent in each stage of [`Episode::step`] so far (for benchmarks).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StageTimes {
     /// Physics substeps.
@@ -201,7 +203,7 @@ pub struct StageTimes {
     pub observe: Duration,
 }
 
-impl SimEpisode {
+impl Episode {
     /// Draws the episode's start and dynamics from its seed and builds it.
     pub fn new(config: EpisodeConfig) -> Result<Self, EpisodeError> {
         if config.robots == 0 || config.robots > MAX_TEAM as usize {
@@ -240,6 +242,19 @@ impl SimEpisode {
         let mut map_rng = randomize::rng_for(config.seed, Stream::Map);
         let map = map::generate(&config.scenario, &cables, &config.sim, &mut map_rng)?;
         let physics = Physics::new(&map, &robots, load_dynamics, &config.sim);
+        Self::with_world(config, map, Box::new(physics), load_dynamics)
+    }
+
+    /// An episode of `map` whose bodies live in `world` (the real world, or
+    /// any other [`World`]): the same observations, reward, termination,
+    /// metrics and events as in simulation. The map gives the obstacles,
+    /// walls, goal and the load's planned path.
+    pub fn with_world(
+        config: EpisodeConfig,
+        map: MapInstance,
+        world: Box<dyn World>,
+        load_dynamics: LoadDynamics,
+    ) -> Result<Self, EpisodeError> {
         let d = (map.goal - map.load.position()).length();
         let time_limit = config.sim.timeout(d);
         let local_goal = map.path.local_goal(0.0, config.sim.lookahead);
@@ -249,7 +264,7 @@ impl SimEpisode {
             event_rng: randomize::rng_for(config.seed, Stream::Events),
             config,
             map,
-            physics,
+            world,
             load_dynamics,
             time: 0.0,
             time_limit,
@@ -257,6 +272,7 @@ impl SimEpisode {
             local_goal,
             metrics: MetricsAccumulator::default(),
             end: None,
+            fault: None,
             observations: Vec::new(),
             scene_robots: Vec::new(),
             fixed,
@@ -275,20 +291,36 @@ impl SimEpisode {
         }
         // 1. Check and clip commands.
         let mut twists = Vec::with_capacity(commands.len());
+        let ids = self.robot_ids();
         for (index, c) in commands.iter().enumerate() {
-            if !self.physics.robots().iter().any(|r| r.id == c.robot) {
+            if !ids.contains(&c.robot) {
                 return Err(EpisodeError::UnknownRobot { index, robot: c.robot });
             }
             twists.push((c.robot, checked_twist(c.twist, &self.config.sim, index)?));
         }
         // 2. Physics for one control period.
-        let load_before = self.physics.load_pose().position();
-        self.physics.set_commands(&twists);
+        let load_before = self.world.load_pose().position();
+        self.world.set_commands(&twists);
         let started = Instant::now();
-        let contact = self.physics.step();
+        let stepped = self.world.step();
         self.stage_times.physics += started.elapsed();
         self.time += self.config.sim.control_dt;
-        let load_after = self.physics.load_pose().position();
+        let contact = match stepped {
+            Ok(contact) => contact,
+            Err(fault) => {
+                // The world cannot be trusted: stop every robot, end here.
+                self.world.halt();
+                self.fault = Some(fault);
+                self.end = Some(EndCause::MocapLost);
+                self.observe();
+                return Ok(StepOutcome {
+                    reward: 0.0,
+                    end: self.end,
+                    time: self.time,
+                });
+            }
+        };
+        let load_after = self.world.load_pose().position();
         // 3. Reward and termination.
         let transition = reward::Transition {
             local_goal: self.local_goal,
@@ -299,8 +331,11 @@ impl SimEpisode {
         };
         let (reward, end) = reward::evaluate(&self.config.sim, self.map.goal, self.time_limit, &transition);
         self.end = end;
+        if end.is_some() {
+            self.world.halt();
+        }
         // 4. Metrics.
-        let poses: Vec<Pose2> = self.physics.robot_poses().into_iter().map(|(_, p)| p).collect();
+        let poses: Vec<Pose2> = self.world.robot_poses().into_iter().map(|(_, p)| p).collect();
         self.metrics
             .record(self.config.sim.control_dt, (load_after - load_before).length(), &poses);
         // 5. Local goal along the planned path.
@@ -318,11 +353,11 @@ impl SimEpisode {
     }
 
     fn observe(&mut self) {
-        let load = self.physics.load_pose();
+        let load = self.world.load_pose();
         self.scene_robots.clear();
-        for r in self.physics.robots() {
-            if let Some(pose) = self.physics.robot_pose(r.id) {
-                self.scene_robots.push((r.id, pose, self.physics.attachment_point(r)));
+        for r in self.world.robots() {
+            if let Some(pose) = self.world.robot_pose(r.id) {
+                self.scene_robots.push((r.id, pose, self.world.attachment_point(&r)));
             }
         }
         let sim = &self.config.sim;
@@ -354,21 +389,18 @@ impl SimEpisode {
                 dy,
                 duration,
             } => {
-                if !self.physics.push(robot, Vec2::new(dx, dy), duration) {
-                    return Err(EventError::UnknownRobot(robot));
-                }
+                self.world.push(robot, Vec2::new(dx, dy), duration)?;
                 EventOutcome::Applied
             }
             Event::AddLoadMass { kg } => {
-                self.physics.add_load_mass(kg);
+                self.world.add_load_mass(kg)?;
                 EventOutcome::Applied
             }
             Event::RemoveRobot { robot } => {
-                if !self.physics.remove_robot(robot) {
-                    return Err(EventError::UnknownRobot(robot));
-                }
-                if self.physics.robots().is_empty() {
+                self.world.remove_robot(robot)?;
+                if self.world.robots().is_empty() {
                     self.end = Some(EndCause::Aborted);
+                    self.world.halt();
                 }
                 EventOutcome::Applied
             }
@@ -379,21 +411,21 @@ impl SimEpisode {
     }
 
     fn add_robot(&mut self) -> Result<RobotId, EventError> {
-        if self.physics.robots().len() >= MAX_TEAM as usize {
+        if self.world.robots().len() >= MAX_TEAM as usize {
             return Err(EventError::TeamFull);
         }
         let sim = &self.config.sim;
-        let attachments: Vec<Attachment> = self.physics.robots().iter().map(|r| r.attachment).collect();
+        let attachments: Vec<Attachment> = self.world.robots().iter().map(|r| r.attachment).collect();
         let attachment = free_attachment(&attachments, sim.load_size);
         let dynamics = RobotDynamics::draw(&mut self.event_rng, &self.config.randomization);
         let placed: Vec<Rect> = self
-            .physics
+            .world
             .robot_poses()
             .into_iter()
             .map(|(_, p)| Rect::new(p, sim.robot_length, sim.robot_width))
             .collect();
         let body = map::place_robot(
-            self.physics.load_pose(),
+            self.world.load_pose(),
             &attachment,
             0.0,
             1.0,
@@ -405,7 +437,7 @@ impl SimEpisode {
             &mut self.event_rng,
         )
         .ok_or(EventError::NoRoom)?;
-        Ok(self.physics.add_robot(body.pose, attachment, dynamics))
+        self.world.add_robot(body.pose, attachment, dynamics)
     }
 
     /// Every robot's latest observation, in robot-id order.
@@ -418,12 +450,12 @@ impl SimEpisode {
     /// `[kp_linear, kd_linear, kp_yaw, kd_yaw, cable_length]`.
     pub fn privileged(&self) -> Vec<f32> {
         let mut v = vec![
-            self.physics.friction(),
-            self.physics.load_mass(),
+            self.world.friction(),
+            self.world.load_mass(),
             self.load_dynamics.obs_noise,
             self.time / self.time_limit,
         ];
-        for r in self.physics.robots() {
+        for r in self.world.robots() {
             let d = r.dynamics;
             v.extend_from_slice(&[d.kp_linear, d.kd_linear, d.kp_yaw, d.kd_yaw, d.cable_length]);
         }
@@ -447,17 +479,17 @@ impl SimEpisode {
     pub fn snapshot(&self) -> Snapshot {
         Snapshot {
             time: self.time,
-            load: self.physics.load_pose(),
+            load: self.world.load_pose(),
             robots: self
-                .physics
+                .world
                 .robots()
                 .iter()
                 .filter_map(|r| {
                     Some(RobotState {
                         id: r.id,
-                        pose: self.physics.robot_pose(r.id)?,
-                        attachment: self.physics.attachment_point(r),
-                        taut: self.physics.cable_taut(r),
+                        pose: self.world.robot_pose(r.id)?,
+                        attachment: self.world.attachment_point(r),
+                        taut: self.world.cable_taut(r.id),
                     })
                 })
                 .collect(),
@@ -485,9 +517,9 @@ impl SimEpisode {
         &self.config
     }
 
-    /// The physics (read-only).
-    pub fn physics(&self) -> &Physics {
-        &self.physics
+    /// The world (read-only): the physics in simulation.
+    pub fn world(&self) -> &dyn World {
+        self.world.as_ref()
     }
 
     /// Episode time (s).
@@ -510,9 +542,19 @@ impl SimEpisode {
         self.end
     }
 
+    /// The world's fault that ended the episode, if one did.
+    pub fn fault(&self) -> Option<&WorldFault> {
+        self.fault.as_ref()
+    }
+
+    /// Stops every robot (operator stop, close): the world is told at once.
+    pub fn halt(&mut self) {
+        self.world.halt();
+    }
+
     /// Ids of the robots now in the episode.
     pub fn robot_ids(&self) -> Vec<RobotId> {
-        self.physics.robots().iter().map(|r| r.id).collect()
+        self.world.robots().iter().map(|r| r.id).collect()
     }
 }
 

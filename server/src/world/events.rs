@@ -112,4 +112,8 @@ pub enum EventError {
     /// The episode has ended.
     #[error("episode has ended")]
     Ended,
+    /// The world cannot do this (the real world cannot push a robot, add
+    /// load mass or conjure a robot).
+    #[error("event: {0} is not possible in this world")]
+    NotInThisWorld(&'static str),
 }

@@ -300,6 +300,27 @@ pub fn place_robot(
     None
 }
 
+/// `map` with the load starting at `load` instead: its A* path replanned
+/// from there to the goal (the real world's start is measured, not drawn).
+pub fn replan(map: &MapInstance, load: Pose2, robots: Vec<Pose2>, sim: &SimParams) -> Result<MapInstance, MapError> {
+    let grid = OccupancyGrid::new(
+        map.arena.width,
+        map.arena.height,
+        &map.obstacles,
+        inflation_for(sim.load_size),
+        GRID_RESOLUTION,
+    );
+    let path = grid
+        .plan(load.position(), map.goal)
+        .ok_or_else(|| MapError::NoPath("(measured start)".into()))?;
+    Ok(MapInstance {
+        load,
+        robots,
+        path,
+        ..map.clone()
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

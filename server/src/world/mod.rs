@@ -1,6 +1,6 @@
 //! The simulated towing world: one module per stage of an episode step.
 //!
-//! An episode step ([`episode::SimEpisode::step`]) reads as its stages:
+//! An episode step ([`episode::Episode::step`]) reads as its stages:
 //! commands are validated and clipped, the physics advances one control period
 //! in fixed substeps (PD velocity tracking, Coulomb ground friction on the load,
 //! rope-joint cables, contact detection), then reward and termination are
@@ -20,6 +20,7 @@ pub mod planner;
 pub mod randomize;
 pub mod reward;
 pub mod scenario;
+pub mod worlds;
 
-pub use episode::{Command, EndCause, EpisodeConfig, EpisodeError, SimEpisode, StepOutcome};
+pub use episode::{Command, EndCause, Episode, EpisodeConfig, EpisodeError, StepOutcome};
 pub use ids::RobotId;

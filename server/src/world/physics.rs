@@ -65,7 +65,8 @@ pub struct Contact {
 }
 
 impl Contact {
-    fn new(x: BodyRef, y: BodyRef) -> Self {
+    /// The contact of `x` and `y`, in canonical order.
+    pub fn new(x: BodyRef, y: BodyRef) -> Self {
         if x <= y {
             Contact { a: x, b: y }
         } else {
@@ -74,8 +75,6 @@ impl Contact {
     }
 }
 
-/// Distance (m) below which two colliders count as touching.
-const CONTACT_DISTANCE: f32 = 1e-3;
 /// Mean distance from the centre of a unit square to its points: the lever
 /// arm of uniformly distributed Coulomb friction against yaw.
 const SQUARE_MEAN_LEVER: f32 = 0.382_598;
@@ -371,44 +370,16 @@ impl Physics {
         }
     }
 
-    /// The first pair of bodies touching, by exact geometry of the boxes
-    /// (separating axes, [`CONTACT_DISTANCE`] of slack), in a fixed order:
-    /// robots against robots, the load, obstacles, walls; then the load.
     fn first_contact(&self) -> Option<Contact> {
+        let (l, w) = (self.sim.robot_length, self.sim.robot_width);
         let robots: Vec<(RobotId, Rect)> = self
             .robots
             .iter()
-            .map(|r| {
-                (
-                    r.id,
-                    Rect::new(self.pose_of(r.body), self.sim.robot_length, self.sim.robot_width)
-                        .inflated(CONTACT_DISTANCE),
-                )
-            })
+            .map(|r| (r.id, Rect::new(self.pose_of(r.body), l, w)))
             .collect();
         let s = self.sim.load_size;
-        let load = Rect::new(self.pose_of(self.load), s, s).inflated(CONTACT_DISTANCE);
-        let fixed = self
-            .obstacles
-            .iter()
-            .enumerate()
-            .map(|(i, o)| (BodyRef::Obstacle(i as u32), o))
-            .chain(self.walls.iter().enumerate().map(|(i, w)| (BodyRef::Wall(i as u32), w)));
-        for (k, (id, body)) in robots.iter().enumerate() {
-            if let Some((other, _)) = robots[k + 1..].iter().find(|(_, o)| body.overlaps(o)) {
-                return Some(Contact::new(BodyRef::Robot(*id), BodyRef::Robot(*other)));
-            }
-            if body.overlaps(&load) {
-                return Some(Contact::new(BodyRef::Robot(*id), BodyRef::Load));
-            }
-            if let Some((tag, _)) = fixed.clone().find(|(_, o)| body.overlaps(o)) {
-                return Some(Contact::new(BodyRef::Robot(*id), tag));
-            }
-        }
-        fixed
-            .clone()
-            .find(|(_, o)| load.overlaps(o))
-            .map(|(tag, _)| Contact::new(BodyRef::Load, tag))
+        let load = Rect::new(self.pose_of(self.load), s, s);
+        super::worlds::first_contact(&robots, &load, &self.obstacles, &self.walls)
     }
 
     /// The robots, in id order.
@@ -494,6 +465,80 @@ fn insert_box(
         builder = builder.density(density);
     }
     world.insert_collider(builder, Some(body));
+}
+
+impl super::worlds::World for Physics {
+    fn robots(&self) -> Vec<super::worlds::WorldRobot> {
+        self.robots
+            .iter()
+            .map(|r| super::worlds::WorldRobot {
+                id: r.id,
+                attachment: r.attachment,
+                dynamics: r.dynamics,
+            })
+            .collect()
+    }
+
+    fn robot_pose(&self, id: RobotId) -> Option<Pose2> {
+        Physics::robot_pose(self, id)
+    }
+
+    fn robot_poses(&self) -> Vec<(RobotId, Pose2)> {
+        Physics::robot_poses(self)
+    }
+
+    fn load_pose(&self) -> Pose2 {
+        Physics::load_pose(self)
+    }
+
+    fn cable_taut(&self, id: RobotId) -> bool {
+        self.robots
+            .iter()
+            .find(|r| r.id == id)
+            .is_some_and(|r| Physics::cable_taut(self, r))
+    }
+
+    fn set_commands(&mut self, commands: &[(RobotId, Twist)]) {
+        Physics::set_commands(self, commands)
+    }
+
+    fn step(&mut self) -> Result<Option<Contact>, super::worlds::WorldFault> {
+        Ok(Physics::step(self))
+    }
+
+    fn friction(&self) -> f32 {
+        self.friction
+    }
+
+    fn load_mass(&self) -> f32 {
+        self.load_mass
+    }
+
+    fn push(&mut self, id: RobotId, displacement: Vec2, duration: f32) -> Result<(), super::events::EventError> {
+        Physics::push(self, id, displacement, duration)
+            .then_some(())
+            .ok_or(super::events::EventError::UnknownRobot(id))
+    }
+
+    fn add_load_mass(&mut self, kg: f32) -> Result<(), super::events::EventError> {
+        Physics::add_load_mass(self, kg);
+        Ok(())
+    }
+
+    fn remove_robot(&mut self, id: RobotId) -> Result<(), super::events::EventError> {
+        Physics::remove_robot(self, id)
+            .then_some(())
+            .ok_or(super::events::EventError::UnknownRobot(id))
+    }
+
+    fn add_robot(
+        &mut self,
+        pose: Pose2,
+        attachment: Attachment,
+        dynamics: RobotDynamics,
+    ) -> Result<RobotId, super::events::EventError> {
+        Ok(Physics::add_robot(self, pose, attachment, dynamics))
+    }
 }
 
 #[cfg(test)]

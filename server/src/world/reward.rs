@@ -25,6 +25,9 @@ pub enum EndCause {
     },
     /// The episode was closed from outside (e.g. all robots removed).
     Aborted,
+    /// Motion capture went silent for longer than its timeout (real world
+    /// only): every robot was stopped.
+    MocapLost,
 }
 
 impl EndCause {
@@ -35,6 +38,7 @@ impl EndCause {
             EndCause::Timeout => "timeout",
             EndCause::Collision { .. } => "collision",
             EndCause::Aborted => "aborted",
+            EndCause::MocapLost => "mocap_lost",
         }
     }
 }
