@@ -37,6 +37,18 @@ pub enum BenchKind {
         #[arg(long, default_value_t = 10.0)]
         minutes: f32,
     },
+    /// The real path on loopback: mocap pose in → observation → command published over zenoh.
+    Real {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Real-world config (its first robot is used).
+        #[arg(long, default_value = "configs/real-narrow-gap.json")]
+        config: std::path::PathBuf,
+        /// Rounds to measure.
+        #[arg(long, default_value_t = 500)]
+        rounds: usize,
+    },
     /// World stepping, observations, map generation and batched stepping.
     World {
         /// Print JSON instead of a table.
@@ -113,6 +125,30 @@ pub fn run(args: BenchArgs) -> Result<()> {
             println!(
                 "memory: {:.1} MiB after warm-up, {:.1} MiB at the end; runtime tasks {} before, {} after closing",
                 r.rss_start_mib, r.rss_end_mib, r.tasks_before, r.tasks_after
+            );
+            Ok(())
+        }
+        BenchKind::Real { json, config, rounds } => {
+            let config = towline_server::mocap::config::RealConfig::load(&config)?;
+            let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+            let b = towline_server::mocap::bench::run(config, rounds, port).map_err(|e| anyhow::anyhow!(e))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&b)?);
+                return Ok(());
+            }
+            println!("real path on loopback, {} rounds (lockstep, 1 robot):", b.rounds);
+            println!("| stage | p50 µs | p99 µs |\n|---|---|---|");
+            println!(
+                "| mocap pose published -> observation at the seat | {:.0} | {:.0} |",
+                b.pose_to_observation_p50_us, b.pose_to_observation_p99_us
+            );
+            println!(
+                "| command sent -> Twist received on cmd_vel | {:.0} | {:.0} |",
+                b.command_to_twist_p50_us, b.command_to_twist_p99_us
+            );
+            println!(
+                "| pose published -> Twist received (whole loop) | {:.0} | {:.0} |",
+                b.pose_to_twist_p50_us, b.pose_to_twist_p99_us
             );
             Ok(())
         }
