@@ -83,3 +83,17 @@ pub async fn open_seat(
     let stream = seat(url, Some(token)).await.drive(req).await?.into_inner();
     Ok((tx, stream))
 }
+
+/// The watch stream of `episode_id` through `control`.
+pub async fn watch(
+    control: &mut ControlClient<InterceptedService<Channel, Bearer>>,
+    episode_id: &str,
+) -> tonic::Streaming<pb::WatchFrame> {
+    control
+        .watch(pb::WatchRequest {
+            episode_id: episode_id.to_string(),
+        })
+        .await
+        .expect("watch")
+        .into_inner()
+}

@@ -78,13 +78,7 @@ fn a_mocap_server_fake_robots_and_four_agents_complete_narrow_gap() {
     tokio::runtime::Runtime::new().expect("runtime").block_on(async {
         let created = create_when_tracked(&server.url, &server.operator, 4).await;
         let mut control = grpc::control(&server.url, Some(&server.operator)).await;
-        let mut watch = control
-            .watch(pb::WatchRequest {
-                episode_id: created.episode_id.clone(),
-            })
-            .await
-            .expect("watch")
-            .into_inner();
+        let mut watch = grpc::watch(&mut control, &created.episode_id).await;
         let mut agents: Vec<_> = created
             .seats
             .iter()
@@ -246,13 +240,7 @@ fn the_real_path_clips_commands_zeroes_stale_robots_and_stops_on_mocap_loss_and_
         sending.store(true, Ordering::Relaxed);
         tokio::time::sleep(Duration::from_millis(300)).await;
         let mut control = grpc::control(&server.url, Some(&server.operator)).await;
-        let mut watch = control
-            .watch(pb::WatchRequest {
-                episode_id: created.episode_id.clone(),
-            })
-            .await
-            .expect("watch")
-            .into_inner();
+        let mut watch = grpc::watch(&mut control, &created.episode_id).await;
         peer.publishing.store(false, Ordering::Relaxed);
         let silenced = Instant::now();
         let end = loop {
@@ -333,13 +321,7 @@ fn an_independent_python_ros2_peer_drives_the_real_path() {
         let created = create_when_tracked(&server.url, &server.operator, 1).await;
         // The server decoded pycdr2's PoseStamped: the robot is where Python put it.
         let mut control = grpc::control(&server.url, Some(&server.operator)).await;
-        let mut watch = control
-            .watch(pb::WatchRequest {
-                episode_id: created.episode_id.clone(),
-            })
-            .await
-            .expect("watch")
-            .into_inner();
+        let mut watch = grpc::watch(&mut control, &created.episode_id).await;
         let first = watch.message().await.expect("frame").expect("a frame");
         let r = first.robots[0].pose.expect("pose");
         let want = map.robots[0];

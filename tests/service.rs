@@ -521,13 +521,7 @@ fn sigterm_ends_streams_with_a_final_frame_and_the_server_exits_0() {
             .await
             .expect("create")
             .into_inner();
-        let mut watch = control
-            .watch(pb::WatchRequest {
-                episode_id: created.episode_id.clone(),
-            })
-            .await
-            .expect("watch")
-            .into_inner();
+        let mut watch = grpc::watch(&mut control, &created.episode_id).await;
         let mut agent = spawn_agent(&url, &created.seats[0].token, &["--no-reconnect"]);
         // Wait for a few ticks, then stop the server.
         loop {

@@ -324,13 +324,20 @@ async fn training(server: &Server, steps: usize) -> Result<(f64, f64), Err> {
     Ok((grpc_rate, local_rate))
 }
 
-/// Runs every service benchmark; `seconds` per real-time load step.
-pub fn run(seconds: f32, capacity_steps: &[usize]) -> Result<ServiceBench, Err> {
+/// The server's runtime, and one worker thread for the seat clients (as
+/// agent processes would be, off the server's threads).
+fn runtimes() -> Result<(tokio::runtime::Runtime, tokio::runtime::Runtime), Err> {
     let rt = tokio::runtime::Runtime::new()?;
     let agents_rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
         .build()?;
+    Ok((rt, agents_rt))
+}
+
+/// Runs every service benchmark; `seconds` per real-time load step.
+pub fn run(seconds: f32, capacity_steps: &[usize]) -> Result<ServiceBench, Err> {
+    let (rt, agents_rt) = runtimes()?;
     let agents_rt = &agents_rt;
     rt.block_on(async {
         let server = start_server().await?;
@@ -406,11 +413,7 @@ fn rss_mib() -> f64 {
 /// scenario for `minutes`, each ended one replaced at once by a new one.
 /// `progress` is called about once a second with the elapsed fraction.
 pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Result<SoakReport, Err> {
-    let rt = tokio::runtime::Runtime::new()?;
-    let agents_rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()?;
+    let (rt, agents_rt) = runtimes()?;
     let agents_rt = &agents_rt;
     rt.block_on(async {
         let server = start_server().await?;
