@@ -92,8 +92,9 @@ pub fn write_panels(out: &Path, x_label: &str, panels: &[Panel]) -> Result<()> {
         "tmp.{}",
         out.extension().and_then(|e| e.to_str()).unwrap_or("png")
     ));
-    let rows = panels.len().div_ceil(2).max(1) as u32;
-    let size = (1000, 350 * rows);
+    let cols = panels.len().clamp(1, 2);
+    let rows = panels.len().div_ceil(cols).max(1) as u32;
+    let size = (500 * cols as u32, 350 * rows);
     match out.extension().and_then(|e| e.to_str()) {
         Some("svg") => draw(SVGBackend::new(&tmp, size).into_drawing_area(), x_label, panels)?,
         Some("png") => draw(BitMapBackend::new(&tmp, size).into_drawing_area(), x_label, panels)?,
@@ -111,7 +112,8 @@ fn draw<DB: DrawingBackend>(
 ) -> Result<()> {
     let err = |e: &dyn std::fmt::Debug| anyhow::anyhow!("drawing curves: {e:?}");
     root.fill(&WHITE).map_err(|e| err(&e))?;
-    let areas = root.split_evenly((panels.len().div_ceil(2).max(1), 2));
+    let cols = panels.len().clamp(1, 2);
+    let areas = root.split_evenly((panels.len().div_ceil(cols).max(1), cols));
     for (area, panel) in areas.iter().zip(panels) {
         let points = || {
             panel

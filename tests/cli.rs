@@ -184,9 +184,15 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
     assert!(out.status.success(), "{:?}", text(&out));
     let table: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("ev/table.json")).expect("json")).expect("parse");
-    assert_eq!(table[0]["maps"], 3);
-    let rate = table[0]["success_rate"].as_f64().expect("rate");
+    assert_eq!(table["rows"][0]["maps"], 3);
+    let rate = table["rows"][0]["success_rate"].as_f64().expect("rate");
     assert!((0.0..=1.0).contains(&rate));
+    // The baseline ran on the same maps, side by side, and the chart is drawn.
+    assert_eq!(table["baseline"][0]["maps"], 3);
+    assert!(dir.join("ev/table.png").exists());
+    assert!(std::fs::read_to_string(dir.join("ev/table.md"))
+        .expect("md")
+        .contains("the baseline controller"));
     // The exported model runs through ONNX Runtime, as the agents run it.
     // (Its outputs equal candle's within 1e-5, but episodes are chaotic:
     // the tables need not be identical.)
@@ -207,7 +213,9 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
     assert!(out.status.success(), "{:?}", text(&out));
     let onnx: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("ev-onnx/table.json")).expect("json")).expect("parse");
-    assert_eq!(onnx[0]["maps"], 3);
+    assert_eq!(onnx["rows"][0]["maps"], 3);
+    // The same maps: the deterministic baseline scores the same both times.
+    assert_eq!(onnx["baseline"], table["baseline"]);
     let out = towline(
         &dir,
         &["eval", "--policy", "missing.onnx", "--robots", "1", "--maps", "1"],

@@ -5,6 +5,7 @@
 
 pub mod agent_cli;
 pub mod baseline;
+pub mod inference_bench;
 pub mod onnx_policy;
 pub mod policy;
 pub mod rollout;

@@ -49,6 +49,18 @@ pub enum BenchKind {
         #[arg(long, default_value_t = 500)]
         rounds: usize,
     },
+    /// ONNX actor inference time against team size 1–12 (the paper's Fig. 11).
+    Inference {
+        /// The exported actor.
+        #[arg(long, default_value = "models/checkpoints/paper/stage1-1robots/actor.onnx")]
+        policy: std::path::PathBuf,
+        /// Repetitions per team size.
+        #[arg(long, default_value_t = 200)]
+        reps: usize,
+        /// Folder for inference.{md,json,png}.
+        #[arg(long, default_value = "out/bench")]
+        out: std::path::PathBuf,
+    },
     /// World stepping, observations, map generation and batched stepping.
     World {
         /// Print JSON instead of a table.
@@ -150,6 +162,39 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 "| pose published -> Twist received (whole loop) | {:.0} | {:.0} |",
                 b.pose_to_twist_p50_us, b.pose_to_twist_p99_us
             );
+            Ok(())
+        }
+        BenchKind::Inference { policy, reps, out } => {
+            let sizes: Vec<usize> = (1..=12).collect();
+            let rows = towline_agent::inference_bench::run(&policy, &sizes, reps).map_err(|e| anyhow::anyhow!(e))?;
+            let mut md = format!(
+                "ONNX Runtime inference of {} (1 thread, median of {reps})\n\n| robots | per robot, batch 1 (µs) | team step, slowest robot (µs) | whole team as one batch (µs) |\n|---|---|---|---|\n",
+                policy.display()
+            );
+            for r in &rows {
+                md += &format!(
+                    "| {} | {:.0} | {:.0} | {:.0} |\n",
+                    r.robots, r.per_robot_us, r.team_step_us, r.batched_us
+                );
+            }
+            print!("{md}");
+            std::fs::create_dir_all(&out)?;
+            std::fs::write(out.join("inference.md"), &md)?;
+            std::fs::write(out.join("inference.json"), serde_json::to_string_pretty(&rows)?)?;
+            let line = |f: fn(&towline_agent::inference_bench::InferenceRow) -> f64| {
+                rows.iter().map(|r| (r.robots as f64, f(r))).collect::<Vec<_>>()
+            };
+            let panels = [crate::curves::Panel {
+                title: "inference time (µs)".into(),
+                series: vec![
+                    ("per robot (decentralized, batch 1)".into(), line(|r| r.per_robot_us)),
+                    ("team step (slowest robot)".into(), line(|r| r.team_step_us)),
+                    ("whole team, one batch".into(), line(|r| r.batched_us)),
+                ],
+            }];
+            let png = out.join("inference.png");
+            crate::curves::write_panels(&png, "robots", &panels)?;
+            println!("written: {}, inference.md, inference.json", png.display());
             Ok(())
         }
         BenchKind::World { json, seconds } => {

@@ -29,9 +29,12 @@ pub struct EvalArgs {
     /// Worker threads.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
-    /// Folder for table.md and table.json.
+    /// Folder for table.md, table.json and table.png.
     #[arg(long, default_value = "out/eval")]
     pub out: PathBuf,
+    /// Do not also evaluate the baseline controller on the same maps.
+    #[arg(long)]
+    pub no_baseline: bool,
 }
 
 /// Runs the evaluation and writes the table.
@@ -75,27 +78,70 @@ pub fn run(args: EvalArgs) -> Result<()> {
             }
         };
     let scenario = Scenario::resolve(&args.scenario)?;
-    let mut rows: Vec<TableRow> = Vec::new();
-    for &n in &args.robots {
-        let bar = ProgressBar::new(args.maps as u64).with_style(
-            ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} maps, eta {eta}").context("progress style")?,
-        );
-        bar.set_message(format!("{n} robot(s)"));
-        let metrics = eval::evaluate(&scenario, n, args.maps, args.threads, &|| make(&learned), &|| {
-            bar.inc(1)
-        })?;
-        bar.finish_and_clear();
-        rows.push(TableRow::from_metrics(n, &metrics));
+    let table_of =
+        |label: &str, make: &(dyn Fn() -> Box<dyn towline_agent::policy::Policy> + Sync)| -> Result<Vec<TableRow>> {
+            let mut rows = Vec::new();
+            for &n in &args.robots {
+                let bar = ProgressBar::new(args.maps as u64).with_style(
+                    ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} maps, eta {eta}")
+                        .context("progress style")?,
+                );
+                bar.set_message(format!("{label}, {n} robot(s)"));
+                let metrics = eval::evaluate(&scenario, n, args.maps, args.threads, make, &|| bar.inc(1))?;
+                bar.finish_and_clear();
+                rows.push(TableRow::from_metrics(n, &metrics));
+            }
+            Ok(rows)
+        };
+    let rows = table_of(&args.policy, &|| make(&learned))?;
+    // The baseline on the same maps, side by side (unless it is the policy).
+    let baseline = if args.policy == "baseline" || args.no_baseline {
+        None
+    } else {
+        Some(table_of("baseline", &|| Box::new(Baseline::default()))?)
+    };
+    let mut table = format!(
+        "`{}` on {} unseen `{}` maps per team size\n\n",
+        args.policy, args.maps, args.scenario
+    );
+    table += &eval::markdown(&rows);
+    if let Some(b) = &baseline {
+        table += &format!("\nthe baseline controller on the same maps\n\n{}", eval::markdown(b));
     }
-    let table = eval::markdown(&rows);
     print!("{table}");
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     write_atomic(&args.out.join("table.md"), table.as_bytes())?;
+    let json =
+        serde_json::json!({ "policy": args.policy, "scenario": args.scenario, "rows": rows, "baseline": baseline });
     write_atomic(
         &args.out.join("table.json"),
-        serde_json::to_string_pretty(&rows)?.as_bytes(),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
     )?;
-    println!("written: {}", args.out.join("table.md").display());
+    let series = |label: &str, rows: &[TableRow], f: fn(&TableRow) -> f64| {
+        (
+            label.to_string(),
+            rows.iter().map(|r| (r.robots as f64, f(r))).collect::<Vec<_>>(),
+        )
+    };
+    let mut panels = vec![
+        crate::curves::Panel {
+            title: "success rate".into(),
+            series: vec![series(&args.policy, &rows, |r| r.success_rate)],
+        },
+        crate::curves::Panel {
+            title: "average load speed (m/s), successes".into(),
+            series: vec![series(&args.policy, &rows, |r| r.load_speed.mean)],
+        },
+    ];
+    if let Some(b) = &baseline {
+        panels[0].series.push(series("baseline", b, |r| r.success_rate));
+        panels[1].series.push(series("baseline", b, |r| r.load_speed.mean));
+    }
+    crate::curves::write_panels(&args.out.join("table.png"), "robots", &panels)?;
+    println!(
+        "written: {} (and table.json, table.png)",
+        args.out.join("table.md").display()
+    );
     Ok(())
 }
 

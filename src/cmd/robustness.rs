@@ -317,8 +317,8 @@ fn markdown(args: &RobustnessArgs, axis: &str, table: &[LevelResult]) -> String 
 fn report(args: &RobustnessArgs, axis: &str, table: &[LevelResult]) -> Result<()> {
     let md = markdown(args, axis, table);
     print!("{md}");
-    write_atomic(&args.out.join("robustness.md"), md.as_bytes())?;
-    write_atomic(
+    super::eval::write_atomic(&args.out.join("robustness.md"), md.as_bytes())?;
+    super::eval::write_atomic(
         &args.out.join("robustness.json"),
         serde_json::to_string_pretty(
             &serde_json::json!({ "axis": axis, "policy": args.policy, "robots": args.robots, "levels": table }),
@@ -344,13 +344,6 @@ fn report(args: &RobustnessArgs, axis: &str, table: &[LevelResult]) -> Result<()
     curves::write_panels(&png, axis, &panels)?;
     println!("\nwritten: {}, robustness.md, robustness.json", png.display());
     Ok(())
-}
-
-/// Writes `bytes` to `path` through a temporary file and a rename.
-fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
 }
 
 #[cfg(test)]
