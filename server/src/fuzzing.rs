@@ -41,6 +41,64 @@ pub fn replay(data: &[u8]) -> Result<(), String> {
     Ok(())
 }
 
+/// A real-world config (`real.json`).
+pub fn real_config(data: &[u8]) -> Result<(), String> {
+    crate::mocap::config::RealConfig::parse(text(data)?, "fuzz").map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// A CDR geometry_msgs/msg/PoseStamped (mocap in).
+pub fn cdr_pose(data: &[u8]) -> Result<(), String> {
+    crate::mocap::wire::decode_pose(data).map(|_| ())
+}
+
+/// A CDR geometry_msgs/msg/Twist (what the fake robots decode).
+pub fn cdr_twist(data: &[u8]) -> Result<(), String> {
+    crate::mocap::wire::decode_twist(data).map(|_| ())
+}
+
+/// Replacements for a number or value token.
+const TOKENS: &[&str] = &[
+    "NaN", "1e309", "-1e309", "-1", "0", "-0.0", "1e38", "4294967296", "18446744073709551616", "null", "\"\"", "[]",
+    "{}", "true", "0.5", "12", "1000000",
+];
+
+/// One mutant of `seed`: 1–3 of bytes flipped, inserted, deleted, spliced
+/// or truncated, or a number (word) swapped for NaN, 1e309, huge, negative
+/// or a JSON value of another type. For the mutation tests on stable Rust.
+pub fn mutate(rng: &mut impl rand::Rng, seed: &[u8]) -> Vec<u8> {
+    let mut v = seed.to_vec();
+    for _ in 0..rng.random_range(1..4) {
+        if v.is_empty() {
+            v.push(b'{');
+        }
+        let at = rng.random_range(0..v.len());
+        match rng.random_range(0..7) {
+            0 => v[at] ^= 1 << rng.random_range(0..8),
+            1 => v.insert(at, rng.random()),
+            2 => {
+                let end = (at + rng.random_range(1..16)).min(v.len());
+                v.drain(at..end);
+            }
+            3 => {
+                let end = (at + rng.random_range(1..64)).min(v.len());
+                let piece = v[at..end].to_vec();
+                let to = rng.random_range(0..v.len());
+                v.splice(to..to, piece);
+            }
+            4 => v.truncate(at),
+            _ => {
+                let word = |b: u8| b.is_ascii_alphanumeric() || b == b'.' || b == b'-';
+                let start = (0..=at).rev().find(|&k| !word(v[k])).map_or(0, |k| k + 1);
+                let end = (at..v.len()).find(|&k| !word(v[k])).unwrap_or(v.len());
+                let token = TOKENS[rng.random_range(0..TOKENS.len())].as_bytes();
+                v.splice(start..end.max(start), token.iter().copied());
+            }
+        }
+    }
+    v
+}
+
 /// A valid replay of `ticks` ticks of a two-robot random episode, as text:
 /// the seed of the replay fuzzers.
 pub fn sample_replay(ticks: usize) -> String {

@@ -3,71 +3,13 @@
 //! numbers swapped for NaN, 1e309, huge or negative values) and each result
 //! must decode or fail with an error naming where — never panic. The same
 //! entry points are the `cargo fuzz` targets in `fuzz/` for longer runs.
+//! (The trainer's PPO config has its own in `trainer/tests/config_fuzz.rs`.)
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use towline_server::fuzzing;
-
-/// Replacements for a number or value token.
-const TOKENS: &[&str] = &[
-    "NaN",
-    "1e309",
-    "-1e309",
-    "-1",
-    "0",
-    "-0.0",
-    "1e38",
-    "4294967296",
-    "18446744073709551616",
-    "null",
-    "\"\"",
-    "[]",
-    "{}",
-    "true",
-    "0.5",
-    "12",
-    "1000000",
-];
-
-fn mutate(rng: &mut Pcg64, seed: &[u8]) -> Vec<u8> {
-    let mut v = seed.to_vec();
-    for _ in 0..rng.random_range(1..4) {
-        if v.is_empty() {
-            v.push(b'{');
-        }
-        let at = rng.random_range(0..v.len());
-        match rng.random_range(0..7) {
-            0 => v[at] ^= 1 << rng.random_range(0..8),
-            1 => v.insert(at, rng.random()),
-            2 => {
-                let end = (at + rng.random_range(1..16)).min(v.len());
-                v.drain(at..end);
-            }
-            3 => {
-                let end = (at + rng.random_range(1..64)).min(v.len());
-                let piece = v[at..end].to_vec();
-                let to = rng.random_range(0..v.len());
-                v.splice(to..to, piece);
-            }
-            4 => v.truncate(at),
-            _ => {
-                // Swap the number (or word) at a random place for a token.
-                let start = (0..=at)
-                    .rev()
-                    .find(|&k| !v[k].is_ascii_alphanumeric() && v[k] != b'.' && v[k] != b'-')
-                    .map_or(0, |k| k + 1);
-                let end = (at..v.len())
-                    .find(|&k| !v[k].is_ascii_alphanumeric() && v[k] != b'.' && v[k] != b'-')
-                    .unwrap_or(v.len());
-                let token = TOKENS[rng.random_range(0..TOKENS.len())].as_bytes();
-                v.splice(start..end.max(start), token.iter().copied());
-            }
-        }
-    }
-    v
-}
 
 /// Runs `decode` on `iterations` mutants of each seed; returns (inputs, accepted).
 fn fuzz(name: &str, seeds: &[Vec<u8>], iterations: usize, decode: fn(&[u8]) -> Result<(), String>) -> (usize, usize) {
@@ -76,7 +18,7 @@ fn fuzz(name: &str, seeds: &[Vec<u8>], iterations: usize, decode: fn(&[u8]) -> R
     for seed in seeds {
         assert_eq!(decode(seed), Ok(()), "{name}: a seed document must decode");
         for _ in 0..iterations {
-            let input = mutate(&mut rng, seed);
+            let input = fuzzing::mutate(&mut rng, seed);
             match catch_unwind(AssertUnwindSafe(|| decode(&input))) {
                 Ok(Ok(())) => accepted += 1,
                 Ok(Err(e)) => assert!(!e.trim().is_empty(), "{name}: an empty error"),
@@ -115,4 +57,30 @@ fn replay_files_never_panic() {
     let (n, ok) = fuzz("replay", &[seed], 10_000, fuzzing::replay);
     println!("replay files: {n} inputs, {ok} accepted");
     assert!(ok < n);
+}
+
+#[test]
+fn real_world_config_never_panics() {
+    let seed = std::fs::read(format!("{}/../configs/real-narrow-gap.json", env!("CARGO_MANIFEST_DIR"))).expect("config");
+    let (n, ok) = fuzz("real config", &[seed], 20_000, fuzzing::real_config);
+    println!("real-world config JSON: {n} inputs, {ok} accepted");
+    assert!(ok > 0 && ok < n);
+}
+
+#[test]
+fn cdr_messages_never_panic() {
+    use towline_server::mocap::wire;
+    use towline_server::world::geometry::Pose2;
+    use towline_server::world::physics::Twist;
+    let pose = wire::encode_pose(Pose2::new(1.0, 2.0, 0.5), "world", 3.25);
+    let (n, ok) = fuzz("pose", &[pose], 20_000, fuzzing::cdr_pose);
+    println!("CDR PoseStamped: {n} inputs, {ok} accepted");
+    let twist = wire::encode_twist(Twist {
+        forward: 0.5,
+        lateral: 0.1,
+        yaw_rate: -0.2,
+    });
+    let (m, ok2) = fuzz("twist", &[twist], 20_000, fuzzing::cdr_twist);
+    println!("CDR Twist: {m} inputs, {ok2} accepted");
+    assert!(ok < n && ok2 < m);
 }
