@@ -59,8 +59,23 @@ pub fn cdr_twist(data: &[u8]) -> Result<(), String> {
 
 /// Replacements for a number or value token.
 const TOKENS: &[&str] = &[
-    "NaN", "1e309", "-1e309", "-1", "0", "-0.0", "1e38", "4294967296", "18446744073709551616", "null", "\"\"", "[]",
-    "{}", "true", "0.5", "12", "1000000",
+    "NaN",
+    "1e309",
+    "-1e309",
+    "-1",
+    "0",
+    "-0.0",
+    "1e38",
+    "4294967296",
+    "18446744073709551616",
+    "null",
+    "\"\"",
+    "[]",
+    "{}",
+    "true",
+    "0.5",
+    "12",
+    "1000000",
 ];
 
 /// One mutant of `seed`: 1–3 of bytes flipped, inserted, deleted, spliced

@@ -61,7 +61,11 @@ fn replay_files_never_panic() {
 
 #[test]
 fn real_world_config_never_panics() {
-    let seed = std::fs::read(format!("{}/../configs/real-narrow-gap.json", env!("CARGO_MANIFEST_DIR"))).expect("config");
+    let seed = std::fs::read(format!(
+        "{}/../configs/real-narrow-gap.json",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .expect("config");
     let (n, ok) = fuzz("real config", &[seed], 20_000, fuzzing::real_config);
     println!("real-world config JSON: {n} inputs, {ok} accepted");
     assert!(ok > 0 && ok < n);

@@ -124,6 +124,37 @@ pub fn decode_twist(bytes: &[u8]) -> Result<Twist, String> {
     Ok(t)
 }
 
+/// Refuses a PoseStamped whose `header.frame_id` claims more bytes than
+/// the message holds, before the `cdr` crate sees it: it allocates and
+/// zeroes a sequence's claimed length (up to 4 GiB) before checking any
+/// limit (found by the mutation test in `tests/decoders.rs`).
+fn check_frame_id_length(bytes: &[u8]) -> Result<(), String> {
+    if bytes.len() as u64 > MAX_MESSAGE {
+        return Err(format!(
+            "pose: {} bytes is over the {MAX_MESSAGE}-byte limit",
+            bytes.len()
+        ));
+    }
+    // Encapsulation (4) + stamp.sec (4) + stamp.nanosec (4), then the length.
+    let Some(raw) = bytes.get(12..16) else {
+        return Err(format!("pose: {} bytes is too short for a PoseStamped", bytes.len()));
+    };
+    let raw = [raw[0], raw[1], raw[2], raw[3]];
+    let little = bytes[1] & 1 == 1;
+    let len = if little {
+        u32::from_le_bytes(raw)
+    } else {
+        u32::from_be_bytes(raw)
+    } as usize;
+    if len > bytes.len() - 16 {
+        return Err(format!(
+            "pose: header.frame_id claims {len} bytes in a {}-byte message",
+            bytes.len()
+        ));
+    }
+    Ok(())
+}
+
 /// A planar pose as PoseStamped (yaw about z), stamped `stamp_s`.
 pub fn encode_pose(p: Pose2, frame: &str, stamp_s: f64) -> Vec<u8> {
     let half = f64::from(p.yaw) * 0.5;
@@ -155,6 +186,7 @@ pub fn encode_pose(p: Pose2, frame: &str, stamp_s: f64) -> Vec<u8> {
 /// A PoseStamped from the wire, projected to the plane (yaw from the
 /// quaternion), with its frame id. Non-finite values are errors.
 pub fn decode_pose(bytes: &[u8]) -> Result<(Pose2, String), String> {
+    check_frame_id_length(bytes)?;
     let m: PoseStamped = cdr::deserialize_from(bytes, cdr::Bounded(MAX_MESSAGE))
         .map_err(|e| format!("pose: not a CDR geometry_msgs/msg/PoseStamped: {e}"))?;
     let q = m.pose.orientation;
