@@ -446,6 +446,9 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
                     agents_done.extend(std::mem::replace(slot, fresh).1);
                 }
             }
+            // A finished task's memory lives as long as its handle: keep only
+            // the running ones, or the harness itself grows.
+            agents_done.retain(|h| !h.is_finished());
         }
         let rss_end = rss_mib();
         let machine_p99_ms = probe.finish();
