@@ -30,13 +30,7 @@ async fn realtime_episode(
         .await
         .expect("create")
         .into_inner();
-    let watch = control
-        .watch(pb::WatchRequest {
-            episode_id: created.episode_id.clone(),
-        })
-        .await
-        .expect("watch")
-        .into_inner();
+    let watch = grpc::watch(&mut control, &created.episode_id).await;
     let id = created.episode_id.clone();
     let close = move || {
         let (mut c, id) = (control.clone(), id.clone());

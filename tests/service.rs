@@ -47,13 +47,7 @@ async fn watched_with_agents(
 ) {
     let mut control = grpc::control(&server.url, Some(&server.operator)).await;
     let created = control.create_episode(req).await.expect("create").into_inner();
-    let watch = control
-        .watch(pb::WatchRequest {
-            episode_id: created.episode_id.clone(),
-        })
-        .await
-        .expect("watch")
-        .into_inner();
+    let watch = grpc::watch(&mut control, &created.episode_id).await;
     let agents = created
         .seats
         .iter()
