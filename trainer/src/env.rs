@@ -308,14 +308,20 @@ impl BatchEnv {
         self.gather(calls)
     }
 
-    /// Runs the shards' calls at once and joins their states in order.
+    /// Runs the shards' calls at once (as tasks) and joins their states in order.
     fn gather<F>(&self, calls: Vec<F>) -> Result<Batch, EnvError>
     where
-        F: std::future::Future<Output = (String, Result<tonic::Response<pb::BatchState>, tonic::Status>)>,
+        F: std::future::Future<Output = (String, Result<tonic::Response<pb::BatchState>, tonic::Status>)>
+            + Send
+            + 'static,
     {
-        let results = self.rt.block_on(futures_join(calls));
+        let tasks: Vec<_> = calls.into_iter().map(|c| self.rt.spawn(c)).collect();
         let mut batch = Batch::default();
-        for (url, r) in results {
+        for task in tasks {
+            let (url, r) = self
+                .rt
+                .block_on(task)
+                .map_err(|e| EnvError::Other(format!("a training call failed: {e}")))?;
             let state = r.map_err(|status| classify(&url, status))?.into_inner();
             batch.append(decode(&state, self.robots)?);
         }
@@ -396,30 +402,6 @@ fn classify(url: &str, status: tonic::Status) -> EnvError {
     } else {
         EnvError::Status(status)
     }
-}
-
-/// Awaits every future concurrently, results in order.
-async fn futures_join<F: std::future::Future>(calls: Vec<F>) -> Vec<F::Output> {
-    let mut pinned: Vec<_> = calls.into_iter().map(Box::pin).collect();
-    let mut out: Vec<Option<F::Output>> = (0..pinned.len()).map(|_| None).collect();
-    std::future::poll_fn(|cx| {
-        let mut pending = false;
-        for (f, slot) in pinned.iter_mut().zip(out.iter_mut()) {
-            if slot.is_none() {
-                match f.as_mut().poll(cx) {
-                    std::task::Poll::Ready(v) => *slot = Some(v),
-                    std::task::Poll::Pending => pending = true,
-                }
-            }
-        }
-        if pending {
-            std::task::Poll::Pending
-        } else {
-            std::task::Poll::Ready(())
-        }
-    })
-    .await;
-    out.into_iter().flatten().collect()
 }
 
 impl Batch {

@@ -559,6 +559,10 @@ impl HostedEpisode {
             let reward = match result {
                 Ok(Ok(outcome)) => {
                     s.end = outcome.end.map(HostEnd::Episode);
+                    if let Some(fault) = s.episode.fault() {
+                        // The operator's log names what failed (which body went silent).
+                        eprintln!("towline: {}: {fault}; every robot was stopped", self.id);
+                    }
                     outcome.reward
                 }
                 Ok(Err(e)) => {

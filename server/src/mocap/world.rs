@@ -214,12 +214,22 @@ impl World for MocapWorld {
             .collect();
         let s = self.sim.load_size;
         let load = Rect::new(self.last_load, s, s);
-        let mut obstacles = self.obstacles.clone();
-        for (k, o) in self.config.obstacle_bodies.iter().enumerate() {
-            if let Some((p, _)) = self.link.pose(&self.config.obstacle_pose_key(k)) {
-                obstacles.push(Rect::new(p, o.size[0], o.size[1]));
-            }
-        }
+        // The static obstacles, plus the tracked ones where they are now.
+        let tracked: Vec<Rect> = self
+            .config
+            .obstacle_bodies
+            .iter()
+            .enumerate()
+            .filter_map(|(k, o)| {
+                let (p, _) = self.link.pose(&self.config.obstacle_pose_key(k))?;
+                Some(Rect::new(p, o.size[0], o.size[1]))
+            })
+            .collect();
+        let obstacles: std::borrow::Cow<[Rect]> = if tracked.is_empty() {
+            std::borrow::Cow::Borrowed(&self.obstacles)
+        } else {
+            std::borrow::Cow::Owned([self.obstacles.as_slice(), &tracked].concat())
+        };
         Ok(first_contact(&robots, &load, &obstacles, &self.walls))
     }
 
