@@ -6,6 +6,7 @@
 pub mod agent_cli;
 pub mod baseline;
 pub mod inference_bench;
+pub mod lateness;
 pub mod onnx_policy;
 pub mod policy;
 pub mod rollout;

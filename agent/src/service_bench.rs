@@ -29,6 +29,7 @@ use towline_server::world::scenario::Scenario;
 use towline_server::world::EpisodeConfig;
 
 use crate::baseline::Baseline;
+use crate::lateness::LatenessHistogram;
 use crate::seat_client::{run_seat, SeatConfig};
 
 /// The service figures.
@@ -74,7 +75,7 @@ type Err = Box<dyn std::error::Error + Send + Sync>;
 /// it, so its p99 compares with the ticks' p99.
 struct StallProbe {
     stop: Arc<std::sync::atomic::AtomicBool>,
-    thread: std::thread::JoinHandle<Vec<f32>>,
+    thread: std::thread::JoinHandle<LatenessHistogram>,
 }
 
 impl StallProbe {
@@ -83,13 +84,13 @@ impl StallProbe {
         let flag = stop.clone();
         let thread = std::thread::spawn(move || {
             let step = Duration::from_millis(1);
-            let mut late = Vec::new();
+            let mut late = LatenessHistogram::default();
             let mut deadline = Instant::now() + step;
             while !flag.load(std::sync::atomic::Ordering::Relaxed) {
                 std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
                 let now = Instant::now();
                 while deadline <= now {
-                    late.push((now - deadline).as_secs_f32() * 1e3);
+                    late.add((now - deadline).as_secs_f32() * 1e3);
                     deadline += step;
                 }
             }
@@ -98,21 +99,11 @@ impl StallProbe {
         Self { stop, thread }
     }
 
-    /// p99 oversleep (ms).
-    fn finish(self) -> f32 {
+    /// Every deadline's oversleep (ms).
+    fn finish(self) -> LatenessHistogram {
         self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        let mut late = self.thread.join().unwrap_or_default();
-        late.sort_by(f32::total_cmp);
-        percentile(&late, 0.99)
+        self.thread.join().unwrap_or_default()
     }
-}
-
-/// The q-quantile of sorted samples (0 when empty).
-fn percentile(sorted: &[f32], q: f64) -> f32 {
-    sorted
-        .get((sorted.len().saturating_sub(1) as f64 * q) as usize)
-        .copied()
-        .unwrap_or(0.0)
 }
 
 struct Server {
@@ -250,20 +241,19 @@ async fn realtime_load(
     }
     let probe = StallProbe::start();
     tokio::time::sleep(Duration::from_secs_f32(seconds)).await;
-    let machine_p99_ms = probe.finish();
+    let machine_p99_ms = probe.finish().quantile(0.99);
     // p99 over every tick of every episode, pooled.
-    let mut samples = Vec::new();
+    let mut late = LatenessHistogram::default();
     for id in ids {
-        samples.extend(server.host.close_episode(id)?.lateness_samples());
+        late.extend(server.host.close_episode(id)?.lateness_samples());
     }
-    samples.sort_by(f32::total_cmp);
     for a in agents {
         let _ = a.await;
     }
     Ok(RealtimeLoad {
         episodes,
-        p99_ms: percentile(&samples, 0.99),
-        max_ms: samples.last().copied().unwrap_or(0.0),
+        p99_ms: late.quantile(0.99),
+        max_ms: late.max_ms(),
         machine_p99_ms,
     })
 }
@@ -386,14 +376,39 @@ pub struct SoakReport {
     pub ticks_over_budget: usize,
     /// The machine's own p99 (ms), as in the capacity benchmark.
     pub machine_p99_ms: f32,
+    /// The machine's worst stall (ms): the probe thread's latest wake-up.
+    pub machine_max_ms: f32,
+    /// The probe's deadlines later than the budget: the machine stalled
+    /// longer than a control period this often (in 1 ms deadlines).
+    pub machine_deadlines_over_budget: usize,
     /// Resident memory after the first minute's warm-up (MiB).
     pub rss_start_mib: f64,
     /// Resident memory at the end, episodes still running (MiB).
     pub rss_end_mib: f64,
+    /// Memory every 30 s, warm-up included.
+    pub memory: Vec<MemorySample>,
     /// Runtime tasks alive before the soak.
     pub tasks_before: usize,
     /// Runtime tasks alive after every episode closed and its agents ended.
     pub tasks_after: usize,
+}
+
+/// The process's memory at one moment of a soak.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct MemorySample {
+    /// Minutes since the soak started.
+    pub minute: f32,
+    /// Resident set (MiB): what the OS has given the process.
+    pub rss_mib: f64,
+}
+
+impl MemorySample {
+    fn now(minute: f32) -> Self {
+        Self {
+            minute,
+            rss_mib: rss_mib(),
+        }
+    }
 }
 
 /// The process's resident memory (MiB), from /proc (0 where there is none).
@@ -430,17 +445,22 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
             seed += 1;
         }
         let probe = StallProbe::start();
-        let (mut samples, mut agents_done) = (Vec::new(), Vec::new());
+        let (mut late, mut agents_done) = (LatenessHistogram::default(), Vec::new());
         let mut rss_start = None;
+        let mut memory = vec![MemorySample::now(0.0)];
         while started.elapsed() < total {
             tokio::time::sleep(Duration::from_millis(500)).await;
             progress(started.elapsed().as_secs_f32() / total.as_secs_f32());
+            let minute = started.elapsed().as_secs_f32() / 60.0;
+            if minute >= memory.len() as f32 * 0.5 {
+                memory.push(MemorySample::now(minute));
+            }
             if rss_start.is_none() && started.elapsed() >= warm_up {
                 rss_start = Some(rss_mib());
             }
             for slot in running.iter_mut() {
                 if server.host.episode(slot.0)?.ended() {
-                    samples.extend(server.host.close_episode(slot.0)?.lateness_samples());
+                    late.extend(server.host.close_episode(slot.0)?.lateness_samples());
                     let fresh = start_realtime_episode(&server, agents_rt, "random", seed)?;
                     seed += 1;
                     agents_done.extend(std::mem::replace(slot, fresh).1);
@@ -451,9 +471,10 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
             agents_done.retain(|h| !h.is_finished());
         }
         let rss_end = rss_mib();
-        let machine_p99_ms = probe.finish();
+        memory.push(MemorySample::now(started.elapsed().as_secs_f32() / 60.0));
+        let machine = probe.finish();
         for (id, agents) in running {
-            samples.extend(server.host.close_episode(id)?.lateness_samples());
+            late.extend(server.host.close_episode(id)?.lateness_samples());
             agents_done.extend(agents);
         }
         for a in agents_done {
@@ -462,19 +483,21 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
         // Let closed episodes' clocks and streams wind down.
         tokio::time::sleep(Duration::from_secs(2)).await;
         let tasks_after = metrics.num_alive_tasks();
-        samples.sort_by(f32::total_cmp);
         let budget = 100.0;
         Ok(SoakReport {
             episodes,
             minutes,
             episodes_run: seed as usize,
-            ticks: samples.len(),
-            p99_ms: percentile(&samples, 0.99),
-            max_ms: samples.last().copied().unwrap_or(0.0),
-            ticks_over_budget: samples.iter().filter(|&&l| l > budget).count(),
-            machine_p99_ms,
+            ticks: late.len(),
+            p99_ms: late.quantile(0.99),
+            max_ms: late.max_ms(),
+            ticks_over_budget: late.count_over(budget),
+            machine_p99_ms: machine.quantile(0.99),
+            machine_max_ms: machine.max_ms(),
+            machine_deadlines_over_budget: machine.count_over(budget),
             rss_start_mib: rss_start.unwrap_or(rss_end),
             rss_end_mib: rss_end,
+            memory,
             tasks_before,
             tasks_after,
         })

@@ -31,7 +31,7 @@ use crate::world::events::{Event, EventOutcome};
 use crate::world::metrics::EpisodeMetrics;
 use crate::world::observe::Observation;
 use crate::world::physics::Twist;
-use crate::world::{Command, EndCause, Episode, EpisodeConfig, RobotId};
+use crate::world::{Command, EndCause, Episode, RobotId};
 
 /// How a hosted episode advances.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -191,16 +191,7 @@ pub struct HostedEpisode {
 }
 
 impl HostedEpisode {
-    /// Creates the episode (not yet ticking) and a token per robot seat.
-    pub fn new(id: EpisodeId, config: EpisodeConfig, options: EpisodeOptions) -> Result<Arc<Self>, HostError> {
-        let episode = Episode::new(config).map_err(|e| HostError::InvalidArgument {
-            field: "scenario".into(),
-            problem: e.to_string(),
-        })?;
-        Self::from_episode(id, episode, options)
-    }
-
-    /// Hosts an episode built elsewhere (a real-world one, say).
+    /// Hosts `episode` (not yet ticking) with a token per robot seat.
     pub fn from_episode(id: EpisodeId, episode: Episode, options: EpisodeOptions) -> Result<Arc<Self>, HostError> {
         let config = episode.config().clone();
         let scenario = config.scenario.name.clone();

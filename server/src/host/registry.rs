@@ -9,6 +9,7 @@ use super::credentials::{new_token, tokens_equal, Principal, SeatIdentity};
 use super::hosted::{EpisodeOptions, HostedEpisode};
 use super::training::TrainingBatch;
 use super::{BatchId, EpisodeId, HostError};
+use crate::world::episode::Episode;
 use crate::world::EpisodeConfig;
 
 /// Limits on what one server holds.
@@ -151,10 +152,45 @@ impl Host {
             .ok_or_else(|| HostError::Unauthenticated("unknown or expired credential".into()))
     }
 
-    /// Creates and starts an episode.
+    /// Creates and starts an episode: simulated, or in the real world when
+    /// this host has one.
     pub fn create_episode(
         &self,
         config: EpisodeConfig,
+        mut options: EpisodeOptions,
+        record: bool,
+    ) -> Result<CreatedEpisode, HostError> {
+        let episode = match &self.real {
+            None => Episode::new(config).map_err(|e| HostError::InvalidArgument {
+                field: "scenario".into(),
+                problem: e.to_string(),
+            })?,
+            Some(real) => {
+                let n = real.config.robots.len();
+                if config.robots != n {
+                    return Err(HostError::InvalidArgument {
+                        field: "robots".into(),
+                        problem: format!("{} asked, but this server's real world has {n} robots", config.robots),
+                    });
+                }
+                options.watchdog = options
+                    .watchdog
+                    .min(std::time::Duration::from_secs_f32(real.config.limits.watchdog_s));
+                crate::mocap::world::episode(Arc::clone(&real.link), Arc::clone(&real.config))
+                    .map_err(|e| HostError::FailedPrecondition(e.to_string()))?
+            }
+        };
+        self.host_episode(episode, options, record)
+    }
+
+    /// Hosts and starts an episode built by the caller, over any
+    /// [`World`](crate::world::worlds::World) (see
+    /// [`Episode::with_world`]): it gets an id, seat tokens, the clock,
+    /// recording and the watch stream like any other. The episode limit
+    /// applies.
+    pub fn host_episode(
+        &self,
+        episode: Episode,
         mut options: EpisodeOptions,
         record: bool,
     ) -> Result<CreatedEpisode, HostError> {
@@ -175,24 +211,7 @@ impl Host {
             options.record = Some(dir.join(format!("{id}.jsonl")));
         }
         let replay = options.record.clone();
-        let hosted = match &self.real {
-            None => HostedEpisode::new(id, config, options)?,
-            Some(real) => {
-                let n = real.config.robots.len();
-                if config.robots != n {
-                    return Err(HostError::InvalidArgument {
-                        field: "robots".into(),
-                        problem: format!("{} asked, but this server's real world has {n} robots", config.robots),
-                    });
-                }
-                options.watchdog = options
-                    .watchdog
-                    .min(std::time::Duration::from_secs_f32(real.config.limits.watchdog_s));
-                let episode = crate::mocap::world::episode(Arc::clone(&real.link), Arc::clone(&real.config))
-                    .map_err(|e| HostError::FailedPrecondition(e.to_string()))?;
-                HostedEpisode::from_episode(id, episode, options)?
-            }
-        };
+        let hosted = HostedEpisode::from_episode(id, episode, options)?;
         let seats = hosted.seat_tokens();
         {
             let mut inner = self.lock();

@@ -203,9 +203,32 @@ pub struct StageTimes {
     pub observe: Duration,
 }
 
+/// The simulated world of a config, before it becomes an episode (see
+/// [`Episode::simulation`]).
+pub struct Simulation {
+    /// The map: obstacles, walls, start, goal and the load's path.
+    pub map: MapInstance,
+    /// The physics, with every body placed.
+    pub physics: Physics,
+    /// The load's drawn dynamics.
+    pub load_dynamics: LoadDynamics,
+}
+
 impl Episode {
     /// Draws the episode's start and dynamics from its seed and builds it.
     pub fn new(config: EpisodeConfig) -> Result<Self, EpisodeError> {
+        let Simulation {
+            map,
+            physics,
+            load_dynamics,
+        } = Self::simulation(&config)?;
+        Self::with_world(config, map, Box::new(physics), load_dynamics)
+    }
+
+    /// Validates `config` and draws its map, dynamics and physics from its
+    /// seed, exactly as [`Episode::new`] does: the parts to wrap when a
+    /// custom [`World`] decorates the simulation (sensor faults, say).
+    pub fn simulation(config: &EpisodeConfig) -> Result<Simulation, EpisodeError> {
         if config.robots == 0 || config.robots > MAX_TEAM as usize {
             return Err(EpisodeError::InvalidConfig {
                 field: "robots".into(),
@@ -242,7 +265,11 @@ impl Episode {
         let mut map_rng = randomize::rng_for(config.seed, Stream::Map);
         let map = map::generate(&config.scenario, &cables, &config.sim, &mut map_rng)?;
         let physics = Physics::new(&map, &robots, load_dynamics, &config.sim);
-        Self::with_world(config, map, Box::new(physics), load_dynamics)
+        Ok(Simulation {
+            map,
+            physics,
+            load_dynamics,
+        })
     }
 
     /// An episode of `map` whose bodies live in `world` (the real world, or
