@@ -560,8 +560,8 @@ impl Trainer {
                     ah.extend_from_slice(&r.actor_h[t0][k * n * ACTOR_H..(k + 1) * n * ACTOR_H]);
                     chh.extend_from_slice(&r.critic_h[t0][k * CRITIC_H..(k + 1) * CRITIC_H]);
                 }
-                let mut ah = Tensor::from_vec(ah, (b * n, ACTOR_H), &self.dev)?;
-                let mut chh = Tensor::from_vec(chh, (b, CRITIC_H), &self.dev)?;
+                let ah = Tensor::from_vec(ah, (b * n, ACTOR_H), &self.dev)?;
+                let chh = Tensor::from_vec(chh, (b, CRITIC_H), &self.dev)?;
                 let mut teacher_hs = Vec::with_capacity(self.teachers.len());
                 for j in 0..self.teachers.len() {
                     let mut th = Vec::with_capacity(b * n * ACTOR_H);
@@ -570,13 +570,13 @@ impl Trainer {
                     }
                     teacher_hs.push(Tensor::from_vec(th, (b * n, ACTOR_H), &self.dev)?);
                 }
-                let mut distills = Vec::new();
-                let (mut losses_pg, mut losses_v, mut entropies, mut kls) = (vec![], vec![], vec![], vec![]);
+                // The chunk's l steps, step-major: the networks run their
+                // feed-forward parts once over all l·b rows (Body::sequence).
+                let (mut vec_in, mut grid_in, mut glob_in, mut act, mut old_lp) = (vec![], vec![], vec![], vec![], vec![]);
+                let (mut a_k, mut ret_k, mut old_v) = (vec![], vec![], vec![]);
+                let (mut keeps_a, mut keeps_c) = (Vec::with_capacity(l), Vec::with_capacity(l));
                 for step in 0..l {
-                    let (mut vec_in, mut grid_in, mut glob_in, mut act, mut old_lp) =
-                        (vec![], vec![], vec![], vec![], vec![]);
-                    let (mut a_k, mut ret_k, mut old_v, mut keep_a, mut keep_c) =
-                        (vec![], vec![], vec![], vec![], vec![]);
+                    let (mut keep_a, mut keep_c) = (Vec::with_capacity(b * n), Vec::with_capacity(b));
                     for &(k, t0) in group {
                         let t = t0 + step;
                         vec_in.extend_from_slice(&r.vectors[t][k * n * VECTOR_DIM..(k + 1) * n * VECTOR_DIM]);
@@ -593,49 +593,39 @@ impl Trainer {
                         keep_a.extend(std::iter::repeat_n(keep, n));
                         keep_c.push(keep);
                     }
-                    let keep_a = Tensor::from_vec(keep_a, (b * n, 1), &self.dev)?;
-                    let keep_c = Tensor::from_vec(keep_c, (b, 1), &self.dev)?;
-                    ah = ah.broadcast_mul(&keep_a)?;
-                    chh = chh.broadcast_mul(&keep_c)?;
-                    for th in &mut teacher_hs {
-                        *th = th.broadcast_mul(&keep_a)?;
-                    }
-                    let v = Tensor::from_vec(vec_in, (b * n, VECTOR_DIM), &self.dev)?;
-                    let g = u8_tensor(&grid_in, b * n, GRID, &self.dev)?;
-                    let (mean_t, std_t, ah_next) = self.actor.step(&v, &g, &ah)?;
-                    let act = Tensor::from_vec(act, (b * n, ACTION), &self.dev)?;
-                    let lp = gaussian_log_prob(&act, &mean_t, &std_t)?;
-                    let old_lp = Tensor::from_vec(old_lp, b * n, &self.dev)?;
-                    let log_ratio = (&lp - &old_lp)?;
-                    let ratio = log_ratio.exp()?;
-                    let a_t = Tensor::from_vec(a_k, b * n, &self.dev)?;
-                    let surr1 = (&ratio * &a_t)?;
-                    let surr2 = (ratio.clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef)? * &a_t)?;
-                    losses_pg.push(surr1.minimum(&surr2)?.neg()?.mean_all()?);
-                    entropies.push(gaussian_entropy(&std_t)?.mean_all()?);
-                    kls.push(((&ratio - 1.0)? - &log_ratio)?.mean_all()?);
-                    // Distillation: KL(teacher ‖ student), teachers frozen.
-                    for (teacher, th) in self.teachers.iter().zip(teacher_hs.iter_mut()) {
-                        let (tm, ts, th_next) = teacher.step(&v, &g, th)?;
-                        distills.push(gaussian_kl(&tm.detach(), &ts.detach(), &mean_t, &std_t)?.mean_all()?);
-                        *th = th_next.detach();
-                    }
-                    let gv = Tensor::from_vec(glob_in, (b, dc), &self.dev)?;
-                    let gg = u8_tensor(&grid_in, b, n * GRID, &self.dev)?;
-                    let (value, chh_next) = self.critic.step(&gv, &gg, &chh)?;
-                    let ret_t = Tensor::from_vec(ret_k, b, &self.dev)?;
-                    let old_v = Tensor::from_vec(old_v, b, &self.dev)?;
-                    let clipped = (&old_v + (&value - &old_v)?.clamp(-c.clip_coef, c.clip_coef)?)?;
-                    let l1 = huber(&(&ret_t - &value)?, c.huber_delta)?;
-                    let l2 = huber(&(&ret_t - &clipped)?, c.huber_delta)?;
-                    losses_v.push(l1.maximum(&l2)?.mean_all()?);
-                    ah = ah_next;
-                    chh = chh_next;
+                    keeps_a.push(Tensor::from_vec(keep_a, (b * n, 1), &self.dev)?);
+                    keeps_c.push(Tensor::from_vec(keep_c, (b, 1), &self.dev)?);
                 }
-                let pg = (Tensor::stack(&losses_pg, 0)?.mean_all())?;
-                let vloss = (Tensor::stack(&losses_v, 0)?.mean_all())?;
-                let entropy = (Tensor::stack(&entropies, 0)?.mean_all())?;
-                let approx_kl = (Tensor::stack(&kls, 0)?.mean_all())?;
+                let rows = l * b * n;
+                let v = Tensor::from_vec(vec_in, (rows, VECTOR_DIM), &self.dev)?;
+                let g = u8_tensor(&grid_in, rows, GRID, &self.dev)?;
+                let (mean_t, std_t) = self.actor.sequence(&v, &g, &ah, &keeps_a)?;
+                let act = Tensor::from_vec(act, (rows, ACTION), &self.dev)?;
+                let lp = gaussian_log_prob(&act, &mean_t, &std_t)?;
+                let old_lp = Tensor::from_vec(old_lp, rows, &self.dev)?;
+                let log_ratio = (&lp - &old_lp)?;
+                let ratio = log_ratio.exp()?;
+                let a_t = Tensor::from_vec(a_k, rows, &self.dev)?;
+                let surr1 = (&ratio * &a_t)?;
+                let surr2 = (ratio.clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef)? * &a_t)?;
+                let pg = surr1.minimum(&surr2)?.neg()?.mean_all()?;
+                let entropy = gaussian_entropy(&std_t)?.mean_all()?;
+                let approx_kl = ((&ratio - 1.0)? - &log_ratio)?.mean_all()?;
+                // Distillation: KL(teacher ‖ student), teachers frozen.
+                let mut distills = Vec::new();
+                for (teacher, th) in self.teachers.iter().zip(&teacher_hs) {
+                    let (tm, ts) = teacher.sequence(&v, &g, th, &keeps_a)?;
+                    distills.push(gaussian_kl(&tm.detach(), &ts.detach(), &mean_t, &std_t)?.mean_all()?);
+                }
+                let gv = Tensor::from_vec(glob_in, (l * b, dc), &self.dev)?;
+                let gg = u8_tensor(&grid_in, l * b, n * GRID, &self.dev)?;
+                let value = self.critic.sequence(&gv, &gg, &chh, &keeps_c)?;
+                let ret_t = Tensor::from_vec(ret_k, l * b, &self.dev)?;
+                let old_v = Tensor::from_vec(old_v, l * b, &self.dev)?;
+                let clipped = (&old_v + (&value - &old_v)?.clamp(-c.clip_coef, c.clip_coef)?)?;
+                let l1 = huber(&(&ret_t - &value)?, c.huber_delta)?;
+                let l2 = huber(&(&ret_t - &clipped)?, c.huber_delta)?;
+                let vloss = l1.maximum(&l2)?.mean_all()?;
                 let mut loss = ((&pg - (&entropy * c.entropy_coef)?)? + (&vloss * c.value_coef)?)?;
                 if !distills.is_empty() && c.distill_coef > 0.0 {
                     // β/(K)·Σ_j KL, averaged over the chunk's steps.

@@ -335,17 +335,41 @@ impl Body {
         })
     }
 
-    /// One step: vector `[B, V]`, grids `[B, C·57·57]` (0/1 as f32), state
-    /// `[B, H]` → (features `[B, H]`, next state `[B, H]`).
-    pub fn step(&self, vector: &Tensor, grids: &Tensor, h: &Tensor) -> Result<(Tensor, Tensor)> {
+    /// The feed-forward part: vector `[B, V]`, grids `[B, C·57·57]` (0/1 as
+    /// f32) → the GRU's input `[B, H + CNN out]`.
+    pub fn encode(&self, vector: &Tensor, grids: &Tensor) -> Result<Tensor> {
         let v = self.mlp2.forward(&self.mlp1.forward(vector)?.relu()?)?.relu()?;
         let mut g = grids.clone();
         for c in &self.convs {
             g = c.forward(&g)?;
         }
-        let x = Tensor::cat(&[&v, &g], 1)?;
-        let next = self.gru.step(&x, h)?;
+        Tensor::cat(&[&v, &g], 1)
+    }
+
+    /// One step: vector `[B, V]`, grids `[B, C·57·57]` (0/1 as f32), state
+    /// `[B, H]` → (features `[B, H]`, next state `[B, H]`).
+    pub fn step(&self, vector: &Tensor, grids: &Tensor, h: &Tensor) -> Result<(Tensor, Tensor)> {
+        let next = self.gru.step(&self.encode(vector, grids)?, h)?;
         Ok((self.norm.forward(&next)?, next))
+    }
+
+    /// `keeps.len()` steps at once, as in training's recurrent chunks:
+    /// inputs step-major (`[T·B, V]`, `[T·B, C·57·57]`), state `h0` `[B, H]`,
+    /// and before step t the state is multiplied by `keeps[t]` `[B, 1]` (0
+    /// where an episode starts). The feed-forward part and the layer norm
+    /// run once over all T·B rows, only the GRU step by step, so the result
+    /// equals T calls of [`Body::step`] with far fewer, larger operations.
+    /// → features `[T·B, H]`.
+    pub fn sequence(&self, vector: &Tensor, grids: &Tensor, h0: &Tensor, keeps: &[Tensor]) -> Result<Tensor> {
+        let b = h0.dim(0)?;
+        let x = self.encode(vector, grids)?;
+        let mut h = h0.clone();
+        let mut states = Vec::with_capacity(keeps.len());
+        for (t, keep) in keeps.iter().enumerate() {
+            h = self.gru.step(&x.narrow(0, t * b, b)?, &h.broadcast_mul(keep)?)?;
+            states.push(h.clone());
+        }
+        self.norm.forward(&Tensor::cat(&states, 0)?)
     }
 }
 
@@ -453,11 +477,21 @@ impl Actor {
     /// Actions are in units of the robot's limits (−1..1 maps to them).
     pub fn step(&self, vector: &Tensor, grids: &Tensor, h: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
         let (f, next) = self.body.step(vector, grids, h)?;
-        let mean = self.mean.forward(&f)?;
-        // softplus(x) = log(1 + eˣ), then the lower bound.
-        let raw = self.std.forward(&f)?;
-        let std = (raw.exp()? + 1.0)?.log()?.clamp(STD_MIN, STD_MAX)?;
+        let (mean, std) = self.heads(&f)?;
         Ok((mean, std, next))
+    }
+
+    /// A recurrent chunk at once (see [`Body::sequence`]) → (mean, std),
+    /// each `[T·B, 3]`, step-major.
+    pub fn sequence(&self, vector: &Tensor, grids: &Tensor, h0: &Tensor, keeps: &[Tensor]) -> Result<(Tensor, Tensor)> {
+        self.heads(&self.body.sequence(vector, grids, h0, keeps)?)
+    }
+
+    /// Features → (mean, std): softplus(x) = log(1 + eˣ), then the bounds.
+    fn heads(&self, f: &Tensor) -> Result<(Tensor, Tensor)> {
+        let raw = self.std.forward(f)?;
+        let std = (raw.exp()? + 1.0)?.log()?.clamp(STD_MIN, STD_MAX)?;
+        Ok((self.mean.forward(f)?, std))
     }
 }
 
@@ -490,6 +524,14 @@ impl Critic {
     pub fn step(&self, vector: &Tensor, grids: &Tensor, h: &Tensor) -> Result<(Tensor, Tensor)> {
         let (f, next) = self.body.step(vector, grids, h)?;
         Ok((self.value.forward(&f)?.squeeze(1)?, next))
+    }
+
+    /// A recurrent chunk at once (see [`Body::sequence`]) → values `[T·B]`,
+    /// step-major.
+    pub fn sequence(&self, vector: &Tensor, grids: &Tensor, h0: &Tensor, keeps: &[Tensor]) -> Result<Tensor> {
+        self.value
+            .forward(&self.body.sequence(vector, grids, h0, keeps)?)?
+            .squeeze(1)
     }
 }
 
@@ -574,6 +616,40 @@ mod tests {
         let (value, ch) = critic.step(&cv, &cg, &zeros(b, 256, &dev)?)?;
         assert_eq!(value.dims(), &[b]);
         assert_eq!(ch.dims(), &[b, 256]);
+        Ok(())
+    }
+
+    #[test]
+    fn a_sequence_equals_step_by_step_with_resets() -> Result<()> {
+        let dev = Device::Cpu;
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        let actor = Actor::new(&mut rng, &dev)?;
+        let critic = Critic::new(1, &mut rng, &dev)?;
+        let (t_len, b) = (4, 3);
+        let v = Tensor::randn(0f32, 1.0, (t_len * b, 10), &dev)?;
+        let g = Tensor::randn(0f32, 1.0, (t_len * b, 3 * 57 * 57), &dev)?
+            .ge(0.7)?
+            .to_dtype(DType::F32)?;
+        let ah0 = Tensor::randn(0f32, 1.0, (b, 128), &dev)?;
+        let ch0 = Tensor::randn(0f32, 1.0, (b, 256), &dev)?;
+        let cv = Tensor::randn(0f32, 1.0, (t_len * b, critic.body.shape.vector), &dev)?;
+        // Episode 1 restarts before step 2.
+        let keeps: Vec<Tensor> = (0..t_len)
+            .map(|t| Tensor::new(&[[1f32], [if t == 2 { 0.0 } else { 1.0 }], [1.0]], &dev))
+            .collect::<Result<_>>()?;
+        let (mean, std) = actor.sequence(&v, &g, &ah0, &keeps)?;
+        let value = critic.sequence(&cv, &g, &ch0, &keeps)?;
+        let (mut ah, mut ch) = (ah0, ch0);
+        for (t, keep) in keeps.iter().enumerate() {
+            let rows = |x: &Tensor| x.narrow(0, t * b, b);
+            let (m, s, next) = actor.step(&rows(&v)?, &rows(&g)?, &ah.broadcast_mul(keep)?)?;
+            let (val, cnext) = critic.step(&rows(&cv)?, &rows(&g)?, &ch.broadcast_mul(keep)?)?;
+            for (seq, one) in [(rows(&mean)?, m), (rows(&std)?, s), (rows(&value)?, val)] {
+                let diff = (seq - one)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+                assert!(diff < 1e-5, "step {t}: {diff}");
+            }
+            (ah, ch) = (next, cnext);
+        }
         Ok(())
     }
 
