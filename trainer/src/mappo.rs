@@ -572,7 +572,8 @@ impl Trainer {
                 }
                 // The chunk's l steps, step-major: the networks run their
                 // feed-forward parts once over all l·b rows (Body::sequence).
-                let (mut vec_in, mut grid_in, mut glob_in, mut act, mut old_lp) = (vec![], vec![], vec![], vec![], vec![]);
+                let (mut vec_in, mut grid_in, mut glob_in, mut act, mut old_lp) =
+                    (vec![], vec![], vec![], vec![], vec![]);
                 let (mut a_k, mut ret_k, mut old_v) = (vec![], vec![], vec![]);
                 let (mut keeps_a, mut keeps_c) = (Vec::with_capacity(l), Vec::with_capacity(l));
                 for step in 0..l {
