@@ -235,3 +235,35 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
         text(&out)
     );
 }
+
+#[test]
+fn decentralized_eval_gives_the_in_process_table() {
+    let dir = fresh_dir("eval-decentralized");
+    let policy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/checkpoints/paper/stage1-1robots/actor.onnx");
+    let table = |extra: &[&str], out: &str| -> serde_json::Value {
+        let mut args = vec!["eval", "--policy", policy, "--robots", "1,2", "--maps", "3", "--out", out];
+        args.extend_from_slice(extra);
+        let run = towline(&dir, &args);
+        assert!(run.status.success(), "{:?}", text(&run));
+        serde_json::from_str(&std::fs::read_to_string(dir.join(out).join("table.json")).expect("json")).expect("parse")
+    };
+    let local = table(&[], "local");
+    let deployed = table(&["--decentralized"], "deployed");
+    // Agent processes over gRPC in lockstep reproduce the in-process
+    // episodes exactly: every mean and sd to the last bit, for the trained
+    // policy and for the baseline.
+    assert_eq!(local["rows"], deployed["rows"]);
+    assert_eq!(local["baseline"], deployed["baseline"]);
+    assert_eq!(deployed["rows"][1]["maps"], 3);
+    let speeds: f64 = (0..2)
+        .map(|i| local["rows"][i]["load_speed"]["mean"].as_f64().expect("speed"))
+        .sum();
+    assert!(speeds > 0.0, "some episode succeeded, so the comparison has content");
+    assert!(std::fs::read_to_string(dir.join("deployed/table.md"))
+        .expect("md")
+        .contains("one agent process per robot over gRPC"));
+    // A run folder is not something an agent process can load.
+    let run = towline(&dir, &["eval", "--decentralized", "--policy", ".", "--maps", "1"]);
+    assert_eq!(run.status.code(), Some(1));
+    assert!(text(&run).1.contains("--decentralized"), "{:?}", text(&run));
+}

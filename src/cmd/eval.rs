@@ -1,13 +1,20 @@
 //! `towline eval`: a policy on unseen random maps, the paper's Table I.
 
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use towline_agent::baseline::Baseline;
+use towline_server::host::hosted::{ClockMode, EpisodeOptions};
+use towline_server::world::metrics::EpisodeMetrics;
 use towline_server::world::scenario::Scenario;
+use towline_server::world::EpisodeConfig;
 use towline_trainer::eval::{self, TableRow};
+
+use super::embedded::{run_with_agents, Embedded};
 
 /// Arguments of `towline eval`.
 #[derive(Args, Debug)]
@@ -35,6 +42,12 @@ pub struct EvalArgs {
     /// Do not also evaluate the baseline controller on the same maps.
     #[arg(long)]
     pub no_baseline: bool,
+    /// Run every map through an embedded gRPC server in lockstep with one
+    /// `towline agent` OS process per robot (policy `baseline` or an ONNX
+    /// file), as deployed; the table is identical to the in-process one.
+    /// `--threads` episodes run at once.
+    #[arg(long)]
+    pub decentralized: bool,
 }
 
 /// Runs the evaluation and writes the table.
@@ -46,6 +59,11 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if let Some(path) = &onnx {
         // Fail early, naming the file, rather than once per robot.
         towline_agent::onnx_policy::OnnxPolicy::load(path).map_err(|e| anyhow::anyhow!("--policy: {e}"))?;
+    }
+    if args.decentralized && args.policy != "baseline" && onnx.is_none() {
+        bail!(
+            "--decentralized runs `towline agent` processes, which take `baseline` or an ONNX file; for a run folder pass its actor.onnx"
+        );
     }
     let learned = if args.policy == "baseline" || onnx.is_some() {
         None
@@ -78,6 +96,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             }
         };
     let scenario = Scenario::resolve(&args.scenario)?;
+    let exe = std::env::current_exe().context("finding this program")?;
     let table_of =
         |label: &str, make: &(dyn Fn() -> Box<dyn towline_agent::policy::Policy> + Sync)| -> Result<Vec<TableRow>> {
             let mut rows = Vec::new();
@@ -87,7 +106,13 @@ pub fn run(args: EvalArgs) -> Result<()> {
                         .context("progress style")?,
                 );
                 bar.set_message(format!("{label}, {n} robot(s)"));
-                let metrics = eval::evaluate(&scenario, n, args.maps, args.threads, make, &|| bar.inc(1))?;
+                let metrics = if args.decentralized {
+                    // The agents run the policy named on the command line.
+                    let policy = if label == "baseline" { "baseline" } else { &args.policy };
+                    decentralized(&scenario, n, args.maps, args.threads, &exe, policy, &|| bar.inc(1))?
+                } else {
+                    eval::evaluate(&scenario, n, args.maps, args.threads, make, &|| bar.inc(1))?
+                };
                 bar.finish_and_clear();
                 rows.push(TableRow::from_metrics(n, &metrics));
             }
@@ -101,8 +126,15 @@ pub fn run(args: EvalArgs) -> Result<()> {
         Some(table_of("baseline", &|| Box::new(Baseline::default()))?)
     };
     let mut table = format!(
-        "`{}` on {} unseen `{}` maps per team size\n\n",
-        args.policy, args.maps, args.scenario
+        "`{}` on {} unseen `{}` maps per team size{}\n\n",
+        args.policy,
+        args.maps,
+        args.scenario,
+        if args.decentralized {
+            " (decentralized: one agent process per robot over gRPC, lockstep)"
+        } else {
+            ""
+        }
     );
     table += &eval::markdown(&rows);
     if let Some(b) = &baseline {
@@ -143,6 +175,62 @@ pub fn run(args: EvalArgs) -> Result<()> {
         args.out.join("table.md").display()
     );
     Ok(())
+}
+
+/// The evaluation maps run as deployed: an embedded server, lockstep, one
+/// agent process per robot running `policy`; `parallel` episodes at once.
+/// Metrics in map order, as [`eval::evaluate`] gives them.
+fn decentralized(
+    scenario: &Scenario,
+    robots: usize,
+    maps: usize,
+    parallel: usize,
+    exe: &std::path::Path,
+    policy: &str,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<EpisodeMetrics>> {
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(async {
+        let server = Embedded::start().await?;
+        let url = format!("http://{}", server.addr);
+        let gate = Arc::new(tokio::sync::Semaphore::new(parallel.max(1)));
+        let mut jobs = tokio::task::JoinSet::new();
+        for k in 0..maps {
+            let seed = eval::EVAL_SEED_BASE + k as u64;
+            let config = EpisodeConfig::new(scenario.clone(), robots, seed);
+            let (host, gate, exe, policy, url) = (
+                server.host.clone(),
+                gate.clone(),
+                exe.to_path_buf(),
+                policy.to_string(),
+                url.clone(),
+            );
+            jobs.spawn(async move {
+                let _permit = gate.acquire_owned().await;
+                let options = EpisodeOptions {
+                    clock: ClockMode::Lockstep,
+                    // A slow agent must not be mistaken for a silent one.
+                    lockstep_deadline: Duration::from_secs(30),
+                    ..EpisodeOptions::default()
+                };
+                let h = host.clone();
+                let created = tokio::task::spawn_blocking(move || h.create_episode(config, options, false)).await??;
+                let info = run_with_agents(&host, &created, &vec![url; robots], &exe, &policy).await?;
+                if info.metrics.end.is_none() {
+                    bail!("map seed {seed}: the agents did not finish the episode");
+                }
+                anyhow::Ok((k, info.metrics))
+            });
+        }
+        let mut metrics: Vec<Option<EpisodeMetrics>> = vec![None; maps];
+        while let Some(done) = jobs.join_next().await {
+            let (k, m) = done.context("an episode task failed")??;
+            metrics[k] = Some(m);
+            progress();
+        }
+        server.stop().await;
+        Ok(metrics.into_iter().flatten().collect())
+    })
 }
 
 /// A robot that never moves.

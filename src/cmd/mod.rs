@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod chaos;
 pub mod demo;
+pub mod embedded;
 pub mod eval;
 pub mod fake_robots;
 pub mod render;

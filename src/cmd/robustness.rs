@@ -7,19 +7,18 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use serde::Serialize;
 use towline_chaos::{FaultPlan, Proxy};
-use towline_server::grpc;
 use towline_server::host::hosted::{ClockMode, EpisodeOptions, HostEnd};
-use towline_server::host::registry::{Host, Limits, ServerTokens};
+use towline_server::host::registry::Host;
 use towline_server::world::scenario::Scenario;
 use towline_server::world::{EndCause, EpisodeConfig};
 use towline_trainer::eval::EVAL_SEED_BASE;
 
+use super::embedded::{run_with_agents, Embedded};
 use crate::curves::{self, Panel};
 
 /// Arguments of `towline robustness`.
@@ -153,13 +152,8 @@ pub fn run(args: RobustnessArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let rt = tokio::runtime::Runtime::new()?;
     let results = rt.block_on(async {
-        let tokens = ServerTokens::generate();
-        let host = Arc::new(Host::new(tokens, Limits::default(), None));
-        let (listener, addr) = grpc::bind("127.0.0.1:0".parse()?).await?;
-        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(grpc::serve(host.clone(), listener, None, async {
-            let _ = stopped.await;
-        }));
+        let server = Embedded::start().await?;
+        let (host, addr) = (server.host.clone(), server.addr);
         let total = levels.len() * args.maps;
         let bar = indicatif::ProgressBar::new(total as u64).with_style(
             indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes  {msg}  eta {eta}")
@@ -196,8 +190,7 @@ pub fn run(args: RobustnessArgs) -> Result<()> {
             bar.set_message(format!("{ok} reached the goal"));
         }
         bar.finish_and_clear();
-        let _ = stop.send(());
-        let _ = server.await;
+        server.stop().await;
         anyhow::Ok(outcomes)
     })?;
     let table: Vec<LevelResult> = levels
@@ -224,34 +217,15 @@ async fn run_episode(
     let h = host.clone();
     let created = tokio::task::spawn_blocking(move || h.create_episode(config, options, false)).await??;
     let mut proxies = Vec::new();
-    let mut agents = Vec::new();
-    for (robot, token) in &created.seats {
+    for (robot, _) in &created.seats {
         let seat_plan = FaultPlan {
             seed: plan.seed ^ u64::from(robot.0),
             ..plan.clone()
         };
-        let proxy = Proxy::start("127.0.0.1:0".parse()?, server.to_string(), seat_plan).await?;
-        let url = format!("http://{}", proxy.local_addr());
-        agents.push(super::spawn_agent(exe, &url, token, policy, true)?);
-        proxies.push(proxy);
+        proxies.push(Proxy::start("127.0.0.1:0".parse()?, server.to_string(), seat_plan).await?);
     }
-    let hosted = host.episode(created.id)?;
-    let limit = hosted.time_limit() + 60.0;
-    let started = std::time::Instant::now();
-    while !hosted.ended() {
-        if started.elapsed().as_secs_f32() > limit {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    let info = hosted.info();
-    host.close_episode(created.id)?;
-    tokio::task::spawn_blocking(move || {
-        for mut a in agents {
-            super::wait_child(&mut a, Duration::from_secs(5));
-        }
-    })
-    .await?;
+    let urls: Vec<String> = proxies.iter().map(|p| format!("http://{}", p.local_addr())).collect();
+    let info = run_with_agents(host, &created, &urls, exe, policy).await?;
     drop(proxies);
     let cause = match &info.end {
         Some(HostEnd::Episode(c)) => Some(*c),

@@ -1,0 +1,75 @@
+//! A server on loopback inside this process, and episodes run by one
+//! `towline agent` OS process per robot against it: what `eval
+//! --decentralized` and `robustness` share.
+
+use std::net::SocketAddr;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use towline_server::grpc;
+use towline_server::host::hosted::EpisodeInfo;
+use towline_server::host::registry::{CreatedEpisode, Host, Limits, ServerTokens};
+
+/// A gRPC server on an ephemeral loopback port, stopped on [`Embedded::stop`].
+pub struct Embedded {
+    /// The host it serves.
+    pub host: Arc<Host>,
+    /// Where it listens.
+    pub addr: SocketAddr,
+    stop: tokio::sync::oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+}
+
+impl Embedded {
+    /// Starts the server (fresh credentials, default limits, no recording).
+    pub async fn start() -> Result<Self> {
+        let host = Arc::new(Host::new(ServerTokens::generate(), Limits::default(), None));
+        let (listener, addr) = grpc::bind("127.0.0.1:0".parse()?).await?;
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let task = tokio::spawn(grpc::serve(host.clone(), listener, None, async {
+            let _ = stopped.await;
+        }));
+        Ok(Self { host, addr, stop, task })
+    }
+
+    /// Stops serving and waits for the server to wind down.
+    pub async fn stop(self) {
+        let _ = self.stop.send(());
+        let _ = self.task.await;
+    }
+}
+
+/// Runs the created episode with one agent process per seat, seat i
+/// connecting to `urls[i]` and running `policy`, until it ends (or its time
+/// limit plus a minute of wall time passes); closes it and waits for its
+/// agents. Its final info.
+pub async fn run_with_agents(
+    host: &Arc<Host>,
+    created: &CreatedEpisode,
+    urls: &[String],
+    exe: &Path,
+    policy: &str,
+) -> Result<EpisodeInfo> {
+    let mut agents = Vec::with_capacity(created.seats.len());
+    for ((_, token), url) in created.seats.iter().zip(urls) {
+        agents.push(super::spawn_agent(exe, url, token, policy, true)?);
+    }
+    let hosted = host.episode(created.id)?;
+    let limit = Duration::from_secs_f32(hosted.time_limit() + 60.0);
+    let started = std::time::Instant::now();
+    while !hosted.ended() && started.elapsed() < limit {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let info = hosted.info();
+    host.close_episode(created.id)?;
+    tokio::task::spawn_blocking(move || {
+        for mut a in agents {
+            super::wait_child(&mut a, Duration::from_secs(5));
+        }
+    })
+    .await
+    .context("waiting for the agents")?;
+    Ok(info)
+}
