@@ -40,6 +40,8 @@ enum Command {
     Curves(cmd::train::CurvesArgs),
     /// Evaluate a policy on unseen random maps (the paper's Table I).
     Eval(cmd::eval::EvalArgs),
+    /// Ship a training run's actor: ONNX file, evaluation table and JSON card.
+    Ship(cmd::ship::ShipArgs),
     /// Benchmarks of the hot paths.
     Bench(cmd::bench::BenchArgs),
     /// Success against network faults: real-time episodes, each agent behind its own faulty proxy.
@@ -59,6 +61,7 @@ fn main() -> ExitCode {
         Command::Replay(args) => cmd::replay::run(args),
         Command::Render(args) => cmd::render::run(args),
         Command::Eval(args) => cmd::eval::run(args),
+        Command::Ship(args) => cmd::ship::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Curves(args) => cmd::train::curves(args),
         Command::Export(args) => cmd::train::export(args),

@@ -216,6 +216,28 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
     assert_eq!(onnx["rows"][0]["maps"], 3);
     // The same maps: the deterministic baseline scores the same both times.
     assert_eq!(onnx["baseline"], table["baseline"]);
+    // Shipping the run writes the model, its table and a card that says
+    // how it was trained and whether it meets the floor.
+    let out = towline(
+        &dir,
+        &[
+            "ship", "--run", "run", "--out", "shipped", "--robots", "1", "--maps", "2",
+        ],
+    );
+    assert!(out.status.success(), "{:?}", text(&out));
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("shipped/card.json")).expect("card")).expect("parse");
+    assert_eq!(card["model"], "actor.onnx");
+    assert_eq!(card["training"]["progress"]["agent_steps"], 20);
+    assert_eq!(card["training"]["config"]["envs"], 2);
+    assert_eq!(card["evaluation"]["rows"][0]["maps"], 2);
+    assert_eq!(card["evaluation"]["baseline"][0]["maps"], 2);
+    assert_eq!(card["evaluation"]["paper_success"][0], 0.8098);
+    let rate = card["evaluation"]["rows"][0]["success_rate"].as_f64().expect("rate");
+    assert_eq!(card["meets_floor"], rate >= 0.6);
+    for f in ["actor.onnx", "table.md", "table.json", "table.png"] {
+        assert!(dir.join("shipped").join(f).exists(), "{f} missing");
+    }
     let out = towline(
         &dir,
         &["eval", "--policy", "missing.onnx", "--robots", "1", "--maps", "1"],
@@ -239,9 +261,14 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
 #[test]
 fn decentralized_eval_gives_the_in_process_table() {
     let dir = fresh_dir("eval-decentralized");
-    let policy = concat!(env!("CARGO_MANIFEST_DIR"), "/models/checkpoints/paper/stage1-1robots/actor.onnx");
+    let policy = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/checkpoints/paper/stage1-1robots/actor.onnx"
+    );
     let table = |extra: &[&str], out: &str| -> serde_json::Value {
-        let mut args = vec!["eval", "--policy", policy, "--robots", "1,2", "--maps", "3", "--out", out];
+        let mut args = vec![
+            "eval", "--policy", policy, "--robots", "1,2", "--maps", "3", "--out", out,
+        ];
         args.extend_from_slice(extra);
         let run = towline(&dir, &args);
         assert!(run.status.success(), "{:?}", text(&run));

@@ -36,6 +36,9 @@ pub enum BenchKind {
         /// Minutes to run.
         #[arg(long, default_value_t = 10.0)]
         minutes: f32,
+        /// Folder for soak.json and soak.png (resident memory over time).
+        #[arg(long, default_value = "out/bench")]
+        out: std::path::PathBuf,
     },
     /// The real path on loopback: mocap pose in → observation → command published over zenoh.
     Real {
@@ -114,6 +117,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             json,
             episodes,
             minutes,
+            out,
         } => {
             let bar = indicatif::ProgressBar::new(1000).with_style(
                 indicatif::ProgressStyle::with_template("soak [{bar:30}] {percent} %  eta {eta}")
@@ -122,6 +126,18 @@ pub fn run(args: BenchArgs) -> Result<()> {
             let r = towline_agent::service_bench::soak(episodes, minutes, |f| bar.set_position((f * 1000.0) as u64))
                 .map_err(|e| anyhow::anyhow!(e))?;
             bar.finish_and_clear();
+            std::fs::create_dir_all(&out)?;
+            crate::cmd::eval::write_atomic(&out.join("soak.json"), serde_json::to_string_pretty(&r)?.as_bytes())?;
+            let png = out.join("soak.png");
+            let panels = [crate::curves::Panel {
+                title: format!("resident memory (MiB), {} real-time episodes", r.episodes),
+                series: vec![(
+                    "RSS".into(),
+                    r.memory.iter().map(|m| (f64::from(m.minute), m.rss_mib)).collect(),
+                )],
+            }];
+            crate::curves::write_panels(&png, "minutes", &panels)?;
+            eprintln!("written: {}, soak.json", png.display());
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
                 return Ok(());
@@ -133,6 +149,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
             println!(
                 "tick lateness p99 {:.1} ms, max {:.1} ms, {} ticks over the 100 ms budget (machine p99 {:.1} ms)",
                 r.p99_ms, r.max_ms, r.ticks_over_budget, r.machine_p99_ms
+            );
+            println!(
+                "machine: worst stall {:.1} ms, {} of its 1 ms deadlines over the budget",
+                r.machine_max_ms, r.machine_deadlines_over_budget
             );
             println!(
                 "memory: {:.1} MiB after warm-up, {:.1} MiB at the end; runtime tasks {} before, {} after closing",

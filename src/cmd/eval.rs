@@ -50,8 +50,30 @@ pub struct EvalArgs {
     pub decentralized: bool,
 }
 
-/// Runs the evaluation and writes the table.
+/// What an evaluation found.
+pub struct Evaluation {
+    /// The policy's rows, one per team size.
+    pub rows: Vec<TableRow>,
+    /// The baseline controller's rows on the same maps, unless left out.
+    pub baseline: Option<Vec<TableRow>>,
+    /// Both as markdown, with a caption.
+    pub markdown: String,
+}
+
+/// Runs the evaluation, prints the table and writes it.
 pub fn run(args: EvalArgs) -> Result<()> {
+    let e = evaluate(&args)?;
+    print!("{}", e.markdown);
+    write(&args, &e)?;
+    println!(
+        "written: {} (and table.json, table.png)",
+        args.out.join("table.md").display()
+    );
+    Ok(())
+}
+
+/// Evaluates the policy (and the baseline) on the maps `args` name.
+pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
     let onnx = args
         .policy
         .ends_with(".onnx")
@@ -140,9 +162,18 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if let Some(b) = &baseline {
         table += &format!("\nthe baseline controller on the same maps\n\n{}", eval::markdown(b));
     }
-    print!("{table}");
+    Ok(Evaluation {
+        rows,
+        baseline,
+        markdown: table,
+    })
+}
+
+/// Writes table.md, table.json and table.png into `args.out`, atomically.
+pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
+    let (rows, baseline) = (&e.rows, &e.baseline);
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    write_atomic(&args.out.join("table.md"), table.as_bytes())?;
+    write_atomic(&args.out.join("table.md"), e.markdown.as_bytes())?;
     let json =
         serde_json::json!({ "policy": args.policy, "scenario": args.scenario, "rows": rows, "baseline": baseline });
     write_atomic(
@@ -158,23 +189,18 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let mut panels = vec![
         crate::curves::Panel {
             title: "success rate".into(),
-            series: vec![series(&args.policy, &rows, |r| r.success_rate)],
+            series: vec![series(&args.policy, rows, |r| r.success_rate)],
         },
         crate::curves::Panel {
             title: "average load speed (m/s), successes".into(),
-            series: vec![series(&args.policy, &rows, |r| r.load_speed.mean)],
+            series: vec![series(&args.policy, rows, |r| r.load_speed.mean)],
         },
     ];
-    if let Some(b) = &baseline {
+    if let Some(b) = baseline {
         panels[0].series.push(series("baseline", b, |r| r.success_rate));
         panels[1].series.push(series("baseline", b, |r| r.load_speed.mean));
     }
-    crate::curves::write_panels(&args.out.join("table.png"), "robots", &panels)?;
-    println!(
-        "written: {} (and table.json, table.png)",
-        args.out.join("table.md").display()
-    );
-    Ok(())
+    crate::curves::write_panels(&args.out.join("table.png"), "robots", &panels)
 }
 
 /// The evaluation maps run as deployed: an embedded server, lockstep, one

@@ -10,6 +10,7 @@ pub mod fake_robots;
 pub mod render;
 pub mod replay;
 pub mod robustness;
+pub mod ship;
 pub mod train;
 
 use std::path::PathBuf;

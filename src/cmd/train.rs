@@ -48,6 +48,14 @@ pub struct TrainArgs {
 /// Trains until the budget, --updates, or Ctrl-C / SIGTERM (which saves a
 /// checkpoint first).
 pub fn run(args: TrainArgs) -> Result<()> {
+    // candle sizes every matmul's thread team from RAYON_NUM_THREADS, read
+    // on each call; the learner already runs one part of each minibatch per
+    // core, so one thread per operation avoids oversubscribing them
+    // (7.6 → 5.9 s per default update here). Set before any thread starts;
+    // a value the user set is kept.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
     let mut config: PpoConfig = match &args.config {
         Some(p) => towline_server::world::params::load_json(p)?,
         None => PpoConfig::default(),

@@ -17,6 +17,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Tensor};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -82,6 +83,16 @@ pub struct PpoConfig {
     /// Give the critic the privileged values (randomization, time). Default
     /// true; false is the "critic without privileged state" ablation.
     pub critic_privileged: bool,
+    /// Start each curriculum stage's critic fresh (the paper). Default true;
+    /// false is the "no critic reset" ablation: stage k's critic starts from
+    /// stage k−1's wherever the shapes agree (all but the input layers,
+    /// which see the larger team's global state).
+    pub critic_reset: bool,
+    /// Threads that compute each minibatch's gradient, in as many equal
+    /// parts (combined by size: the same gradient up to float summation
+    /// order). Default 2, the cores of the project's machine; the result
+    /// depends on this number, not on the machine.
+    pub learner_threads: usize,
 }
 
 impl Default for PpoConfig {
@@ -108,6 +119,8 @@ impl Default for PpoConfig {
             checkpoint_minutes: 10.0,
             distill_coef: 1.0,
             critic_privileged: true,
+            critic_reset: true,
+            learner_threads: 2,
         }
     }
 }
@@ -124,6 +137,7 @@ impl PpoConfig {
             ("ppo_epochs", self.ppo_epochs),
             ("minibatches", self.minibatches),
             ("chunk_len", self.chunk_len),
+            ("learner_threads", self.learner_threads),
         ] {
             if v == 0 {
                 return Err(format!("{f}: must be at least 1"));
@@ -134,6 +148,9 @@ impl PpoConfig {
                 "rollout_steps: {} is not a multiple of chunk_len {}",
                 self.rollout_steps, self.chunk_len
             ));
+        }
+        if self.learner_threads > 64 {
+            return Err(format!("learner_threads: {} is more than 64", self.learner_threads));
         }
         if self.minibatches > self.envs * (self.rollout_steps / self.chunk_len) {
             return Err(format!(
@@ -278,6 +295,8 @@ pub struct Trainer {
     /// Frozen actors of earlier curriculum stages (distillation teachers).
     teachers: Vec<Actor>,
     teacher_h: Vec<Vec<f32>>,
+    /// `learner_threads` threads for the parts of each minibatch.
+    learner_pool: rayon::ThreadPool,
 }
 
 const ACTOR_H: usize = 128;
@@ -303,7 +322,13 @@ impl Trainer {
         let seeds = (0..config.envs as u64).map(|i| seed_base + i).collect();
         let batch = env.reset(seeds)?;
         let agents = config.envs * config.robots;
+        let learner_pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(config.learner_threads)
+            .thread_name(|i| format!("learner-{i}"))
+            .build()
+            .map_err(|e| TrainError::Config(format!("learner_threads: {e}")))?;
         let mut trainer = Self {
+            learner_pool,
             actor_opt: Adam::new(config.actor_lr),
             critic_opt: Adam::new(config.critic_lr),
             value_norm: ValueNorm::default(),
@@ -344,6 +369,28 @@ impl Trainer {
         self.teacher_h = vec![vec![0.0; self.agents() * ACTOR_H]; teachers.len()];
         self.teachers = teachers;
         Ok(())
+    }
+
+    /// Starts the critic from an earlier stage's (the "no critic reset"
+    /// ablation): every parameter of `tensors` (a checkpoint's,
+    /// `param/critic{from_robots}.…`) whose shape matches this critic's is
+    /// copied; the input layers that see the larger global state stay
+    /// fresh. The number of parameters copied.
+    pub fn warm_start_critic(
+        &mut self,
+        tensors: &std::collections::HashMap<String, Tensor>,
+        from_robots: usize,
+    ) -> Result<usize, TrainError> {
+        let (mine, theirs) = (format!("critic{}", self.config.robots), format!("critic{from_robots}"));
+        let mut copied = 0;
+        for (name, var) in &self.critic.params.vars {
+            let key = format!("param/{}", name.replacen(&mine, &theirs, 1));
+            if let Some(t) = tensors.get(&key).filter(|t| t.dims() == var.as_tensor().dims()) {
+                var.set(t)?;
+                copied += 1;
+            }
+        }
+        Ok(copied)
     }
 
     // -------------------------------------------------------------- rollout
@@ -526,7 +573,11 @@ impl Trainer {
 
     // --------------------------------------------------------------- update
 
-    /// The recurrent PPO update over chunks of `chunk_len` steps.
+    /// PPO epochs over the rollout. Each minibatch's gradient is computed in
+    /// `learner_threads` parts of equal size on as many threads (candle's
+    /// CPU ops are mostly single-threaded), then combined by part size: the
+    /// gradient of the whole minibatch's mean loss, up to float summation
+    /// order.
     fn update(
         &mut self,
         r: &Rollout,
@@ -534,9 +585,8 @@ impl Trainer {
         ret: &[Vec<f32>],
         log: &mut UpdateLog,
     ) -> Result<(), TrainError> {
-        let c = &self.config;
-        let (e, n, l) = (c.envs, c.robots, c.chunk_len);
-        let dc = self.critic.body.shape.vector;
+        let c = self.config.clone();
+        let (e, l) = (c.envs, c.chunk_len);
         self.value_norm
             .update(&ret.iter().flatten().copied().collect::<Vec<_>>());
         // Advantage normalization over the whole rollout.
@@ -546,110 +596,60 @@ impl Trainer {
         let chunks: Vec<(usize, usize)> = (0..e)
             .flat_map(|k| (0..r.rewards.len() / l).map(move |s| (k, s * l)))
             .collect();
-        let (mut pl, mut vl, mut ent, mut kl, mut dl, mut count) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let mut totals = PartLoss::default();
+        let mut count = 0.0;
         for _ in 0..c.ppo_epochs {
             let mut order = chunks.clone();
             order.shuffle(&mut self.rng);
             let per = order.len().div_ceil(c.minibatches);
             for group in order.chunks(per) {
-                let b = group.len();
-                // Hidden states at each chunk's start: actor [b·n, 128], critic [b, 256].
-                let mut ah = Vec::with_capacity(b * n * ACTOR_H);
-                let mut chh = Vec::with_capacity(b * CRITIC_H);
-                for &(k, t0) in group {
-                    ah.extend_from_slice(&r.actor_h[t0][k * n * ACTOR_H..(k + 1) * n * ACTOR_H]);
-                    chh.extend_from_slice(&r.critic_h[t0][k * CRITIC_H..(k + 1) * CRITIC_H]);
-                }
-                let ah = Tensor::from_vec(ah, (b * n, ACTOR_H), &self.dev)?;
-                let chh = Tensor::from_vec(chh, (b, CRITIC_H), &self.dev)?;
-                let mut teacher_hs = Vec::with_capacity(self.teachers.len());
-                for j in 0..self.teachers.len() {
-                    let mut th = Vec::with_capacity(b * n * ACTOR_H);
-                    for &(k, t0) in group {
-                        th.extend_from_slice(&r.teacher_h[t0][j][k * n * ACTOR_H..(k + 1) * n * ACTOR_H]);
+                let ctx = LossContext {
+                    config: &c,
+                    dev: &self.dev,
+                    actor: &self.actor,
+                    critic: &self.critic,
+                    teachers: &self.teachers,
+                    value_norm: &self.value_norm,
+                    rollout: r,
+                    adv,
+                    ret,
+                    adv_mean: mean,
+                    adv_sd: sd,
+                };
+                let parts: Vec<&[(usize, usize)]> = group.chunks(group.len().div_ceil(c.learner_threads)).collect();
+                // One task per part on the learner pool; candle's own
+                // parallel loops inside a part share the same threads rather
+                // than oversubscribing the cores.
+                let mut results: Vec<Option<Result<PartLoss, TrainError>>> = parts.iter().map(|_| None).collect();
+                self.learner_pool.scope(|s| {
+                    for (slot, part) in results.iter_mut().zip(&parts) {
+                        let ctx = &ctx;
+                        s.spawn(move |_| *slot = Some(ctx.part(part)));
                     }
-                    teacher_hs.push(Tensor::from_vec(th, (b * n, ACTOR_H), &self.dev)?);
-                }
-                // The chunk's l steps, step-major: the networks run their
-                // feed-forward parts once over all l·b rows (Body::sequence).
-                let (mut vec_in, mut grid_in, mut glob_in, mut act, mut old_lp) =
-                    (vec![], vec![], vec![], vec![], vec![]);
-                let (mut a_k, mut ret_k, mut old_v) = (vec![], vec![], vec![]);
-                let (mut keeps_a, mut keeps_c) = (Vec::with_capacity(l), Vec::with_capacity(l));
-                for step in 0..l {
-                    let (mut keep_a, mut keep_c) = (Vec::with_capacity(b * n), Vec::with_capacity(b));
-                    for &(k, t0) in group {
-                        let t = t0 + step;
-                        vec_in.extend_from_slice(&r.vectors[t][k * n * VECTOR_DIM..(k + 1) * n * VECTOR_DIM]);
-                        grid_in.extend_from_slice(&r.grids[t][k * n * GRID..(k + 1) * n * GRID]);
-                        glob_in.extend_from_slice(&r.global[t][k * dc..(k + 1) * dc]);
-                        act.extend_from_slice(&r.actions[t][k * n * ACTION..(k + 1) * n * ACTION]);
-                        old_lp.extend_from_slice(&r.log_probs[t][k * n..(k + 1) * n]);
-                        let an = (adv[t][k] - mean) / sd;
-                        a_k.extend(std::iter::repeat_n(an, n));
-                        ret_k.push(self.value_norm.normalize(ret[t][k]));
-                        old_v.push(r.values[t][k]);
-                        // Inside a chunk, a new episode starts from a zero state.
-                        let keep: f32 = if step > 0 && r.starts[t][k] { 0.0 } else { 1.0 };
-                        keep_a.extend(std::iter::repeat_n(keep, n));
-                        keep_c.push(keep);
-                    }
-                    keeps_a.push(Tensor::from_vec(keep_a, (b * n, 1), &self.dev)?);
-                    keeps_c.push(Tensor::from_vec(keep_c, (b, 1), &self.dev)?);
-                }
-                let rows = l * b * n;
-                let v = Tensor::from_vec(vec_in, (rows, VECTOR_DIM), &self.dev)?;
-                let g = u8_tensor(&grid_in, rows, GRID, &self.dev)?;
-                let (mean_t, std_t) = self.actor.sequence(&v, &g, &ah, &keeps_a)?;
-                let act = Tensor::from_vec(act, (rows, ACTION), &self.dev)?;
-                let lp = gaussian_log_prob(&act, &mean_t, &std_t)?;
-                let old_lp = Tensor::from_vec(old_lp, rows, &self.dev)?;
-                let log_ratio = (&lp - &old_lp)?;
-                let ratio = log_ratio.exp()?;
-                let a_t = Tensor::from_vec(a_k, rows, &self.dev)?;
-                let surr1 = (&ratio * &a_t)?;
-                let surr2 = (ratio.clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef)? * &a_t)?;
-                let pg = surr1.minimum(&surr2)?.neg()?.mean_all()?;
-                let entropy = gaussian_entropy(&std_t)?.mean_all()?;
-                let approx_kl = ((&ratio - 1.0)? - &log_ratio)?.mean_all()?;
-                // Distillation: KL(teacher ‖ student), teachers frozen.
-                let mut distills = Vec::new();
-                for (teacher, th) in self.teachers.iter().zip(&teacher_hs) {
-                    let (tm, ts) = teacher.sequence(&v, &g, th, &keeps_a)?;
-                    distills.push(gaussian_kl(&tm.detach(), &ts.detach(), &mean_t, &std_t)?.mean_all()?);
-                }
-                let gv = Tensor::from_vec(glob_in, (l * b, dc), &self.dev)?;
-                let gg = u8_tensor(&grid_in, l * b, n * GRID, &self.dev)?;
-                let value = self.critic.sequence(&gv, &gg, &chh, &keeps_c)?;
-                let ret_t = Tensor::from_vec(ret_k, l * b, &self.dev)?;
-                let old_v = Tensor::from_vec(old_v, l * b, &self.dev)?;
-                let clipped = (&old_v + (&value - &old_v)?.clamp(-c.clip_coef, c.clip_coef)?)?;
-                let l1 = huber(&(&ret_t - &value)?, c.huber_delta)?;
-                let l2 = huber(&(&ret_t - &clipped)?, c.huber_delta)?;
-                let vloss = l1.maximum(&l2)?.mean_all()?;
-                let mut loss = ((&pg - (&entropy * c.entropy_coef)?)? + (&vloss * c.value_coef)?)?;
-                if !distills.is_empty() && c.distill_coef > 0.0 {
-                    // β/(K)·Σ_j KL, averaged over the chunk's steps.
-                    let d = (Tensor::stack(&distills, 0)?.mean_all()? * c.distill_coef)?;
-                    dl += d.to_scalar::<f32>()?;
-                    loss = (loss + d)?;
-                }
-                let grads = loss.backward()?;
+                });
+                let mut parts: Vec<PartLoss> = results
+                    .into_iter()
+                    .map(|r| r.unwrap_or_else(|| Err(TrainError::Config("a learner task did not run".into()))))
+                    .collect::<Result<_, _>>()?;
+                let grads = combine(
+                    &mut parts,
+                    self.actor.params.vars.iter().chain(&self.critic.params.vars),
+                )?;
                 self.actor_opt.step(&self.actor.params.vars, &grads, c.max_grad_norm)?;
                 self.critic_opt
                     .step(&self.critic.params.vars, &grads, c.max_grad_norm)?;
-                pl += pg.to_scalar::<f32>()?;
-                vl += vloss.to_scalar::<f32>()?;
-                ent += entropy.to_scalar::<f32>()?;
-                kl += approx_kl.to_scalar::<f32>()?;
+                let rows: usize = parts.iter().map(|p| p.chunks).sum();
+                for p in &parts {
+                    totals.add(p, p.chunks as f32 / rows as f32);
+                }
                 count += 1.0;
             }
         }
-        log.policy_loss = pl / count;
-        log.value_loss = vl / count;
-        log.entropy = ent / count;
-        log.approx_kl = kl / count;
-        log.distill_loss = dl / count;
+        log.policy_loss = totals.pg / count;
+        log.value_loss = totals.value / count;
+        log.entropy = totals.entropy / count;
+        log.approx_kl = totals.kl / count;
+        log.distill_loss = totals.distill / count;
         Ok(())
     }
 
@@ -764,6 +764,184 @@ struct CheckpointMeta {
 }
 
 pub use towline_agent::policy::action_to_twist;
+
+/// The networks and numbers a minibatch's loss needs, shared read-only by
+/// the threads that compute its parts.
+struct LossContext<'a> {
+    config: &'a PpoConfig,
+    dev: &'a Device,
+    actor: &'a Actor,
+    critic: &'a Critic,
+    teachers: &'a [Actor],
+    value_norm: &'a ValueNorm,
+    rollout: &'a Rollout,
+    adv: &'a [Vec<f32>],
+    ret: &'a [Vec<f32>],
+    adv_mean: f32,
+    adv_sd: f32,
+}
+
+/// One part of a minibatch: its gradients and loss terms (or, summed
+/// with weights, a whole update's terms).
+#[derive(Default)]
+struct PartLoss {
+    grads: Option<GradStore>,
+    chunks: usize,
+    pg: f32,
+    value: f32,
+    entropy: f32,
+    kl: f32,
+    distill: f32,
+}
+
+impl PartLoss {
+    /// Adds `weight` times `p`'s loss terms.
+    fn add(&mut self, p: &PartLoss, weight: f32) {
+        self.pg += weight * p.pg;
+        self.value += weight * p.value;
+        self.entropy += weight * p.entropy;
+        self.kl += weight * p.kl;
+        self.distill += weight * p.distill;
+    }
+}
+
+/// The parts' gradients of `vars`, weighted by their share of the chunks
+/// (taken out of the parts).
+fn combine<'a>(
+    parts: &mut [PartLoss],
+    vars: impl Iterator<Item = &'a (String, candle_core::Var)>,
+) -> Result<GradStore, TrainError> {
+    let total: usize = parts.iter().map(|p| p.chunks).sum();
+    let mut stores: Vec<(f64, GradStore)> = parts
+        .iter_mut()
+        .filter_map(|p| Some((p.chunks as f64 / total as f64, p.grads.take()?)))
+        .collect();
+    let Some((_, mut out)) = stores.pop() else {
+        return Err(TrainError::Config("an empty minibatch".into()));
+    };
+    if stores.is_empty() {
+        return Ok(out);
+    }
+    let last_weight = 1.0 - stores.iter().map(|(w, _)| w).sum::<f64>();
+    for (_, var) in vars {
+        let Some(mut sum) = out.remove(var.as_tensor()).map(|g| g * last_weight).transpose()? else {
+            continue;
+        };
+        for (w, store) in &stores {
+            if let Some(g) = store.get(var.as_tensor()) {
+                sum = (sum + (g * *w)?)?;
+            }
+        }
+        out.insert(var.as_tensor(), sum);
+    }
+    Ok(out)
+}
+
+impl LossContext<'_> {
+    /// The loss of the chunks `group` (each `chunk_len` steps from its
+    /// start), and its gradients.
+    fn part(&self, group: &[(usize, usize)]) -> Result<PartLoss, TrainError> {
+        let c = self.config;
+        let (n, l) = (c.robots, c.chunk_len);
+        let dc = self.critic.body.shape.vector;
+        let b = group.len();
+        // Hidden states at each chunk's start: actor [b·n, 128], critic [b, 256].
+        let mut ah = Vec::with_capacity(b * n * ACTOR_H);
+        let mut chh = Vec::with_capacity(b * CRITIC_H);
+        for &(k, t0) in group {
+            ah.extend_from_slice(&self.rollout.actor_h[t0][k * n * ACTOR_H..(k + 1) * n * ACTOR_H]);
+            chh.extend_from_slice(&self.rollout.critic_h[t0][k * CRITIC_H..(k + 1) * CRITIC_H]);
+        }
+        let ah = Tensor::from_vec(ah, (b * n, ACTOR_H), self.dev)?;
+        let chh = Tensor::from_vec(chh, (b, CRITIC_H), self.dev)?;
+        let mut teacher_hs = Vec::with_capacity(self.teachers.len());
+        for j in 0..self.teachers.len() {
+            let mut th = Vec::with_capacity(b * n * ACTOR_H);
+            for &(k, t0) in group {
+                th.extend_from_slice(&self.rollout.teacher_h[t0][j][k * n * ACTOR_H..(k + 1) * n * ACTOR_H]);
+            }
+            teacher_hs.push(Tensor::from_vec(th, (b * n, ACTOR_H), self.dev)?);
+        }
+        // The chunk's l steps, step-major: the networks run their
+        // feed-forward parts once over all l·b rows (Body::sequence).
+        let (mut vec_in, mut grid_in, mut glob_in, mut act, mut old_lp) = (vec![], vec![], vec![], vec![], vec![]);
+        let (mut a_k, mut ret_k, mut old_v) = (vec![], vec![], vec![]);
+        let (mut keeps_a, mut keeps_c) = (Vec::with_capacity(l), Vec::with_capacity(l));
+        for step in 0..l {
+            let (mut keep_a, mut keep_c) = (Vec::with_capacity(b * n), Vec::with_capacity(b));
+            for &(k, t0) in group {
+                let t = t0 + step;
+                vec_in.extend_from_slice(&self.rollout.vectors[t][k * n * VECTOR_DIM..(k + 1) * n * VECTOR_DIM]);
+                grid_in.extend_from_slice(&self.rollout.grids[t][k * n * GRID..(k + 1) * n * GRID]);
+                glob_in.extend_from_slice(&self.rollout.global[t][k * dc..(k + 1) * dc]);
+                act.extend_from_slice(&self.rollout.actions[t][k * n * ACTION..(k + 1) * n * ACTION]);
+                old_lp.extend_from_slice(&self.rollout.log_probs[t][k * n..(k + 1) * n]);
+                let an = (self.adv[t][k] - self.adv_mean) / self.adv_sd;
+                a_k.extend(std::iter::repeat_n(an, n));
+                ret_k.push(self.value_norm.normalize(self.ret[t][k]));
+                old_v.push(self.rollout.values[t][k]);
+                // Inside a chunk, a new episode starts from a zero state.
+                let keep: f32 = if step > 0 && self.rollout.starts[t][k] {
+                    0.0
+                } else {
+                    1.0
+                };
+                keep_a.extend(std::iter::repeat_n(keep, n));
+                keep_c.push(keep);
+            }
+            keeps_a.push(Tensor::from_vec(keep_a, (b * n, 1), self.dev)?);
+            keeps_c.push(Tensor::from_vec(keep_c, (b, 1), self.dev)?);
+        }
+        let rows = l * b * n;
+        let v = Tensor::from_vec(vec_in, (rows, VECTOR_DIM), self.dev)?;
+        let g = u8_tensor(&grid_in, rows, GRID, self.dev)?;
+        let (mean_t, std_t) = self.actor.sequence(&v, &g, &ah, &keeps_a)?;
+        let act = Tensor::from_vec(act, (rows, ACTION), self.dev)?;
+        let lp = gaussian_log_prob(&act, &mean_t, &std_t)?;
+        let old_lp = Tensor::from_vec(old_lp, rows, self.dev)?;
+        let log_ratio = (&lp - &old_lp)?;
+        let ratio = log_ratio.exp()?;
+        let a_t = Tensor::from_vec(a_k, rows, self.dev)?;
+        let surr1 = (&ratio * &a_t)?;
+        let surr2 = (ratio.clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef)? * &a_t)?;
+        let pg = surr1.minimum(&surr2)?.neg()?.mean_all()?;
+        let entropy = gaussian_entropy(&std_t)?.mean_all()?;
+        let approx_kl = ((&ratio - 1.0)? - &log_ratio)?.mean_all()?;
+        // Distillation: KL(teacher ‖ student), teachers frozen.
+        let mut distills = Vec::new();
+        for (teacher, th) in self.teachers.iter().zip(&teacher_hs) {
+            let (tm, ts) = teacher.sequence(&v, &g, th, &keeps_a)?;
+            distills.push(gaussian_kl(&tm.detach(), &ts.detach(), &mean_t, &std_t)?.mean_all()?);
+        }
+        let gv = Tensor::from_vec(glob_in, (l * b, dc), self.dev)?;
+        let gg = u8_tensor(&grid_in, l * b, n * GRID, self.dev)?;
+        let value = self.critic.sequence(&gv, &gg, &chh, &keeps_c)?;
+        let ret_t = Tensor::from_vec(ret_k, l * b, self.dev)?;
+        let old_v = Tensor::from_vec(old_v, l * b, self.dev)?;
+        let clipped = (&old_v + (&value - &old_v)?.clamp(-c.clip_coef, c.clip_coef)?)?;
+        let l1 = huber(&(&ret_t - &value)?, c.huber_delta)?;
+        let l2 = huber(&(&ret_t - &clipped)?, c.huber_delta)?;
+        let vloss = l1.maximum(&l2)?.mean_all()?;
+        let mut distill = 0.0;
+        let mut loss = ((&pg - (&entropy * c.entropy_coef)?)? + (&vloss * c.value_coef)?)?;
+        if !distills.is_empty() && c.distill_coef > 0.0 {
+            // β/(K)·Σ_j KL, averaged over the chunk's steps.
+            let d = (Tensor::stack(&distills, 0)?.mean_all()? * c.distill_coef)?;
+            distill = d.to_scalar::<f32>()?;
+            loss = (loss + d)?;
+        }
+        let grads = loss.backward()?;
+        Ok(PartLoss {
+            grads: Some(grads),
+            chunks: group.len(),
+            pg: pg.to_scalar::<f32>()?,
+            value: vloss.to_scalar::<f32>()?,
+            entropy: entropy.to_scalar::<f32>()?,
+            kl: approx_kl.to_scalar::<f32>()?,
+            distill,
+        })
+    }
+}
 
 /// Huber loss, elementwise.
 fn huber(e: &Tensor, delta: f64) -> candle_core::Result<Tensor> {

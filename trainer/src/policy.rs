@@ -2,6 +2,7 @@
 //! checkpoint's weights, one robot's observation in, the Gaussian's mean as
 //! the command (deterministic evaluation), the GRU state carried along.
 
+use std::collections::HashMap;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -13,17 +14,27 @@ use towline_server::world::observe::{Observation, GRID_CELLS, GRID_CHANNELS, VEC
 use crate::mappo::{action_to_twist, TrainError};
 use crate::nets::Actor;
 
+/// Every tensor of the checkpoint in `dir` (`checkpoint.safetensors`), by name.
+pub fn load_checkpoint_tensors(dir: &Path) -> Result<HashMap<String, Tensor>, TrainError> {
+    let path = dir.join("checkpoint.safetensors");
+    candle_core::safetensors::load(&path, &Device::Cpu).map_err(|e| TrainError::Checkpoint {
+        path: path.display().to_string(),
+        problem: e.to_string(),
+    })
+}
+
 /// Loads the actor of the checkpoint in `dir` (`checkpoint.safetensors`).
 pub fn load_actor(dir: &Path) -> Result<Actor, TrainError> {
-    let path = dir.join("checkpoint.safetensors");
-    let fail = |e: String| TrainError::Checkpoint {
-        path: path.display().to_string(),
-        problem: e,
-    };
-    let tensors = candle_core::safetensors::load(&path, &Device::Cpu).map_err(|e| fail(e.to_string()))?;
+    let tensors = load_checkpoint_tensors(dir)?;
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0);
     let actor = Actor::new(&mut rng, &Device::Cpu)?;
-    actor.params.restore(&tensors, "param/").map_err(fail)?;
+    actor
+        .params
+        .restore(&tensors, "param/")
+        .map_err(|e| TrainError::Checkpoint {
+            path: dir.join("checkpoint.safetensors").display().to_string(),
+            problem: e,
+        })?;
     Ok(actor)
 }
 

@@ -11,7 +11,7 @@ use std::time::Instant;
 use crate::env::ServerSpec;
 use crate::mappo::{PpoConfig, TrainError, Trainer, UpdateLog};
 use crate::nets::Actor;
-use crate::policy::load_actor;
+use crate::policy::{load_actor, load_checkpoint_tensors};
 
 /// CSV header of `progress.csv` (the metric names).
 pub const CSV_HEADER: &str = "update,agent_steps,charts/success_rate,episodes,charts/episode_length,charts/reward,losses/policy_loss,losses/value_loss,losses/entropy,losses/approx_kl,charts/sps,time/env_s,time/learn_s";
@@ -43,6 +43,9 @@ pub struct StageStart {
     pub init: Option<Actor>,
     /// Distillation teachers.
     pub teachers: Vec<Actor>,
+    /// The previous stage's checkpoint tensors and team size, to start the
+    /// critic from (the "no critic reset" ablation); `None` for a fresh one.
+    pub critic: Option<(usize, std::collections::HashMap<String, candle_core::Tensor>)>,
 }
 
 /// Runs (or resumes) training in `dir` until the config's agent-step budget,
@@ -71,6 +74,9 @@ pub fn run(
         std::fs::write(dir.join("config.json"), text).map_err(io)?;
         let mut t = Trainer::new(config, servers)?;
         t.set_curriculum(start.init.as_ref(), start.teachers)?;
+        if let Some((robots, tensors)) = &start.critic {
+            t.warm_start_critic(tensors, *robots)?;
+        }
         t
     };
     let csv_path = dir.join("progress.csv");
@@ -203,10 +209,11 @@ pub fn run_curriculum(
         for (j, &earlier) in stages[..k].iter().enumerate() {
             teachers.push(load_actor(&stage_dir(dir, j, earlier))?);
         }
-        let init = if k > 0 {
-            Some(load_actor(&stage_dir(dir, k - 1, stages[k - 1]))?)
-        } else {
-            None
+        let previous = (k > 0).then(|| (stages[k - 1].robots, stage_dir(dir, k - 1, stages[k - 1])));
+        let init = previous.as_ref().map(|(_, d)| load_actor(d)).transpose()?;
+        let critic = match &previous {
+            Some((robots, d)) if !base.critic_reset => Some((*robots, load_checkpoint_tensors(d)?)),
+            _ => None,
         };
         let config = PpoConfig {
             robots: stage.robots,
@@ -219,7 +226,7 @@ pub fn run_curriculum(
             servers,
             None,
             stop,
-            StageStart { init, teachers },
+            StageStart { init, teachers, critic },
             |t, l| on_update(k, t, l),
         )?;
         if trainer.progress.agent_steps < stage.agent_steps {

@@ -147,3 +147,44 @@ fn two_stage_curriculum_starts_from_the_previous_actor_and_distils() {
     assert_eq!(again, 2);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn without_critic_reset_a_stage_starts_from_the_previous_critic_where_shapes_agree() {
+    use rand::SeedableRng;
+    use towline_trainer::nets::Critic;
+    let previous =
+        Critic::new(1, &mut rand_pcg::Pcg64Mcg::seed_from_u64(9), &candle_core::Device::Cpu).expect("critic");
+    let tensors: std::collections::HashMap<String, candle_core::Tensor> = previous
+        .params
+        .vars
+        .iter()
+        .map(|(name, var)| (format!("param/{name}"), var.as_tensor().clone()))
+        .collect();
+    let mut t = Trainer::new(
+        PpoConfig {
+            critic_reset: false,
+            ..tiny(2)
+        },
+        &[],
+    )
+    .expect("trainer");
+    let copied = t.warm_start_critic(&tensors, 1).expect("warm start");
+    let values = |c: &Critic, suffix: &str| -> Vec<f32> {
+        let (_, v) = c.params.vars.iter().find(|(n, _)| n.ends_with(suffix)).expect("param");
+        v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()
+    };
+    // The GRU, the later layers and the value head carry over; the first
+    // MLP layer and first convolution see a larger global state and stay fresh.
+    for same in [".gru.w_i", ".gru.w_h", ".value.out.w", ".mlp2.w", ".conv1.w", ".mlp1.b"] {
+        assert_eq!(values(&t.critic, same), values(&previous, same), "{same}");
+    }
+    for fresh in [".mlp1.w", ".conv0.w"] {
+        assert_ne!(
+            values(&t.critic, fresh).len(),
+            values(&previous, fresh).len(),
+            "{fresh}"
+        );
+    }
+    let total = t.critic.params.vars.len();
+    assert_eq!(copied, total - 2, "all but mlp1.w and conv0.w of {total}");
+}
