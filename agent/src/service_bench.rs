@@ -69,41 +69,96 @@ pub struct RealtimeLoad {
 
 type Err = Box<dyn std::error::Error + Send + Sync>;
 
-/// A thread with a deadline every millisecond that records, for every
-/// deadline, how late it woke after it: a stall of 30 ms counts as 30 late
-/// deadlines (30, 29, … 1 ms), as it would for ticks that fall at random in
-/// it, so its p99 compares with the ticks' p99.
+/// One thread per core, each with a deadline every millisecond, recording
+/// for every deadline how late it woke after it: a stall of 30 ms counts as
+/// 30 late deadlines (30, 29, … 1 ms), as it would for ticks that fall at
+/// random in it, so its p99 compares with the ticks' p99. A VM can stall
+/// one virtual CPU while the other runs, so one probe per core catches the
+/// stalls the server's threads see. Stalls of 10 ms or more are also kept
+/// with the time the probe woke, to match late ticks against.
 struct StallProbe {
     stop: Arc<std::sync::atomic::AtomicBool>,
-    thread: std::thread::JoinHandle<LatenessHistogram>,
+    threads: Vec<std::thread::JoinHandle<(LatenessHistogram, Vec<Stall>)>>,
 }
+
+/// A stall a probe saw: which probe, when it woke, and how late (ms).
+#[derive(Clone, Copy, Debug)]
+struct Stall {
+    probe: usize,
+    woke: Instant,
+    ms: f32,
+}
+
+/// Oversleeps kept as stalls (ms).
+const STALL_MS: f32 = 10.0;
+/// Most stalls kept per probe thread.
+const STALLS_KEPT: usize = 100_000;
 
 impl StallProbe {
     fn start() -> Self {
         let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let flag = stop.clone();
-        let thread = std::thread::spawn(move || {
-            let step = Duration::from_millis(1);
-            let mut late = LatenessHistogram::default();
-            let mut deadline = Instant::now() + step;
-            while !flag.load(std::sync::atomic::Ordering::Relaxed) {
-                std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
-                let now = Instant::now();
-                while deadline <= now {
-                    late.add((now - deadline).as_secs_f32() * 1e3);
-                    deadline += step;
-                }
-            }
-            late
-        });
-        Self { stop, thread }
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let threads = (0..cores)
+            .map(|probe| {
+                let flag = stop.clone();
+                std::thread::spawn(move || {
+                    let step = Duration::from_millis(1);
+                    let (mut late, mut stalls) = (LatenessHistogram::default(), Vec::new());
+                    let mut deadline = Instant::now() + step;
+                    while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+                        std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
+                        let now = Instant::now();
+                        let worst = (now - deadline).as_secs_f32() * 1e3;
+                        if worst >= STALL_MS && stalls.len() < STALLS_KEPT {
+                            stalls.push(Stall {
+                                probe,
+                                woke: now,
+                                ms: worst,
+                            });
+                        }
+                        while deadline <= now {
+                            late.add((now - deadline).as_secs_f32() * 1e3);
+                            deadline += step;
+                        }
+                    }
+                    (late, stalls)
+                })
+            })
+            .collect();
+        Self { stop, threads }
     }
 
-    /// Every deadline's oversleep (ms).
-    fn finish(self) -> LatenessHistogram {
+    /// The first probe's oversleep of every deadline (ms), and every
+    /// probe's stalls of 10 ms or more.
+    fn finish(self) -> (LatenessHistogram, Vec<Stall>) {
         self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        self.thread.join().unwrap_or_default()
+        let mut first = None;
+        let mut stalls = Vec::new();
+        for t in self.threads {
+            let (late, s) = t.join().unwrap_or_default();
+            stalls.extend(s);
+            first.get_or_insert(late);
+        }
+        (first.unwrap_or_default(), stalls)
     }
+}
+
+/// Whether a tick that ran at `at`, `ms` late, was late because the
+/// machine stalled: one probe thread's stalls that ended between the tick's
+/// deadline and 50 ms after it ran add up to its lateness, less 50 ms (the
+/// ticks queued behind a stall run one after another).
+fn in_machine_stall(at: Instant, ms: f32, stalls: &[Stall]) -> bool {
+    let from = at.checked_sub(Duration::from_secs_f32(ms / 1e3)).unwrap_or(at);
+    let to = at + Duration::from_millis(50);
+    let probes = stalls.iter().map(|s| s.probe + 1).max().unwrap_or(0);
+    (0..probes).any(|p| {
+        let stalled: f32 = stalls
+            .iter()
+            .filter(|s| s.probe == p && s.woke >= from && s.woke <= to)
+            .map(|s| s.ms)
+            .sum();
+        stalled >= ms - 50.0
+    })
 }
 
 struct Server {
@@ -241,7 +296,7 @@ async fn realtime_load(
     }
     let probe = StallProbe::start();
     tokio::time::sleep(Duration::from_secs_f32(seconds)).await;
-    let machine_p99_ms = probe.finish().quantile(0.99);
+    let machine_p99_ms = probe.finish().0.quantile(0.99);
     // p99 over every tick of every episode, pooled.
     let mut late = LatenessHistogram::default();
     for id in ids {
@@ -374,6 +429,10 @@ pub struct SoakReport {
     /// Ticks later than the budget (one control period, 100 ms: a tick
     /// that late is a missed tick).
     pub ticks_over_budget: usize,
+    /// Of those, the ticks that did not fall in a stall of the whole machine
+    /// (the probe thread woke from one at least as long, less 50 ms, within
+    /// 100 ms of the tick): lateness the server itself caused.
+    pub ticks_over_budget_outside_machine_stalls: usize,
     /// The machine's own p99 (ms), as in the capacity benchmark.
     pub machine_p99_ms: f32,
     /// The machine's worst stall (ms): the probe thread's latest wake-up.
@@ -446,6 +505,7 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
         }
         let probe = StallProbe::start();
         let (mut late, mut agents_done) = (LatenessHistogram::default(), Vec::new());
+        let mut late_ticks = Vec::new();
         let mut rss_start = None;
         let mut memory = vec![MemorySample::now(0.0)];
         while started.elapsed() < total {
@@ -460,7 +520,9 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
             }
             for slot in running.iter_mut() {
                 if server.host.episode(slot.0)?.ended() {
-                    late.extend(server.host.close_episode(slot.0)?.lateness_samples());
+                    let closed = server.host.close_episode(slot.0)?;
+                    late.extend(closed.lateness_samples());
+                    late_ticks.extend(closed.late_ticks());
                     let fresh = start_realtime_episode(&server, agents_rt, "random", seed)?;
                     seed += 1;
                     agents_done.extend(std::mem::replace(slot, fresh).1);
@@ -472,9 +534,11 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
         }
         let rss_end = rss_mib();
         memory.push(MemorySample::now(started.elapsed().as_secs_f32() / 60.0));
-        let machine = probe.finish();
+        let (machine, stalls) = probe.finish();
         for (id, agents) in running {
-            late.extend(server.host.close_episode(id)?.lateness_samples());
+            let closed = server.host.close_episode(id)?;
+            late.extend(closed.lateness_samples());
+            late_ticks.extend(closed.late_ticks());
             agents_done.extend(agents);
         }
         for a in agents_done {
@@ -492,6 +556,10 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
             p99_ms: late.quantile(0.99),
             max_ms: late.max_ms(),
             ticks_over_budget: late.count_over(budget),
+            ticks_over_budget_outside_machine_stalls: late_ticks
+                .iter()
+                .filter(|(at, ms)| !in_machine_stall(*at, *ms, &stalls))
+                .count(),
             machine_p99_ms: machine.quantile(0.99),
             machine_max_ms: machine.max_ms(),
             machine_deadlines_over_budget: machine.count_over(budget),
@@ -502,4 +570,31 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
             tasks_after,
         })
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_late_tick_is_the_machines_when_one_probe_stalled_as_long() {
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        let stall = |probe, woke, ms| Stall {
+            probe,
+            woke: at(woke),
+            ms,
+        };
+        let stalls = [stall(0, 1_000, 180.0), stall(0, 1_100, 100.0), stall(1, 1_000, 180.0)];
+        // 30 ms after the probe woke from 180 ms: the same stall.
+        assert!(in_machine_stall(at(1_030), 210.0, &stalls));
+        assert!(in_machine_stall(at(1_000), 180.0, &stalls));
+        // Two stalls back to back add up (on one probe; the other probe's
+        // copy of the first stall is not counted twice).
+        assert!(in_machine_stall(at(1_100), 290.0, &stalls));
+        assert!(!in_machine_stall(at(1_100), 400.0, &stalls));
+        // A stall that ended before the tick's deadline is not its cause.
+        assert!(!in_machine_stall(at(1_500), 120.0, &stalls));
+        assert!(!in_machine_stall(at(1_000), 120.0, &[]));
+    }
 }

@@ -151,8 +151,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 r.p99_ms, r.max_ms, r.ticks_over_budget, r.machine_p99_ms
             );
             println!(
-                "machine: worst stall {:.1} ms, {} of its 1 ms deadlines over the budget",
-                r.machine_max_ms, r.machine_deadlines_over_budget
+                "machine: worst stall {:.1} ms, {} of its 1 ms deadlines over the budget; ticks over the budget outside machine stalls: {}",
+                r.machine_max_ms, r.machine_deadlines_over_budget, r.ticks_over_budget_outside_machine_stalls
             );
             println!(
                 "memory: {:.1} MiB after warm-up, {:.1} MiB at the end; runtime tasks {} before, {} after closing",

@@ -170,6 +170,8 @@ struct State {
     pending_events: Vec<Event>,
     recorder: Option<Recorder>,
     lateness_ms: Vec<f32>,
+    /// Ticks later than one control period: when each ran, and how late (ms).
+    late_ticks: Vec<(std::time::Instant, f32)>,
     latest: Option<Arc<Frame>>,
 }
 
@@ -231,6 +233,7 @@ impl HostedEpisode {
                 pending_events: Vec::new(),
                 recorder,
                 lateness_ms: Vec::new(),
+                late_ticks: Vec::new(),
                 latest: None,
             }),
             wake: Notify::new(),
@@ -433,6 +436,12 @@ impl HostedEpisode {
         self.lock().episode.time_limit()
     }
 
+    /// Real-time ticks later than one control period (a missed tick): when
+    /// each ran and how late it was (ms), warm-up excluded.
+    pub fn late_ticks(&self) -> Vec<(std::time::Instant, f32)> {
+        self.lock().late_ticks.clone()
+    }
+
     /// Every real-time tick lateness sample so far (ms), warm-up excluded.
     pub fn lateness_samples(&self) -> Vec<f32> {
         self.lock().lateness_ms.clone()
@@ -570,6 +579,9 @@ impl HostedEpisode {
                 // The first ticks after start include connection set-up.
                 if s.tick > WARM_UP_TICKS && s.lateness_ms.len() < LATENESS_SAMPLES {
                     s.lateness_ms.push(l.as_secs_f32() * 1e3);
+                    if l > self.options.control_period {
+                        s.late_ticks.push((now.into_std(), l.as_secs_f32() * 1e3));
+                    }
                 }
             }
             let events = std::mem::take(&mut s.pending_events);
