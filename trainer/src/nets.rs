@@ -4,7 +4,7 @@
 //! matmul (candle's conv2d weight gradient is a performance cliff); concat →
 //! one GRU layer (gate order r, z, n as PyTorch) with layer norm on its
 //! output; then heads of 2×128 ReLU. The actor's heads give the Gaussian's
-//! mean and std (std clipped to [0.05, 1]); the critic has hidden sizes doubled and
+//! mean and std (std = 0.05 + 0.95·σ(x), bounded and smooth); the critic has hidden sizes doubled and
 //! one value head. Orthogonal initialisation throughout.
 
 use candle_core::{DType, Device, Result, Tensor, Var, D};
@@ -373,12 +373,16 @@ impl Body {
     }
 }
 
-/// Lowest standard deviation of the action distribution (the paper's clip).
+/// Lowest standard deviation of the action distribution (the paper's lower
+/// bound).
 pub const STD_MIN: f64 = 0.05;
 /// Highest standard deviation (ours): actions are in units of the robot's
 /// limits and clipped to them, so a wider Gaussian only adds noise while the
 /// entropy bonus keeps rewarding it (a first run's std grew to ~3 in 60 k
-/// steps).
+/// steps). Both bounds are a sigmoid's, not a clip: under a clip, a std
+/// pushed past the bound by the entropy bonus gets no gradient back (the
+/// stage-1 actor after 1.28 M steps sat at exactly 1.0 for most inputs,
+/// its exploration stuck at the widest).
 pub const STD_MAX: f64 = 1.0;
 
 /// One convolution's tensors, for export.
@@ -487,10 +491,11 @@ impl Actor {
         self.heads(&self.body.sequence(vector, grids, h0, keeps)?)
     }
 
-    /// Features → (mean, std): softplus(x) = log(1 + eˣ), then the bounds.
+    /// Features → (mean, std): std = STD_MIN + (STD_MAX − STD_MIN)·σ(raw),
+    /// bounded and smooth, so the policy gradient can always move it.
     fn heads(&self, f: &Tensor) -> Result<(Tensor, Tensor)> {
         let raw = self.std.forward(f)?;
-        let std = (raw.exp()? + 1.0)?.log()?.clamp(STD_MIN, STD_MAX)?;
+        let std = candle_nn::ops::sigmoid(&raw)?.affine(STD_MAX - STD_MIN, STD_MIN)?;
         Ok((self.mean.forward(f)?, std))
     }
 }

@@ -3,7 +3,7 @@
 //! `hidden [B, 128]`; outputs `mean [B, 3]`, `std [B, 3]`,
 //! `hidden_out [B, 128]` — the same computation as [`Actor::step`], op by
 //! op (Gather for im2col, MatMul/Add/Relu, the GRU from
-//! Sigmoid/Tanh/Mul/Add/Sub, LayerNormalization, Softplus + Clip).
+//! Sigmoid/Tanh/Mul/Add/Sub, LayerNormalization).
 //!
 //! The protobuf messages are the subset of `onnx.proto` the graph needs,
 //! declared here with prost (field numbers as in onnx.proto).
@@ -320,10 +320,11 @@ pub fn actor_model(actor: &Actor) -> candle_core::Result<Vec<u8>> {
     let mean = g.node("Identity", &[&mean], vec![]);
     rename_last(&mut g, &mean, "mean");
     let raw = head(&mut g, "std", &p.std)?;
-    let sp = g.node("Softplus", &[&raw], vec![]);
+    let unit = g.node("Sigmoid", &[&raw], vec![]);
+    let span = g.scalar("std_span", (STD_MAX - STD_MIN) as f32);
     let lo = g.scalar("std_min", STD_MIN as f32);
-    let hi = g.scalar("std_max", STD_MAX as f32);
-    let std = g.node("Clip", &[&sp, &lo, &hi], vec![]);
+    let scaled = g.node("Mul", &[&unit, &span], vec![]);
+    let std = g.node("Add", &[&scaled, &lo], vec![]);
     rename_last(&mut g, &std, "std");
     let model = ModelProto {
         ir_version: 8,
