@@ -129,8 +129,13 @@ async fn a_panic_in_one_episode_fails_it_and_leaves_the_other_running() {
     for a in failing_agents {
         let outcome = tokio::time::timeout(Duration::from_secs(30), a).await.unwrap().unwrap();
         assert_eq!(outcome.end.cause, pb::EndCause::Failed as i32);
-        // The start observation and one per tick before the panicking step.
-        assert_eq!(outcome.steps, u64::from(PANIC_AT));
+        // The start observation and one per tick before the panicking step;
+        // the observation published with the end may be answered or not.
+        let answered = outcome.steps;
+        assert!(
+            (u64::from(PANIC_AT)..=u64::from(PANIC_AT) + 1).contains(&answered),
+            "{answered}"
+        );
     }
     let mut healthy_steps = Vec::new();
     for a in healthy_agents {
@@ -157,23 +162,23 @@ async fn a_panic_in_one_episode_fails_it_and_leaves_the_other_running() {
         r.metadata_mut().insert("authorization", bearer.clone());
         Ok(r)
     });
-    let info = |id: String| pb::GetEpisodeRequest { episode_id: id };
-    let failed = control
-        .get_episode(info(failing.id.to_string()))
-        .await
-        .unwrap()
-        .into_inner();
-    let failed = failed.episode.unwrap();
-    assert_eq!(failed.end.unwrap().cause, pb::EndCause::Failed as i32);
-    assert_eq!(failed.tick, u64::from(PANIC_AT));
-    let ran = control
-        .get_episode(info(healthy.id.to_string()))
-        .await
-        .unwrap()
-        .into_inner();
-    let ran = ran.episode.unwrap();
-    assert_ne!(ran.end.unwrap().cause, pb::EndCause::Failed as i32);
-    assert!(ran.tick > 10 * u64::from(PANIC_AT));
+    let mut end_and_tick = Vec::new();
+    for id in [failing.id, healthy.id] {
+        let request = pb::GetEpisodeRequest {
+            episode_id: id.to_string(),
+        };
+        let info = control
+            .get_episode(request)
+            .await
+            .unwrap()
+            .into_inner()
+            .episode
+            .unwrap();
+        end_and_tick.push((info.end.unwrap().cause, info.tick));
+    }
+    assert_eq!(end_and_tick[0], (pb::EndCause::Failed as i32, u64::from(PANIC_AT)));
+    assert_ne!(end_and_tick[1].0, pb::EndCause::Failed as i32);
+    assert!(end_and_tick[1].1 > 10 * u64::from(PANIC_AT));
     let listed = control
         .list_episodes(pb::ListEpisodesRequest::default())
         .await
