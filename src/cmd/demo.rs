@@ -5,7 +5,6 @@
 
 use std::path::PathBuf;
 use std::process::Child;
-use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
@@ -13,8 +12,7 @@ use clap::Args;
 use tonic::transport::Channel;
 use towline_proto::v1 as pb;
 use towline_proto::v1::control_client::ControlClient;
-use towline_server::grpc::{self, convert};
-use towline_server::host::registry::{Host, Limits, ServerTokens};
+use towline_server::grpc::convert;
 use towline_server::host::replay;
 use towline_server::world::Episode;
 
@@ -125,14 +123,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
         // 1. A server on a free loopback port, recording into the output folder.
-        let tokens = ServerTokens::generate();
-        let host = Arc::new(Host::new(tokens.clone(), Limits::default(), Some(args.out.clone())));
-        let (listener, addr) = grpc::bind("127.0.0.1:0".parse()?).await?;
-        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(grpc::serve(host, listener, None, async {
-            let _ = stopped.await;
-        }));
-        let url = format!("http://{addr}");
+        let server = super::embedded::Embedded::start(Some(args.out.clone())).await?;
+        let tokens = server.tokens.clone();
+        let url = format!("http://{}", server.addr);
         let channel = Channel::from_shared(url.clone())?
             .connect()
             .await
@@ -243,8 +236,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 failed.push((robot, status));
             }
         }
-        let _ = stop.send(());
-        let _ = server.await;
+        server.stop().await;
 
         // 6. Outcome, metrics and pictures.
         let end = last.end.unwrap_or_default();

@@ -1,6 +1,6 @@
-//! A server on loopback inside this process, and episodes run by one
-//! `towline agent` OS process per robot against it: what `eval
-//! --decentralized` and `robustness` share.
+//! A server on loopback inside this process (what `demo`, `eval
+//! --decentralized` and `robustness` start), and episodes run by one
+//! `towline agent` OS process per robot against it.
 
 use std::net::SocketAddr;
 use std::path::Path;
@@ -18,20 +18,30 @@ pub struct Embedded {
     pub host: Arc<Host>,
     /// Where it listens.
     pub addr: SocketAddr,
+    /// Its credentials.
+    pub tokens: ServerTokens,
     stop: tokio::sync::oneshot::Sender<()>,
     task: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
 }
 
 impl Embedded {
-    /// Starts the server (fresh credentials, default limits, no recording).
-    pub async fn start() -> Result<Self> {
-        let host = Arc::new(Host::new(ServerTokens::generate(), Limits::default(), None));
+    /// Starts the server (fresh credentials, default limits), recording
+    /// replays into `record_dir` when given.
+    pub async fn start(record_dir: Option<std::path::PathBuf>) -> Result<Self> {
+        let tokens = ServerTokens::generate();
+        let host = Arc::new(Host::new(tokens.clone(), Limits::default(), record_dir));
         let (listener, addr) = grpc::bind("127.0.0.1:0".parse()?).await?;
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let task = tokio::spawn(grpc::serve(host.clone(), listener, None, async {
             let _ = stopped.await;
         }));
-        Ok(Self { host, addr, stop, task })
+        Ok(Self {
+            host,
+            addr,
+            tokens,
+            stop,
+            task,
+        })
     }
 
     /// Stops serving and waits for the server to wind down.

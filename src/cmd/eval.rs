@@ -217,7 +217,7 @@ fn decentralized(
 ) -> Result<Vec<EpisodeMetrics>> {
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async {
-        let server = Embedded::start().await?;
+        let server = Embedded::start(None).await?;
         let url = format!("http://{}", server.addr);
         let gate = Arc::new(tokio::sync::Semaphore::new(parallel.max(1)));
         let mut jobs = tokio::task::JoinSet::new();

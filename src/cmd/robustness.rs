@@ -152,7 +152,7 @@ pub fn run(args: RobustnessArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let rt = tokio::runtime::Runtime::new()?;
     let results = rt.block_on(async {
-        let server = Embedded::start().await?;
+        let server = Embedded::start(None).await?;
         let (host, addr) = (server.host.clone(), server.addr);
         let total = levels.len() * args.maps;
         let bar = indicatif::ProgressBar::new(total as u64).with_style(
