@@ -69,13 +69,14 @@ pub struct RealtimeLoad {
 
 type Err = Box<dyn std::error::Error + Send + Sync>;
 
-/// One thread per core, each with a deadline every millisecond, recording
-/// for every deadline how late it woke after it: a stall of 30 ms counts as
-/// 30 late deadlines (30, 29, … 1 ms), as it would for ticks that fall at
-/// random in it, so its p99 compares with the ticks' p99. A VM can stall
-/// one virtual CPU while the other runs, so one probe per core catches the
-/// stalls the server's threads see. Stalls of 10 ms or more are also kept
-/// with the time the probe woke, to match late ticks against.
+/// One thread pinned to each core, each with a deadline every millisecond,
+/// recording for every deadline how late it woke after it: a stall of 30 ms
+/// counts as 30 late deadlines (30, 29, … 1 ms), as it would for ticks that
+/// fall at random in it, so its p99 compares with the ticks' p99. A VM can
+/// stall one virtual CPU while the other runs, so one probe per core (pinned
+/// there: an unpinned thread migrates away from a stalled core) catches the
+/// stalls the server's threads see. Oversleeps of 1 ms or more are also
+/// kept as stalls with the time the probe woke, to match late ticks against.
 struct StallProbe {
     stop: Arc<std::sync::atomic::AtomicBool>,
     threads: Vec<std::thread::JoinHandle<(LatenessHistogram, Vec<Stall>)>>,
@@ -90,9 +91,26 @@ struct Stall {
 }
 
 /// Oversleeps kept as stalls (ms).
-const STALL_MS: f32 = 10.0;
-/// Most stalls kept per probe thread.
-const STALLS_KEPT: usize = 100_000;
+const STALL_MS: f32 = 1.0;
+/// Most stalls kept per probe thread (this machine shows ~2 a second; the
+/// buffer is filled at start, so the soak's resident memory does not grow
+/// with it).
+const STALLS_KEPT: usize = 50_000;
+
+/// Pins the calling thread to one CPU (Linux; elsewhere it stays unpinned).
+fn pin_to_cpu(cpu: usize) {
+    #[cfg(target_os = "linux")]
+    {
+        use nix::sched::{sched_setaffinity, CpuSet};
+        let mut set = CpuSet::new();
+        if set.set(cpu).is_ok() {
+            // Unpinned, the probe still measures; it only may miss one core's stalls.
+            let _ = sched_setaffinity(nix::unistd::Pid::from_raw(0), &set);
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = cpu;
+}
 
 impl StallProbe {
     fn start() -> Self {
@@ -102,8 +120,16 @@ impl StallProbe {
             .map(|probe| {
                 let flag = stop.clone();
                 std::thread::spawn(move || {
+                    pin_to_cpu(probe);
                     let step = Duration::from_millis(1);
-                    let (mut late, mut stalls) = (LatenessHistogram::default(), Vec::new());
+                    let mut late = LatenessHistogram::default();
+                    let placeholder = Stall {
+                        probe,
+                        woke: Instant::now(),
+                        ms: 0.0,
+                    };
+                    let mut stalls = vec![placeholder; STALLS_KEPT];
+                    stalls.clear();
                     let mut deadline = Instant::now() + step;
                     while !flag.load(std::sync::atomic::Ordering::Relaxed) {
                         std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
@@ -129,7 +155,7 @@ impl StallProbe {
     }
 
     /// The first probe's oversleep of every deadline (ms), and every
-    /// probe's stalls of 10 ms or more.
+    /// probe's stalls of 1 ms or more.
     fn finish(self) -> (LatenessHistogram, Vec<Stall>) {
         self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
         let mut first = None;
@@ -143,22 +169,31 @@ impl StallProbe {
     }
 }
 
-/// Whether a tick that ran at `at`, `ms` late, was late because the
-/// machine stalled: one probe thread's stalls that ended between the tick's
-/// deadline and 50 ms after it ran add up to its lateness, less 50 ms (the
-/// ticks queued behind a stall run one after another).
-fn in_machine_stall(at: Instant, ms: f32, stalls: &[Stall]) -> bool {
+/// Each probe thread's stalls that ended between a tick's deadline (it ran
+/// at `at`, `ms` late) and 50 ms after it ran, added up (ms), by probe.
+fn stalled_ms_by_probe(at: Instant, ms: f32, stalls: &[Stall]) -> Vec<f32> {
     let from = at.checked_sub(Duration::from_secs_f32(ms / 1e3)).unwrap_or(at);
     let to = at + Duration::from_millis(50);
     let probes = stalls.iter().map(|s| s.probe + 1).max().unwrap_or(0);
-    (0..probes).any(|p| {
-        let stalled: f32 = stalls
-            .iter()
-            .filter(|s| s.probe == p && s.woke >= from && s.woke <= to)
-            .map(|s| s.ms)
-            .sum();
-        stalled >= ms - 50.0
-    })
+    (0..probes)
+        .map(|p| {
+            stalls
+                .iter()
+                .filter(|s| s.probe == p && s.woke >= from && s.woke <= to)
+                .map(|s| s.ms)
+                .sum()
+        })
+        .collect()
+}
+
+/// Whether a tick that ran at `at`, `ms` late, was late because the
+/// machine stalled: one probe thread's stalls in its window (see
+/// [`stalled_ms_by_probe`]) add up to its lateness, less 50 ms (the ticks
+/// queued behind a stall run one after another).
+fn in_machine_stall(at: Instant, ms: f32, stalls: &[Stall]) -> bool {
+    stalled_ms_by_probe(at, ms, stalls)
+        .iter()
+        .any(|&stalled| stalled >= ms - 50.0)
 }
 
 struct Server {
@@ -433,6 +468,8 @@ pub struct SoakReport {
     /// (the probe thread woke from one at least as long, less 50 ms, within
     /// 100 ms of the tick): lateness the server itself caused.
     pub ticks_over_budget_outside_machine_stalls: usize,
+    /// Those ticks one by one (the first 200), with what else happened then.
+    pub unexplained: Vec<UnexplainedTick>,
     /// The machine's own p99 (ms), as in the capacity benchmark.
     pub machine_p99_ms: f32,
     /// The machine's worst stall (ms): the probe thread's latest wake-up.
@@ -450,6 +487,24 @@ pub struct SoakReport {
     pub tasks_before: usize,
     /// Runtime tasks alive after every episode closed and its agents ended.
     pub tasks_after: usize,
+}
+
+/// A tick later than the budget that the machine's stalls do not explain,
+/// with what was happening around it.
+#[derive(Clone, Debug, Serialize)]
+pub struct UnexplainedTick {
+    /// When it ran (s since the soak started).
+    pub at_s: f32,
+    /// How late it ran (ms).
+    pub late_ms: f32,
+    /// Each probe's stalls of 1 ms or more in its window, added up (ms).
+    pub stalled_ms_by_probe: Vec<f32>,
+    /// Other episodes' ticks over the budget within 50 ms of it: many means
+    /// the whole server stopped, none means this episode's own clock.
+    pub late_ticks_nearby: usize,
+    /// Time since the latest episode creation started (ms): a new
+    /// episode's map and path are made on the soak's own thread.
+    pub since_episode_created_ms: f32,
 }
 
 /// The process's memory at one moment of a soak.
@@ -506,6 +561,7 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
         let probe = StallProbe::start();
         let (mut late, mut agents_done) = (LatenessHistogram::default(), Vec::new());
         let mut late_ticks = Vec::new();
+        let mut created = vec![started];
         let mut rss_start = None;
         let mut memory = vec![MemorySample::now(0.0)];
         while started.elapsed() < total {
@@ -523,6 +579,7 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
                     let closed = server.host.close_episode(slot.0)?;
                     late.extend(closed.lateness_samples());
                     late_ticks.extend(closed.late_ticks());
+                    created.push(Instant::now());
                     let fresh = start_realtime_episode(&server, agents_rt, "random", seed)?;
                     seed += 1;
                     agents_done.extend(std::mem::replace(slot, fresh).1);
@@ -548,6 +605,7 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
         tokio::time::sleep(Duration::from_secs(2)).await;
         let tasks_after = metrics.num_alive_tasks();
         let budget = 100.0;
+        let unexplained = unexplained_ticks(&late_ticks, &stalls, &created, started);
         Ok(SoakReport {
             episodes,
             minutes,
@@ -556,10 +614,8 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
             p99_ms: late.quantile(0.99),
             max_ms: late.max_ms(),
             ticks_over_budget: late.count_over(budget),
-            ticks_over_budget_outside_machine_stalls: late_ticks
-                .iter()
-                .filter(|(at, ms)| !in_machine_stall(*at, *ms, &stalls))
-                .count(),
+            ticks_over_budget_outside_machine_stalls: unexplained.len(),
+            unexplained: unexplained.into_iter().take(200).collect(),
             machine_p99_ms: machine.quantile(0.99),
             machine_max_ms: machine.max_ms(),
             machine_deadlines_over_budget: machine.count_over(budget),
@@ -570,6 +626,36 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
             tasks_after,
         })
     })
+}
+
+/// The late ticks (`(ran at, ms late)`) the machine's stalls do not
+/// explain, each with its surroundings; `created` holds when each episode
+/// creation started.
+fn unexplained_ticks(
+    late_ticks: &[(Instant, f32)],
+    stalls: &[Stall],
+    created: &[Instant],
+    started: Instant,
+) -> Vec<UnexplainedTick> {
+    let near = Duration::from_millis(50);
+    late_ticks
+        .iter()
+        .filter(|(at, ms)| !in_machine_stall(*at, *ms, stalls))
+        .map(|&(at, ms)| UnexplainedTick {
+            at_s: at.saturating_duration_since(started).as_secs_f32(),
+            late_ms: ms,
+            stalled_ms_by_probe: stalled_ms_by_probe(at, ms, stalls),
+            late_ticks_nearby: late_ticks
+                .iter()
+                .filter(|(other, _)| *other != at && other.max(&at).duration_since(*other.min(&at)) <= near)
+                .count(),
+            since_episode_created_ms: created
+                .iter()
+                .filter(|c| **c <= at)
+                .map(|c| (at - *c).as_secs_f32() * 1e3)
+                .fold(f32::INFINITY, f32::min),
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -596,5 +682,34 @@ mod tests {
         // A stall that ended before the tick's deadline is not its cause.
         assert!(!in_machine_stall(at(1_500), 120.0, &stalls));
         assert!(!in_machine_stall(at(1_000), 120.0, &[]));
+    }
+
+    #[test]
+    fn unexplained_ticks_name_their_neighbours_and_the_latest_creation() {
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        let stalls = [Stall {
+            probe: 1,
+            woke: at(5_000),
+            ms: 150.0,
+        }];
+        // Two ticks late together at 2 s, one alone at 9 s, one the stall explains.
+        let late = [
+            (at(2_000), 130.0),
+            (at(2_020), 110.0),
+            (at(9_000), 101.0),
+            (at(5_010), 160.0),
+        ];
+        let created = [t0, at(1_500), at(8_000)];
+        let u = unexplained_ticks(&late, &stalls, &created, t0);
+        assert_eq!(u.len(), 3);
+        assert_eq!(
+            (u[0].late_ticks_nearby, u[1].late_ticks_nearby, u[2].late_ticks_nearby),
+            (1, 1, 0)
+        );
+        assert!((u[0].since_episode_created_ms - 500.0).abs() < 1.0);
+        assert!((u[2].since_episode_created_ms - 1_000.0).abs() < 1.0);
+        assert!((u[2].at_s - 9.0).abs() < 1e-3);
+        assert_eq!(u[0].stalled_ms_by_probe, vec![0.0, 0.0]);
     }
 }
