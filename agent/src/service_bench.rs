@@ -479,6 +479,9 @@ pub struct SoakReport {
     pub machine_deadlines_over_budget: usize,
     /// Resident memory after the first minute's warm-up (MiB).
     pub rss_start_mib: f64,
+    /// Resident memory half-way (MiB): glibc keeps memory the first minutes'
+    /// churn freed, so `rss_end_mib − rss_half_mib` is the steady-state growth.
+    pub rss_half_mib: f64,
     /// Resident memory at the end, episodes still running (MiB).
     pub rss_end_mib: f64,
     /// Memory every 30 s, warm-up included.
@@ -562,7 +565,7 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
         let (mut late, mut agents_done) = (LatenessHistogram::default(), Vec::new());
         let mut late_ticks = Vec::new();
         let mut created = vec![started];
-        let mut rss_start = None;
+        let (mut rss_start, mut rss_half) = (None, None);
         let mut memory = vec![MemorySample::now(0.0)];
         while started.elapsed() < total {
             tokio::time::sleep(Duration::from_millis(500)).await;
@@ -573,6 +576,9 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
             }
             if rss_start.is_none() && started.elapsed() >= warm_up {
                 rss_start = Some(rss_mib());
+            }
+            if rss_half.is_none() && started.elapsed() >= total / 2 {
+                rss_half = Some(rss_mib());
             }
             for slot in running.iter_mut() {
                 if server.host.episode(slot.0)?.ended() {
@@ -620,6 +626,7 @@ pub fn soak(episodes: usize, minutes: f32, mut progress: impl FnMut(f32)) -> Res
             machine_max_ms: machine.max_ms(),
             machine_deadlines_over_budget: machine.count_over(budget),
             rss_start_mib: rss_start.unwrap_or(rss_end),
+            rss_half_mib: rss_half.unwrap_or(rss_end),
             rss_end_mib: rss_end,
             memory,
             tasks_before,

@@ -155,8 +155,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 r.machine_max_ms, r.machine_deadlines_over_budget, r.ticks_over_budget_outside_machine_stalls
             );
             println!(
-                "memory: {:.1} MiB after warm-up, {:.1} MiB at the end; runtime tasks {} before, {} after closing",
-                r.rss_start_mib, r.rss_end_mib, r.tasks_before, r.tasks_after
+                "memory: {:.1} MiB after warm-up, {:.1} MiB half-way, {:.1} MiB at the end; runtime tasks {} before, {} after closing",
+                r.rss_start_mib, r.rss_half_mib, r.rss_end_mib, r.tasks_before, r.tasks_after
             );
             Ok(())
         }
