@@ -154,6 +154,7 @@ mod tests {
             heading_cosine: z,
             collisions: 0,
             timeouts: 0,
+            collisions_by_kind: Default::default(),
         }
     }
 

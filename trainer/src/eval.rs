@@ -4,12 +4,14 @@
 //! Evaluation seeds start at [`EVAL_SEED_BASE`]; training seeds are drawn
 //! below it, so no evaluation map is ever seen in training.
 
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 use towline_agent::policy::Policy;
 use towline_agent::rollout::run_episode;
 use towline_server::world::metrics::EpisodeMetrics;
 use towline_server::world::scenario::Scenario;
-use towline_server::world::{Episode, EpisodeConfig, EpisodeError};
+use towline_server::world::{EndCause, Episode, EpisodeConfig, EpisodeError};
 
 /// First seed of the evaluation maps (map i uses seed base + i).
 pub const EVAL_SEED_BASE: u64 = 1 << 40;
@@ -53,6 +55,10 @@ pub struct TableRow {
     pub collisions: usize,
     /// Episodes ended by timeout.
     pub timeouts: usize,
+    /// The collisions by what touched what ([`Contact::kind`]: e.g.
+    /// `robot-obstacle`, `load-wall`).
+    #[serde(default)]
+    pub collisions_by_kind: BTreeMap<String, usize>,
 }
 
 impl TableRow {
@@ -68,6 +74,16 @@ impl TableRow {
             heading_cosine: MeanSd::of(&ok.iter().map(|m| m.heading_cosine as f64).collect::<Vec<_>>()),
             collisions: count("collision"),
             timeouts: count("timeout"),
+            collisions_by_kind: metrics
+                .iter()
+                .filter_map(|m| match m.end {
+                    Some(EndCause::Collision { contact }) => Some(contact.kind()),
+                    _ => None,
+                })
+                .fold(BTreeMap::new(), |mut kinds, k| {
+                    *kinds.entry(k).or_insert(0) += 1;
+                    kinds
+                }),
         }
     }
 }
@@ -104,12 +120,23 @@ pub fn evaluate(
         .collect()
 }
 
+/// " (robot-obstacle 3, load-wall 1)", most first; empty for none.
+fn collision_kinds(kinds: &BTreeMap<String, usize>) -> String {
+    if kinds.is_empty() {
+        return String::new();
+    }
+    let mut v: Vec<_> = kinds.iter().collect();
+    v.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
+    let parts: Vec<String> = v.iter().map(|(k, n)| format!("{k} {n}")).collect();
+    format!(" ({})", parts.join(", "))
+}
+
 /// Table I as markdown.
 pub fn markdown(rows: &[TableRow]) -> String {
     let mut s = String::from("| robots | maps | success rate | avg load speed (m/s) | heading cosine similarity | collisions | timeouts |\n|---|---|---|---|---|---|---|\n");
     for r in rows {
         s.push_str(&format!(
-            "| {} | {} | {:.2} % | {:.2} ± {:.2} | {:.2} ± {:.2} | {} | {} |\n",
+            "| {} | {} | {:.2} % | {:.2} ± {:.2} | {:.2} ± {:.2} | {}{} | {} |\n",
             r.robots,
             r.maps,
             100.0 * r.success_rate,
@@ -118,6 +145,7 @@ pub fn markdown(rows: &[TableRow]) -> String {
             r.heading_cosine.mean,
             r.heading_cosine.sd,
             r.collisions,
+            collision_kinds(&r.collisions_by_kind),
             r.timeouts
         ));
     }
@@ -132,5 +160,35 @@ mod tests {
     fn mean_sd() {
         let m = MeanSd::of(&[1.0, 3.0]);
         assert_eq!((m.mean, m.sd), (2.0, 1.0));
+    }
+
+    #[test]
+    fn collisions_are_counted_by_what_touched_what() {
+        use towline_server::world::physics::{BodyRef, Contact};
+        use towline_server::world::RobotId;
+        let ended = |end: EndCause| EpisodeMetrics {
+            success: matches!(end, EndCause::Goal),
+            end: Some(end),
+            duration: 10.0,
+            steps: 100,
+            avg_load_speed: 0.3,
+            heading_cosine: 1.0,
+        };
+        let hit = |a, b| EndCause::Collision {
+            contact: Contact::new(a, b),
+        };
+        let metrics = [
+            ended(hit(BodyRef::Obstacle(3), BodyRef::Robot(RobotId(0)))),
+            ended(hit(BodyRef::Robot(RobotId(1)), BodyRef::Obstacle(0))),
+            ended(hit(BodyRef::Wall(2), BodyRef::Load)),
+            ended(EndCause::Goal),
+            ended(EndCause::Timeout),
+        ];
+        let row = TableRow::from_metrics(2, &metrics);
+        assert_eq!((row.collisions, row.timeouts), (3, 1));
+        assert_eq!(row.collisions_by_kind.get("robot-obstacle"), Some(&2));
+        assert_eq!(row.collisions_by_kind.get("load-wall"), Some(&1));
+        assert_eq!(row.collisions_by_kind.len(), 2);
+        assert!(markdown(&[row]).contains("| 3 (robot-obstacle 2, load-wall 1) | 1 |"));
     }
 }

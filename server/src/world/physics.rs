@@ -65,6 +65,19 @@ pub struct Contact {
 }
 
 impl Contact {
+    /// What touched what, by kind of body: `robot-robot`, `robot-load`,
+    /// `robot-obstacle`, `robot-wall`, `load-obstacle`, `load-wall` (or
+    /// `obstacle-obstacle` and the like, which the task never reports).
+    pub fn kind(&self) -> String {
+        let name = |b: BodyRef| match b {
+            BodyRef::Robot(_) => "robot",
+            BodyRef::Load => "load",
+            BodyRef::Obstacle(_) => "obstacle",
+            BodyRef::Wall(_) => "wall",
+        };
+        format!("{}-{}", name(self.a), name(self.b))
+    }
+
     /// The contact of `x` and `y`, in canonical order.
     pub fn new(x: BodyRef, y: BodyRef) -> Self {
         if x <= y {
