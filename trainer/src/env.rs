@@ -90,6 +90,8 @@ pub struct Batch {
     pub terminated: Vec<bool>,
     /// Ended by timeout `[E]`.
     pub truncated: Vec<bool>,
+    /// Ended by the load reaching the goal `[E]` (also `terminated`).
+    pub goals: Vec<bool>,
     /// Success of the episodes that ended this step.
     pub finished: Vec<pb::Metrics>,
 }
@@ -413,6 +415,7 @@ impl Batch {
         self.rewards.extend(other.rewards);
         self.terminated.extend(other.terminated);
         self.truncated.extend(other.truncated);
+        self.goals.extend(other.goals);
         self.finished.extend(other.finished);
     }
 }
@@ -442,6 +445,8 @@ fn decode(state: &pb::BatchState, robots: usize) -> Result<Batch, EnvError> {
         b.rewards.push(ep.reward);
         b.terminated.push(ep.terminated);
         b.truncated.push(ep.truncated);
+        b.goals
+            .push(ep.end.is_some_and(|end| end.cause() == pb::EndCause::Goal));
         if let Some(m) = ep.final_metrics {
             b.finished.push(m);
         }

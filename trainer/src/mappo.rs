@@ -72,6 +72,16 @@ pub struct PpoConfig {
     pub gamma: f32,
     /// GAE λ. Default 0.95.
     pub gae_lambda: f32,
+    /// Value of the state after the load reached the goal, which GAE
+    /// bootstraps a goal end with (the return that holding the goal earns).
+    /// In the paper reaching the goal does not end an episode: r_ex keeps
+    /// paying α (the top speed, 0.6) every step the load stays, until the
+    /// timeout, worth up to α/(1−γ) = 60 at γ 0.99 — so success outweighs
+    /// speed and a collision forfeits it. Our episodes end at the goal (no
+    /// samples spent waiting there), and this adds that value back. Default
+    /// 60; 0 values the goal as only its one step's α (sessions 1–4 trained
+    /// so: fast, 0.40 m/s, and 40 % success at 1.4 M steps).
+    pub goal_value: f32,
     /// Recurrent chunk length. Default 10.
     pub chunk_len: usize,
     /// Minutes between checkpoints. Default 10.
@@ -115,6 +125,7 @@ impl Default for PpoConfig {
             max_grad_norm: 10.0,
             gamma: 0.99,
             gae_lambda: 0.95,
+            goal_value: 60.0,
             chunk_len: 10,
             checkpoint_minutes: 10.0,
             distill_coef: 1.0,
@@ -148,6 +159,9 @@ impl PpoConfig {
                 "rollout_steps: {} is not a multiple of chunk_len {}",
                 self.rollout_steps, self.chunk_len
             ));
+        }
+        if !self.goal_value.is_finite() || self.goal_value < 0.0 {
+            return Err(format!("goal_value: {} is not a finite value ≥ 0", self.goal_value));
         }
         if self.learner_threads > 64 {
             return Err(format!("learner_threads: {} is more than 64", self.learner_threads));
@@ -248,6 +262,7 @@ struct Rollout {
     rewards: Vec<Vec<f32>>,        // [T][E]
     terminated: Vec<Vec<bool>>,    // [T][E]
     truncated: Vec<Vec<bool>>,     // [T][E]
+    goals: Vec<Vec<bool>>,         // [T][E]: terminated by reaching the goal
 }
 
 impl Rollout {
@@ -266,8 +281,57 @@ impl Rollout {
             rewards: vec![],
             terminated: vec![],
             truncated: vec![],
+            goals: vec![],
         }
     }
+}
+
+/// How a rollout step left its episode, for GAE.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum StepEnd {
+    /// The episode goes on.
+    Running,
+    /// The load reached the goal: bootstrapped with `goal_value`.
+    Goal,
+    /// A collision (or an abort): nothing follows.
+    Terminated,
+    /// The timeout: bootstrapped with the value of the state it ended in.
+    Truncated,
+}
+
+impl StepEnd {
+    fn of(goal: bool, terminated: bool, truncated: bool) -> Self {
+        match (goal, terminated, truncated) {
+            (true, _, _) => Self::Goal,
+            (_, true, _) => Self::Terminated,
+            (_, _, true) => Self::Truncated,
+            _ => Self::Running,
+        }
+    }
+}
+
+/// GAE over one episode slot's steps: `values` denormalized, `last` the
+/// value of the state after the final step → (advantages, returns).
+fn advantages(rewards: &[f32], values: &[f32], ends: &[StepEnd], last: f32, c: &PpoConfig) -> (Vec<f32>, Vec<f32>) {
+    let (gamma, lambda) = (c.gamma, c.gae_lambda);
+    let n = rewards.len();
+    let (mut adv, mut ret) = (vec![0.0; n], vec![0.0; n]);
+    let mut next_adv = 0.0;
+    for t in (0..n).rev() {
+        let v = values[t];
+        // (value after the step, whether the next step continues this episode)
+        let (next_value, chain) = match ends[t] {
+            StepEnd::Goal => (c.goal_value, 0.0),
+            StepEnd::Terminated => (0.0, 0.0),
+            StepEnd::Truncated => (v, 0.0),
+            StepEnd::Running => (values.get(t + 1).copied().unwrap_or(last), 1.0),
+        };
+        let delta = rewards[t] + gamma * next_value - v;
+        next_adv = delta + gamma * lambda * chain * next_adv;
+        adv[t] = next_adv;
+        ret[t] = next_adv + v;
+    }
+    (adv, ret)
 }
 
 // ------------------------------------------------------------------ trainer
@@ -500,6 +564,7 @@ impl Trainer {
             r.rewards.push(self.batch.rewards.clone());
             r.terminated.push(self.batch.terminated.clone());
             r.truncated.push(self.batch.truncated.clone());
+            r.goals.push(self.batch.goals.clone());
         }
         self.progress.agent_steps += (r.rewards.len() * a) as u64;
         self.progress.episodes += finished as u64;
@@ -531,7 +596,8 @@ impl Trainer {
 
     /// Advantages and returns `[T][E]` (denormalized values). A timeout is
     /// bootstrapped with the value of the state it ended in (the episode's
-    /// true next state is gone with the auto-reset).
+    /// true next state is gone with the auto-reset), a goal with
+    /// `goal_value`, a collision with 0.
     fn gae(&self, r: &Rollout) -> Result<(PerStep, PerStep), TrainError> {
         let (t_len, e, n) = (r.rewards.len(), self.config.envs, self.config.robots);
         let dc = self.critic.body.shape.vector;
@@ -540,32 +606,18 @@ impl Trainer {
         let ch = Tensor::from_slice(&self.critic_h, (e, CRITIC_H), &self.dev)?;
         let last: Vec<f32> = self.critic.step(&gv, &gg, &ch)?.0.to_vec1()?;
         let dn = |v: f32| self.value_norm.denormalize(v);
-        let (gamma, lambda) = (self.config.gamma, self.config.gae_lambda);
         let mut adv = vec![vec![0.0f32; e]; t_len];
         let mut ret = vec![vec![0.0f32; e]; t_len];
         for k in 0..e {
-            let mut next_adv = 0.0;
-            for t in (0..t_len).rev() {
-                let v = dn(r.values[t][k]);
-                let (next_value, cont) = if r.terminated[t][k] {
-                    (0.0, 0.0)
-                } else if r.truncated[t][k] {
-                    (v, 0.0)
-                } else if t + 1 < t_len {
-                    (dn(r.values[t + 1][k]), 1.0)
-                } else {
-                    (dn(last[k]), 1.0)
-                };
-                let delta = r.rewards[t][k] + gamma * next_value - v;
-                // A new episode starts after a terminated or truncated step.
-                let chain = if r.terminated[t][k] || r.truncated[t][k] {
-                    0.0
-                } else {
-                    cont
-                };
-                next_adv = delta + gamma * lambda * chain * next_adv;
-                adv[t][k] = next_adv;
-                ret[t][k] = next_adv + v;
+            let rewards: Vec<f32> = (0..t_len).map(|t| r.rewards[t][k]).collect();
+            let values: Vec<f32> = (0..t_len).map(|t| dn(r.values[t][k])).collect();
+            let ends: Vec<StepEnd> = (0..t_len)
+                .map(|t| StepEnd::of(r.goals[t][k], r.terminated[t][k], r.truncated[t][k]))
+                .collect();
+            let (a, g) = advantages(&rewards, &values, &ends, dn(last[k]), &self.config);
+            for t in 0..t_len {
+                adv[t][k] = a[t];
+                ret[t][k] = g[t];
             }
         }
         Ok((adv, ret))
@@ -949,4 +1001,63 @@ fn huber(e: &Tensor, delta: f64) -> candle_core::Result<Tensor> {
     let quad = (e.sqr()? * 0.5)?;
     let lin = ((&a - 0.5 * delta)? * delta)?;
     a.le(delta)?.where_cond(&quad, &lin)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: f32, b: f32) -> bool {
+        (a - b).abs() < 1e-4
+    }
+
+    #[test]
+    fn gae_bootstraps_a_goal_with_goal_value_a_timeout_with_its_value_and_a_collision_with_nothing() {
+        let c = PpoConfig {
+            gamma: 0.5,
+            gae_lambda: 1.0,
+            goal_value: 60.0,
+            ..PpoConfig::default()
+        };
+        let (rewards, values) = ([1.0, 2.0], [10.0, 20.0]);
+        let run = |end| advantages(&rewards, &values, &[StepEnd::Running, end], 99.0, &c);
+        // Step 1: reward 2, then 60 (goal), 0 (collision), its own 20 (timeout), 99 (running on).
+        for (end, after) in [
+            (StepEnd::Goal, 60.0),
+            (StepEnd::Terminated, 0.0),
+            (StepEnd::Truncated, 20.0),
+            (StepEnd::Running, 99.0),
+        ] {
+            let (adv, ret) = run(end);
+            let ret1 = 2.0 + 0.5 * after;
+            assert!(close(ret[1], ret1), "{end:?}: {} vs {ret1}", ret[1]);
+            assert!(close(adv[1], ret1 - 20.0), "{end:?}");
+            // λ = 1: step 0's return is its reward plus the discounted return after.
+            assert!(close(ret[0], 1.0 + 0.5 * ret1), "{end:?}");
+        }
+        // With goal_value 0 a goal is a plain termination.
+        let c0 = PpoConfig {
+            goal_value: 0.0,
+            ..c.clone()
+        };
+        let goal = advantages(&rewards, &values, &[StepEnd::Running, StepEnd::Goal], 99.0, &c0);
+        let hit = advantages(&rewards, &values, &[StepEnd::Running, StepEnd::Terminated], 99.0, &c0);
+        assert_eq!(goal, hit);
+        // An episode that ended does not chain into the next one.
+        let (adv, _) = advantages(&rewards, &values, &[StepEnd::Terminated, StepEnd::Running], 99.0, &c);
+        assert!(close(adv[0], 1.0 - 10.0));
+        assert_eq!(StepEnd::of(true, true, false), StepEnd::Goal);
+        assert_eq!(StepEnd::of(false, false, true), StepEnd::Truncated);
+    }
+
+    #[test]
+    fn a_negative_or_infinite_goal_value_is_refused_by_name() {
+        for v in [-1.0, f32::INFINITY, f32::NAN] {
+            let c = PpoConfig {
+                goal_value: v,
+                ..PpoConfig::default()
+            };
+            assert!(c.validate().unwrap_err().starts_with("goal_value:"), "{v}");
+        }
+    }
 }
