@@ -186,14 +186,12 @@ fn stalled_ms_by_probe(at: Instant, ms: f32, stalls: &[Stall]) -> Vec<f32> {
         .collect()
 }
 
-/// Whether a tick that ran at `at`, `ms` late, was late because the
-/// machine stalled: one probe thread's stalls in its window (see
+/// Whether a tick `ms` late was late because the machine stalled: one probe
+/// thread's stalls in its window (`stalled_by_probe`, see
 /// [`stalled_ms_by_probe`]) add up to its lateness, less 50 ms (the ticks
 /// queued behind a stall run one after another).
-fn in_machine_stall(at: Instant, ms: f32, stalls: &[Stall]) -> bool {
-    stalled_ms_by_probe(at, ms, stalls)
-        .iter()
-        .any(|&stalled| stalled >= ms - 50.0)
+fn explained_by(stalled_by_probe: &[f32], ms: f32) -> bool {
+    stalled_by_probe.iter().any(|&stalled| stalled >= ms - 50.0)
 }
 
 struct Server {
@@ -647,11 +645,14 @@ fn unexplained_ticks(
     let near = Duration::from_millis(50);
     late_ticks
         .iter()
-        .filter(|(at, ms)| !in_machine_stall(*at, *ms, stalls))
-        .map(|&(at, ms)| UnexplainedTick {
+        .filter_map(|&(at, ms)| {
+            let stalled = stalled_ms_by_probe(at, ms, stalls);
+            (!explained_by(&stalled, ms)).then_some((at, ms, stalled))
+        })
+        .map(|(at, ms, stalled)| UnexplainedTick {
             at_s: at.saturating_duration_since(started).as_secs_f32(),
             late_ms: ms,
-            stalled_ms_by_probe: stalled_ms_by_probe(at, ms, stalls),
+            stalled_ms_by_probe: stalled,
             late_ticks_nearby: late_ticks
                 .iter()
                 .filter(|(other, _)| *other != at && other.max(&at).duration_since(*other.min(&at)) <= near)
@@ -668,6 +669,10 @@ fn unexplained_ticks(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn in_machine_stall(at: Instant, ms: f32, stalls: &[Stall]) -> bool {
+        explained_by(&stalled_ms_by_probe(at, ms, stalls), ms)
+    }
 
     #[test]
     fn a_late_tick_is_the_machines_when_one_probe_stalled_as_long() {

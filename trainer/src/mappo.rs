@@ -260,9 +260,7 @@ struct Rollout {
     log_probs: Vec<Vec<f32>>,      // [T][A]
     values: Vec<Vec<f32>>,         // [T][E] (normalized)
     rewards: Vec<Vec<f32>>,        // [T][E]
-    terminated: Vec<Vec<bool>>,    // [T][E]
-    truncated: Vec<Vec<bool>>,     // [T][E]
-    goals: Vec<Vec<bool>>,         // [T][E]: terminated by reaching the goal
+    ends: Vec<Vec<StepEnd>>,       // [T][E]
 }
 
 impl Rollout {
@@ -279,9 +277,7 @@ impl Rollout {
             log_probs: vec![],
             values: vec![],
             rewards: vec![],
-            terminated: vec![],
-            truncated: vec![],
-            goals: vec![],
+            ends: vec![],
         }
     }
 }
@@ -562,9 +558,12 @@ impl Trainer {
                 length += m.duration;
             }
             r.rewards.push(self.batch.rewards.clone());
-            r.terminated.push(self.batch.terminated.clone());
-            r.truncated.push(self.batch.truncated.clone());
-            r.goals.push(self.batch.goals.clone());
+            let b = &self.batch;
+            r.ends.push(
+                (0..e)
+                    .map(|k| StepEnd::of(b.goals[k], b.terminated[k], b.truncated[k]))
+                    .collect(),
+            );
         }
         self.progress.agent_steps += (r.rewards.len() * a) as u64;
         self.progress.episodes += finished as u64;
@@ -611,9 +610,7 @@ impl Trainer {
         for k in 0..e {
             let rewards: Vec<f32> = (0..t_len).map(|t| r.rewards[t][k]).collect();
             let values: Vec<f32> = (0..t_len).map(|t| dn(r.values[t][k])).collect();
-            let ends: Vec<StepEnd> = (0..t_len)
-                .map(|t| StepEnd::of(r.goals[t][k], r.terminated[t][k], r.truncated[t][k]))
-                .collect();
+            let ends: Vec<StepEnd> = (0..t_len).map(|t| r.ends[t][k]).collect();
             let (a, g) = advantages(&rewards, &values, &ends, dn(last[k]), &self.config);
             for t in 0..t_len {
                 adv[t][k] = a[t];
