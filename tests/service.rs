@@ -433,11 +433,15 @@ fn training_plane_steps_batches_and_rejects_bad_actions() {
         };
         let created = t.create_batch(req).await.expect("batch").into_inner();
         let state = created.state.expect("state");
-        assert_eq!(state.episodes.len(), 4);
-        let e0 = &state.episodes[0];
-        assert_eq!(e0.observations.len(), 2);
-        assert_eq!(e0.privileged.len(), 4 + 2 * 5);
-        assert_eq!(e0.seed, 1000);
+        assert_eq!((state.episodes, state.robots), (4, 2));
+        assert_eq!(state.vectors.len(), 4 * 2 * 10);
+        assert_eq!(state.grids.len(), 4 * 2 * 1219);
+        assert_eq!(state.privileged_dim, 4 + 2 * 5);
+        assert_eq!(state.privileged.len(), 4 * (4 + 2 * 5));
+        assert_eq!(state.seeds, vec![1000, 1001, 1002, 1003]);
+        assert_eq!(state.ticks, vec![0; 4]);
+        assert_eq!(state.rewards, vec![0.0; 4]);
+        assert!(state.ended.is_empty());
         let go = pb::Twist {
             forward: 0.3,
             lateral: 0.0,
@@ -453,7 +457,18 @@ fn training_plane_steps_batches_and_rejects_bad_actions() {
                 .await
                 .expect("step")
                 .into_inner();
-            assert_eq!(s.episodes.len(), 4);
+            assert_eq!(s.episodes, 4);
+            assert_eq!((s.rewards.len(), s.terminated.len(), s.truncated.len()), (4, 4, 4));
+            // Every episode advanced one tick, or ended and restarted at 0.
+            for k in 0..4 {
+                let ended = s.ended.iter().any(|e| e.episode == k as u32);
+                assert_eq!(s.ticks[k] == 0, ended, "episode {k}: tick {} ended {ended}", s.ticks[k]);
+            }
+            for e in &s.ended {
+                // Restarted on the batch's next seed, with what the old one ended with.
+                assert!(s.seeds[e.episode as usize] >= 1004, "{:?}", s.seeds);
+                assert!(e.end.is_some() && e.final_metrics.is_some(), "{e:?}");
+            }
             steps += 1;
         }
         assert_eq!(steps, 30);

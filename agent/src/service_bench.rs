@@ -431,7 +431,7 @@ pub fn run(seconds: f32, capacity_steps: &[usize]) -> Result<ServiceBench, Err> 
             }
             capacity = n;
         }
-        let (g, l) = training(&server, 40).await?;
+        let (g, l) = training(&server, 100).await?;
         Ok(ServiceBench {
             seat_rtt_p50_us: p50,
             seat_rtt_p99_us: p99,

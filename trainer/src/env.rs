@@ -15,6 +15,7 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 use towline_proto::v1 as pb;
 use towline_proto::v1::training_client::TrainingClient;
+use towline_server::grpc::training::PACKED_GRID_BYTES;
 use towline_server::grpc::{self, convert};
 use towline_server::host::registry::{Host, Limits, ServerTokens};
 use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
@@ -421,33 +422,57 @@ impl Batch {
 }
 
 fn decode(state: &pb::BatchState, robots: usize) -> Result<Batch, EnvError> {
-    let e = state.episodes.len();
-    let mut b = Batch {
-        vectors: Vec::with_capacity(e * robots * VECTOR_DIM),
-        grids: Vec::with_capacity(e * robots * GRID_CHANNELS * GRID_CELLS),
-        ..Batch::default()
-    };
-    for ep in &state.episodes {
-        if ep.observations.len() != robots {
+    let e = state.episodes as usize;
+    if state.robots as usize != robots {
+        return Err(EnvError::Other(format!(
+            "batch state: {} robots per episode, expected {robots}",
+            state.robots
+        )));
+    }
+    let p = state.privileged_dim as usize;
+    for (field, len, want) in [
+        ("vectors", state.vectors.len(), e * robots * VECTOR_DIM),
+        ("grids", state.grids.len(), e * robots * PACKED_GRID_BYTES),
+        ("privileged", state.privileged.len(), e * p),
+        ("rewards", state.rewards.len(), e),
+        ("terminated", state.terminated.len(), e),
+        ("truncated", state.truncated.len(), e),
+    ] {
+        if len != want {
             return Err(EnvError::Other(format!(
-                "an episode has {} robots, expected {robots}",
-                ep.observations.len()
+                "batch state.{field}: {len} values, expected {want} for {e} episodes of {robots} robots"
             )));
         }
-        let start = b.vectors.len();
-        for o in &ep.observations {
-            let obs = convert::observation_from(o).map_err(EnvError::Other)?;
-            b.vectors.extend_from_slice(&obs.vector);
-            b.grids.extend_from_slice(&obs.grids);
+    }
+    let mut b = Batch {
+        vectors: state.vectors.clone(),
+        grids: Vec::with_capacity(e * robots * GRID_CHANNELS * GRID_CELLS),
+        global_vectors: Vec::with_capacity(e * (robots * VECTOR_DIM + p)),
+        rewards: state.rewards.clone(),
+        terminated: state.terminated.clone(),
+        truncated: state.truncated.clone(),
+        goals: vec![false; e],
+        finished: Vec::with_capacity(state.ended.len()),
+    };
+    for block in state.grids.chunks_exact(PACKED_GRID_BYTES) {
+        convert::unpack_bits_into(block, GRID_CHANNELS * GRID_CELLS, &mut b.grids);
+    }
+    let row = robots * VECTOR_DIM;
+    for k in 0..e {
+        b.global_vectors
+            .extend_from_slice(&state.vectors[k * row..(k + 1) * row]);
+        b.global_vectors
+            .extend_from_slice(&state.privileged[k * p..(k + 1) * p]);
+    }
+    for ended in &state.ended {
+        let k = ended.episode as usize;
+        if k >= e {
+            return Err(EnvError::Other(format!(
+                "batch state.ended: episode {k} of a batch of {e}"
+            )));
         }
-        b.global_vectors.extend_from_slice(&b.vectors[start..]);
-        b.global_vectors.extend_from_slice(&ep.privileged);
-        b.rewards.push(ep.reward);
-        b.terminated.push(ep.terminated);
-        b.truncated.push(ep.truncated);
-        b.goals
-            .push(ep.end.is_some_and(|end| end.cause() == pb::EndCause::Goal));
-        if let Some(m) = ep.final_metrics {
+        b.goals[k] = ended.end.is_some_and(|end| end.cause() == pb::EndCause::Goal);
+        if let Some(m) = ended.final_metrics {
             b.finished.push(m);
         }
     }

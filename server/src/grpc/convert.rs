@@ -16,6 +16,12 @@ use crate::world::scenario::Scenario;
 /// at a time: a multiply gathers the low bit of each byte of a word.
 pub fn pack_bits(cells: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(cells.len().div_ceil(8));
+    pack_bits_into(cells, &mut out);
+    out
+}
+
+/// [`pack_bits`], appended to `out`.
+pub fn pack_bits_into(cells: &[u8], out: &mut Vec<u8>) {
     let mut chunks = cells.chunks_exact(8);
     for c in &mut chunks {
         let mut word = [0u8; 8];
@@ -27,14 +33,37 @@ pub fn pack_bits(cells: &[u8]) -> Vec<u8> {
     if !rest.is_empty() {
         out.push(rest.iter().enumerate().fold(0u8, |b, (k, &c)| b | ((c & 1) << k)));
     }
+}
+
+/// Each byte's 8 bits as 8 cells, least significant first.
+const UNPACKED: [[u8; 8]; 256] = {
+    let mut t = [[0u8; 8]; 256];
+    let mut b = 0;
+    while b < 256 {
+        let mut k = 0;
+        while k < 8 {
+            t[b][k] = ((b >> k) & 1) as u8;
+            k += 1;
+        }
+        b += 1;
+    }
+    t
+};
+
+/// Unpacks `n` cells packed by [`pack_bits`] (missing bytes read as 0).
+pub fn unpack_bits(bytes: &[u8], n: usize) -> Vec<u8> {
+    let mut out = Vec::with_capacity(n);
+    unpack_bits_into(bytes, n, &mut out);
     out
 }
 
-/// Unpacks `n` cells packed by [`pack_bits`].
-pub fn unpack_bits(bytes: &[u8], n: usize) -> Vec<u8> {
-    (0..n)
-        .map(|k| bytes.get(k / 8).map_or(0, |b| (b >> (k % 8)) & 1))
-        .collect()
+/// [`unpack_bits`], appended to `out`.
+pub fn unpack_bits_into(bytes: &[u8], n: usize, out: &mut Vec<u8>) {
+    let start = out.len();
+    for &b in bytes.iter().take(n.div_ceil(8)) {
+        out.extend_from_slice(&UNPACKED[b as usize]);
+    }
+    out.resize(start + n, 0);
 }
 
 /// An observation on the wire.
@@ -298,5 +327,10 @@ mod tests {
         assert_eq!(packed.len(), 1219);
         assert_eq!(unpack_bits(&packed, cells.len()), cells);
         assert_eq!(pack_bits(&[1, 0, 0, 0, 0, 0, 0, 1, 1]), vec![0b1000_0001, 1]);
+        // Unpacking appends exactly n cells after what is there.
+        let mut out = vec![7];
+        unpack_bits_into(&[0b1000_0001, 1], 9, &mut out);
+        assert_eq!(out, vec![7, 1, 0, 0, 0, 0, 0, 0, 1, 1]);
+        assert_eq!(unpack_bits(&[0b0000_0010], 3), vec![0, 1, 0]);
     }
 }

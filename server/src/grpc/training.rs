@@ -12,6 +12,7 @@ use super::{convert, to_status};
 use crate::host::registry::Host;
 use crate::host::training::{StepResult, TrainingBatch};
 use crate::host::BatchId;
+use crate::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 use crate::world::{EndCause, Episode};
 
 /// The training service.
@@ -30,32 +31,88 @@ fn batch_id(s: &str) -> Result<BatchId, Status> {
     s.parse().map_err(to_status)
 }
 
-/// One episode's state on the wire.
-fn episode_step(e: &Episode, seed: u64, r: Option<&StepResult>) -> pb::EpisodeStep {
-    let end = r.and_then(|r| r.end);
-    let tick = e.metrics().steps;
-    pb::EpisodeStep {
-        observations: e
-            .observations()
-            .iter()
-            .map(|o| convert::observation(o, tick, e.time()))
-            .collect(),
+/// One episode's rows of a [`pb::BatchState`], built on the worker that
+/// stepped it.
+struct EpisodeRows {
+    vectors: Vec<f32>,
+    grids: Vec<u8>,
+    privileged: Vec<f32>,
+    reward: f32,
+    end: Option<EndCause>,
+    final_metrics: Option<pb::Metrics>,
+    seed: u64,
+    tick: u64,
+}
+
+fn episode_rows(e: &Episode, seed: u64, r: Option<&StepResult>) -> EpisodeRows {
+    let observations = e.observations();
+    let mut vectors = Vec::with_capacity(observations.len() * VECTOR_DIM);
+    let mut grids = Vec::with_capacity(observations.len() * PACKED_GRID_BYTES);
+    for o in observations {
+        vectors.extend_from_slice(&o.vector);
+        convert::pack_bits_into(&o.grids, &mut grids);
+    }
+    EpisodeRows {
+        vectors,
+        grids,
         privileged: e.privileged(),
         reward: r.map_or(0.0, |r| r.reward),
-        terminated: end.is_some_and(|c| !matches!(c, EndCause::Timeout)),
-        truncated: end.is_some_and(|c| matches!(c, EndCause::Timeout)),
-        end: end.as_ref().map(convert::end_cause),
+        end: r.and_then(|r| r.end),
         final_metrics: r.and_then(|r| r.final_metrics.as_ref().map(convert::metrics)),
         seed,
+        tick: e.metrics().steps,
     }
 }
 
-/// Every episode's state after a create or reset, encoded on the batch's
+/// Bytes of one robot's packed grids in [`pb::BatchState::grids`].
+pub const PACKED_GRID_BYTES: usize = (GRID_CHANNELS * GRID_CELLS).div_ceil(8);
+
+/// The batch's episodes' rows as one [`pb::BatchState`] (concatenated in
+/// episode order).
+fn batch_state(rows: Vec<EpisodeRows>, robots: usize) -> pb::BatchState {
+    let n = rows.len();
+    let privileged_dim = rows.first().map_or(0, |r| r.privileged.len());
+    let mut grids = Vec::with_capacity(n * robots * PACKED_GRID_BYTES);
+    let mut out = pb::BatchState {
+        episodes: n as u32,
+        robots: robots as u32,
+        vectors: Vec::with_capacity(n * robots * VECTOR_DIM),
+        privileged_dim: privileged_dim as u32,
+        privileged: Vec::with_capacity(n * privileged_dim),
+        rewards: Vec::with_capacity(n),
+        terminated: Vec::with_capacity(n),
+        truncated: Vec::with_capacity(n),
+        seeds: Vec::with_capacity(n),
+        ticks: Vec::with_capacity(n),
+        ..Default::default()
+    };
+    for (k, r) in rows.into_iter().enumerate() {
+        out.vectors.extend_from_slice(&r.vectors);
+        grids.extend_from_slice(&r.grids);
+        out.privileged.extend_from_slice(&r.privileged);
+        out.rewards.push(r.reward);
+        out.terminated
+            .push(r.end.as_ref().is_some_and(|c| !matches!(c, EndCause::Timeout)));
+        out.truncated
+            .push(r.end.as_ref().is_some_and(|c| matches!(c, EndCause::Timeout)));
+        out.seeds.push(r.seed);
+        out.ticks.push(r.tick);
+        if let Some(end) = &r.end {
+            out.ended.push(pb::EndedEpisode {
+                episode: k as u32,
+                end: Some(convert::end_cause(end)),
+                final_metrics: r.final_metrics,
+            });
+        }
+    }
+    out.grids = grids.into();
+    out
+}
+
+/// Every episode's state after a create or reset, built on the batch's
 /// threads.
 fn state(batch: &TrainingBatch) -> pb::BatchState {
-    pb::BatchState {
-        episodes: batch.map(|e, seed| episode_step(e, seed, None)),
-    }
+    batch_state(batch.map(|e, seed| episode_rows(e, seed, None)), batch.robots())
 }
 
 #[tonic::async_trait]
@@ -120,11 +177,11 @@ impl Training for TrainingService {
         let actions: Vec<_> = r.actions.iter().map(|a| convert::twist_from(Some(a))).collect();
         let mut guard = batch.lock_owned().await;
         let out = tokio::task::spawn_blocking(move || -> Result<pb::BatchState, Status> {
-            // Each episode is encoded by the worker that stepped it.
-            let episodes = guard
-                .step_map(&actions, |e, seed, r| episode_step(e, seed, Some(r)))
+            // Each episode's rows are built by the worker that stepped it.
+            let rows = guard
+                .step_map(&actions, |e, seed, r| episode_rows(e, seed, Some(r)))
                 .map_err(to_status)?;
-            Ok(pb::BatchState { episodes })
+            Ok(batch_state(rows, guard.robots()))
         })
         .await
         .map_err(|e| Status::internal(format!("step failed: {e}")))??;
