@@ -478,3 +478,88 @@ fn decode(state: &pb::BatchState, robots: usize) -> Result<Batch, EnvError> {
     }
     Ok(b)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A well-formed state of `e` episodes of `n` robots: vector values
+    /// numbered, every grid cell of robot r of episode k set iff the cell
+    /// index is divisible by k + r + 2.
+    fn state(e: usize, n: usize) -> pb::BatchState {
+        let p = 4 + 5 * n;
+        let mut grids = Vec::new();
+        for k in 0..e {
+            for r in 0..n {
+                let cells: Vec<u8> = (0..GRID_CHANNELS * GRID_CELLS)
+                    .map(|c| u8::from(c % (k + r + 2) == 0))
+                    .collect();
+                convert::pack_bits_into(&cells, &mut grids);
+            }
+        }
+        pb::BatchState {
+            episodes: e as u32,
+            robots: n as u32,
+            vectors: (0..e * n * VECTOR_DIM).map(|v| v as f32).collect(),
+            grids: grids.into(),
+            privileged_dim: p as u32,
+            privileged: (0..e * p).map(|v| -(v as f32)).collect(),
+            rewards: vec![0.5; e],
+            terminated: vec![true, false].into_iter().cycle().take(e).collect(),
+            truncated: vec![false; e],
+            seeds: (0..e as u64).collect(),
+            ticks: vec![0; e],
+            ended: vec![pb::EndedEpisode {
+                episode: 0,
+                end: Some(pb::EpisodeEnd {
+                    cause: pb::EndCause::Goal as i32,
+                    ..Default::default()
+                }),
+                final_metrics: Some(pb::Metrics {
+                    success: true,
+                    ..Default::default()
+                }),
+            }],
+        }
+    }
+
+    #[test]
+    fn a_batch_state_decodes_into_actor_and_critic_inputs() {
+        let (e, n) = (3, 2);
+        let b = decode(&state(e, n), n).expect("decodes");
+        assert_eq!(b.vectors.len(), e * n * VECTOR_DIM);
+        assert_eq!(b.grids.len(), e * n * GRID_CHANNELS * GRID_CELLS);
+        // Robot 1 of episode 2: cells divisible by 5.
+        let block = &b.grids[(2 * n + 1) * GRID_CHANNELS * GRID_CELLS..][..GRID_CHANNELS * GRID_CELLS];
+        assert_eq!(block[..11], [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]);
+        // The critic's row of episode 1: its robots' vectors, then its privileged values.
+        let p = 4 + 5 * n;
+        let row = &b.global_vectors[(n * VECTOR_DIM + p)..][..n * VECTOR_DIM + p];
+        assert_eq!(row[0], (n * VECTOR_DIM) as f32);
+        assert_eq!(row[n * VECTOR_DIM], -(p as f32));
+        assert_eq!(b.goals, vec![true, false, false]);
+        assert_eq!(b.terminated, vec![true, false, true]);
+        assert_eq!(b.finished.len(), 1);
+    }
+
+    fn error(r: Result<Batch, EnvError>) -> String {
+        match r {
+            Ok(_) => panic!("a malformed state decoded"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn a_malformed_batch_state_names_its_field() {
+        let mut s = state(3, 2);
+        s.grids = s.grids.slice(1..);
+        let err = error(decode(&s, 2));
+        assert!(err.contains("state.grids: 7313 values, expected 7314"), "{err}");
+        let mut s = state(3, 2);
+        s.ended[0].episode = 3;
+        let err = error(decode(&s, 2));
+        assert!(err.contains("state.ended: episode 3 of a batch of 3"), "{err}");
+        let err = error(decode(&state(3, 2), 4));
+        assert!(err.contains("2 robots per episode, expected 4"), "{err}");
+    }
+}
