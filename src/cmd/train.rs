@@ -45,9 +45,40 @@ pub struct TrainArgs {
     pub curriculum: Option<String>,
 }
 
+/// glibc's allocator settings for the learner: one arena, and blocks below
+/// 32 MiB (glibc's largest threshold) kept in the heap, never trimmed back.
+/// With the defaults, every few-MB tensor candle allocates per operation
+/// was a fresh mmap, page-faulted in and unmapped again (~2 M page faults
+/// per update, a fifth of the learner's samples in the kernel's memory
+/// management); with these, half the faults, and an update of the default
+/// config learns in ~5.5 s instead of ~6.2 s here (the first one is slower
+/// while the heap grows).
+pub const LEARNER_MALLOC: &str =
+    "glibc.malloc.arena_max=1:glibc.malloc.mmap_threshold=33554432:glibc.malloc.trim_threshold=4294967296";
+
+/// Runs this same command again with [`LEARNER_MALLOC`] in
+/// `GLIBC_TUNABLES` (glibc reads it only at start), unless the variable is
+/// set already (a user's own settings are kept). Returns only if that
+/// cannot be done; training then goes on with the defaults.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn rerun_with_learner_malloc() {
+    use std::os::unix::process::CommandExt;
+    if std::env::var_os("GLIBC_TUNABLES").is_some() {
+        return;
+    }
+    let Ok(exe) = std::env::current_exe() else { return };
+    let err = std::process::Command::new(exe)
+        .args(std::env::args_os().skip(1))
+        .env("GLIBC_TUNABLES", LEARNER_MALLOC)
+        .exec();
+    eprintln!("towline train: could not re-run with the learner's allocator settings ({err}); going on without");
+}
+
 /// Trains until the budget, --updates, or Ctrl-C / SIGTERM (which saves a
 /// checkpoint first).
 pub fn run(args: TrainArgs) -> Result<()> {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    rerun_with_learner_malloc();
     // candle sizes every matmul's thread team from RAYON_NUM_THREADS, read
     // on each call; the learner already runs one part of each minibatch per
     // core, so one thread per operation avoids oversubscribing them
