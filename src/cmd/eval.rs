@@ -36,7 +36,8 @@ pub struct EvalArgs {
     /// Worker threads.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
-    /// Folder for table.md, table.json and table.png.
+    /// Folder for table.md, table.json, table.png and episodes.csv (one
+    /// line per episode: map, seed, how and when it ended).
     #[arg(long, default_value = "out/eval")]
     pub out: PathBuf,
     /// Do not also evaluate the baseline controller on the same maps.
@@ -58,6 +59,8 @@ pub struct Evaluation {
     pub baseline: Option<Vec<TableRow>>,
     /// Both as markdown, with a caption.
     pub markdown: String,
+    /// Every episode of every table, as CSV (`episodes.csv`).
+    pub episodes_csv: String,
 }
 
 /// Runs the evaluation, prints the table and writes it.
@@ -66,7 +69,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     print!("{}", e.markdown);
     write(&args, &e)?;
     println!(
-        "written: {} (and table.json, table.png)",
+        "written: {} (and table.json, table.png, episodes.csv)",
         args.out.join("table.md").display()
     );
     Ok(())
@@ -119,6 +122,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         };
     let scenario = Scenario::resolve(&args.scenario)?;
     let exe = std::env::current_exe().context("finding this program")?;
+    let episodes = std::cell::RefCell::new(String::new());
     let table_of =
         |label: &str, make: &(dyn Fn() -> Box<dyn towline_agent::policy::Policy> + Sync)| -> Result<Vec<TableRow>> {
             let mut rows = Vec::new();
@@ -136,6 +140,9 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
                     eval::evaluate(&scenario, n, args.maps, args.threads, make, &|| bar.inc(1))?
                 };
                 bar.finish_and_clear();
+                let mut csv = episodes.borrow_mut();
+                let header = csv.is_empty();
+                *csv += &eval::episodes_csv(label, n, &metrics, header);
                 rows.push(TableRow::from_metrics(n, &metrics));
             }
             Ok(rows)
@@ -166,14 +173,17 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         rows,
         baseline,
         markdown: table,
+        episodes_csv: episodes.into_inner(),
     })
 }
 
-/// Writes table.md, table.json and table.png into `args.out`, atomically.
+/// Writes table.md, table.json, table.png and episodes.csv into
+/// `args.out`, atomically.
 pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
     let (rows, baseline) = (&e.rows, &e.baseline);
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     write_atomic(&args.out.join("table.md"), e.markdown.as_bytes())?;
+    write_atomic(&args.out.join("episodes.csv"), e.episodes_csv.as_bytes())?;
     let json =
         serde_json::json!({ "policy": args.policy, "scenario": args.scenario, "rows": rows, "baseline": baseline });
     write_atomic(

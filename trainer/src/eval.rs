@@ -120,6 +120,37 @@ pub fn evaluate(
         .collect()
 }
 
+/// How one episode ended, as `episodes.csv` writes it: `goal`, `timeout`,
+/// `collision:robot-obstacle` (what touched what), ...
+pub fn end_label(m: &EpisodeMetrics) -> String {
+    match m.end {
+        Some(EndCause::Collision { contact }) => format!("collision:{}", contact.kind()),
+        Some(end) => end.name().to_string(),
+        None => "running".to_string(),
+    }
+}
+
+/// Every episode of one table, one CSV line each (header first): which
+/// maps fail, how, and how soon, for a reader's own analysis.
+pub fn episodes_csv(policy: &str, robots: usize, metrics: &[EpisodeMetrics], header: bool) -> String {
+    let mut s = String::new();
+    if header {
+        s += "policy,robots,map,seed,end,steps,duration_s,avg_load_speed,heading_cosine\n";
+    }
+    for (k, m) in metrics.iter().enumerate() {
+        s += &format!(
+            "{policy},{robots},{k},{},{},{},{:.2},{:.4},{:.4}\n",
+            EVAL_SEED_BASE + k as u64,
+            end_label(m),
+            m.steps,
+            m.duration,
+            m.avg_load_speed,
+            m.heading_cosine
+        );
+    }
+    s
+}
+
 /// " (robot-obstacle 3, load-wall 1)", most first; empty for none.
 fn collision_kinds(kinds: &BTreeMap<String, usize>) -> String {
     if kinds.is_empty() {
@@ -190,5 +221,14 @@ mod tests {
         assert_eq!(row.collisions_by_kind.get("load-wall"), Some(&1));
         assert_eq!(row.collisions_by_kind.len(), 2);
         assert!(markdown(&[row]).contains("| 3 (robot-obstacle 2, load-wall 1) | 1 |"));
+        let csv = episodes_csv("baseline", 2, &metrics, true);
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 6);
+        assert_eq!(
+            lines[1],
+            format!("baseline,2,0,{EVAL_SEED_BASE},collision:robot-obstacle,100,10.00,0.3000,1.0000")
+        );
+        assert!(lines[3].contains(",collision:load-wall,"), "{}", lines[3]);
+        assert!(lines[4].contains(",goal,") && lines[5].contains(",timeout,"));
     }
 }
