@@ -122,37 +122,39 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         };
     let scenario = Scenario::resolve(&args.scenario)?;
     let exe = std::env::current_exe().context("finding this program")?;
-    let episodes = std::cell::RefCell::new(String::new());
-    let table_of =
-        |label: &str, make: &(dyn Fn() -> Box<dyn towline_agent::policy::Policy> + Sync)| -> Result<Vec<TableRow>> {
-            let mut rows = Vec::new();
-            for &n in &args.robots {
-                let bar = ProgressBar::new(args.maps as u64).with_style(
-                    ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} maps, eta {eta}")
-                        .context("progress style")?,
-                );
-                bar.set_message(format!("{label}, {n} robot(s)"));
-                let metrics = if args.decentralized {
-                    // The agents run the policy named on the command line.
-                    let policy = if label == "baseline" { "baseline" } else { &args.policy };
-                    decentralized(&scenario, n, args.maps, args.threads, &exe, policy, &|| bar.inc(1))?
-                } else {
-                    eval::evaluate(&scenario, n, args.maps, args.threads, make, &|| bar.inc(1))?
-                };
-                bar.finish_and_clear();
-                let mut csv = episodes.borrow_mut();
-                let header = csv.is_empty();
-                *csv += &eval::episodes_csv(label, n, &metrics, header);
-                rows.push(TableRow::from_metrics(n, &metrics));
-            }
-            Ok(rows)
-        };
-    let rows = table_of(&args.policy, &|| make(&learned))?;
+    // Each table's rows, and its episodes as lines of episodes.csv.
+    let table_of = |label: &str,
+                    make: &(dyn Fn() -> Box<dyn towline_agent::policy::Policy> + Sync)|
+     -> Result<(Vec<TableRow>, String)> {
+        let (mut rows, mut csv) = (Vec::new(), String::new());
+        for &n in &args.robots {
+            let bar = ProgressBar::new(args.maps as u64).with_style(
+                ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} maps, eta {eta}")
+                    .context("progress style")?,
+            );
+            bar.set_message(format!("{label}, {n} robot(s)"));
+            let metrics = if args.decentralized {
+                // The agents run the policy named on the command line.
+                let policy = if label == "baseline" { "baseline" } else { &args.policy };
+                decentralized(&scenario, n, args.maps, args.threads, &exe, policy, &|| bar.inc(1))?
+            } else {
+                eval::evaluate(&scenario, n, args.maps, args.threads, make, &|| bar.inc(1))?
+            };
+            bar.finish_and_clear();
+            csv += &eval::episodes_csv(label, n, &metrics);
+            rows.push(TableRow::from_metrics(n, &metrics));
+        }
+        Ok((rows, csv))
+    };
+    let (rows, policy_csv) = table_of(&args.policy, &|| make(&learned))?;
+    let mut episodes_csv = eval::EPISODES_CSV_HEADER.to_string() + &policy_csv;
     // The baseline on the same maps, side by side (unless it is the policy).
     let baseline = if args.policy == "baseline" || args.no_baseline {
         None
     } else {
-        Some(table_of("baseline", &|| Box::new(Baseline::default()))?)
+        let (rows, csv) = table_of("baseline", &|| Box::new(Baseline::default()))?;
+        episodes_csv += &csv;
+        Some(rows)
     };
     let mut table = format!(
         "`{}` on {} unseen `{}` maps per team size{}\n\n",
@@ -173,7 +175,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         rows,
         baseline,
         markdown: table,
-        episodes_csv: episodes.into_inner(),
+        episodes_csv,
     })
 }
 

@@ -15,8 +15,8 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 use towline_proto::v1 as pb;
 use towline_proto::v1::training_client::TrainingClient;
-use towline_server::grpc::training::PACKED_GRID_BYTES;
-use towline_server::grpc::{self, convert};
+use towline_server::grpc;
+use towline_server::grpc::convert::{self, PACKED_GRID_BYTES};
 use towline_server::host::registry::{Host, Limits, ServerTokens};
 use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 
@@ -326,7 +326,7 @@ impl BatchEnv {
                 .block_on(task)
                 .map_err(|e| EnvError::Other(format!("a training call failed: {e}")))?;
             let state = r.map_err(|status| classify(&url, status))?.into_inner();
-            batch.append(decode(&state, self.robots)?);
+            batch.append(decode(state, self.robots)?);
         }
         Ok(batch)
     }
@@ -421,7 +421,7 @@ impl Batch {
     }
 }
 
-fn decode(state: &pb::BatchState, robots: usize) -> Result<Batch, EnvError> {
+fn decode(state: pb::BatchState, robots: usize) -> Result<Batch, EnvError> {
     let e = state.episodes as usize;
     if state.robots as usize != robots {
         return Err(EnvError::Other(format!(
@@ -444,26 +444,26 @@ fn decode(state: &pb::BatchState, robots: usize) -> Result<Batch, EnvError> {
             )));
         }
     }
+    let row = robots * VECTOR_DIM;
+    let mut global_vectors = Vec::with_capacity(e * (row + p));
+    for k in 0..e {
+        global_vectors.extend_from_slice(&state.vectors[k * row..(k + 1) * row]);
+        global_vectors.extend_from_slice(&state.privileged[k * p..(k + 1) * p]);
+    }
+    let mut grids = Vec::with_capacity(e * robots * GRID_CHANNELS * GRID_CELLS);
+    for block in state.grids.chunks_exact(PACKED_GRID_BYTES) {
+        convert::unpack_bits_into(block, GRID_CHANNELS * GRID_CELLS, &mut grids);
+    }
     let mut b = Batch {
-        vectors: state.vectors.clone(),
-        grids: Vec::with_capacity(e * robots * GRID_CHANNELS * GRID_CELLS),
-        global_vectors: Vec::with_capacity(e * (robots * VECTOR_DIM + p)),
-        rewards: state.rewards.clone(),
-        terminated: state.terminated.clone(),
-        truncated: state.truncated.clone(),
+        vectors: state.vectors,
+        grids,
+        global_vectors,
+        rewards: state.rewards,
+        terminated: state.terminated,
+        truncated: state.truncated,
         goals: vec![false; e],
         finished: Vec::with_capacity(state.ended.len()),
     };
-    for block in state.grids.chunks_exact(PACKED_GRID_BYTES) {
-        convert::unpack_bits_into(block, GRID_CHANNELS * GRID_CELLS, &mut b.grids);
-    }
-    let row = robots * VECTOR_DIM;
-    for k in 0..e {
-        b.global_vectors
-            .extend_from_slice(&state.vectors[k * row..(k + 1) * row]);
-        b.global_vectors
-            .extend_from_slice(&state.privileged[k * p..(k + 1) * p]);
-    }
     for ended in &state.ended {
         let k = ended.episode as usize;
         if k >= e {
@@ -526,7 +526,7 @@ mod tests {
     #[test]
     fn a_batch_state_decodes_into_actor_and_critic_inputs() {
         let (e, n) = (3, 2);
-        let b = decode(&state(e, n), n).expect("decodes");
+        let b = decode(state(e, n), n).expect("decodes");
         assert_eq!(b.vectors.len(), e * n * VECTOR_DIM);
         assert_eq!(b.grids.len(), e * n * GRID_CHANNELS * GRID_CELLS);
         // Robot 1 of episode 2: cells divisible by 5.
@@ -553,13 +553,13 @@ mod tests {
     fn a_malformed_batch_state_names_its_field() {
         let mut s = state(3, 2);
         s.grids = s.grids.slice(1..);
-        let err = error(decode(&s, 2));
+        let err = error(decode(s, 2));
         assert!(err.contains("state.grids: 7313 values, expected 7314"), "{err}");
         let mut s = state(3, 2);
         s.ended[0].episode = 3;
-        let err = error(decode(&s, 2));
+        let err = error(decode(s, 2));
         assert!(err.contains("state.ended: episode 3 of a batch of 3"), "{err}");
-        let err = error(decode(&state(3, 2), 4));
+        let err = error(decode(state(3, 2), 4));
         assert!(err.contains("2 robots per episode, expected 4"), "{err}");
     }
 }

@@ -130,13 +130,14 @@ pub fn end_label(m: &EpisodeMetrics) -> String {
     }
 }
 
-/// Every episode of one table, one CSV line each (header first): which
-/// maps fail, how, and how soon, for a reader's own analysis.
-pub fn episodes_csv(policy: &str, robots: usize, metrics: &[EpisodeMetrics], header: bool) -> String {
+/// The header line of `episodes.csv`.
+pub const EPISODES_CSV_HEADER: &str = "policy,robots,map,seed,end,steps,duration_s,avg_load_speed,heading_cosine\n";
+
+/// Every episode of one table, one CSV line each (under
+/// [`EPISODES_CSV_HEADER`]): which maps fail, how, and how soon, for a
+/// reader's own analysis.
+pub fn episodes_csv(policy: &str, robots: usize, metrics: &[EpisodeMetrics]) -> String {
     let mut s = String::new();
-    if header {
-        s += "policy,robots,map,seed,end,steps,duration_s,avg_load_speed,heading_cosine\n";
-    }
     for (k, m) in metrics.iter().enumerate() {
         s += &format!(
             "{policy},{robots},{k},{},{},{},{:.2},{:.4},{:.4}\n",
@@ -221,7 +222,7 @@ mod tests {
         assert_eq!(row.collisions_by_kind.get("load-wall"), Some(&1));
         assert_eq!(row.collisions_by_kind.len(), 2);
         assert!(markdown(&[row]).contains("| 3 (robot-obstacle 2, load-wall 1) | 1 |"));
-        let csv = episodes_csv("baseline", 2, &metrics, true);
+        let csv = EPISODES_CSV_HEADER.to_string() + &episodes_csv("baseline", 2, &metrics);
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines.len(), 6);
         assert_eq!(

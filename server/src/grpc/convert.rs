@@ -35,6 +35,10 @@ pub fn pack_bits_into(cells: &[u8], out: &mut Vec<u8>) {
     }
 }
 
+/// Bytes of one robot's grids packed by [`pack_bits`] (Observation.grids,
+/// and each block of BatchState.grids).
+pub const PACKED_GRID_BYTES: usize = (GRID_CHANNELS * GRID_CELLS).div_ceil(8);
+
 /// Each byte's 8 bits as 8 cells, least significant first.
 const UNPACKED: [[u8; 8]; 256] = {
     let mut t = [[0u8; 8]; 256];
@@ -90,11 +94,10 @@ pub fn observation_from(o: &pb::Observation) -> Result<Observation, String> {
         ));
     }
     let n = GRID_CHANNELS * GRID_CELLS;
-    if o.grids.len() != n.div_ceil(8) {
+    if o.grids.len() != PACKED_GRID_BYTES {
         return Err(format!(
-            "observation.grids: {} bytes, expected {}",
-            o.grids.len(),
-            n.div_ceil(8)
+            "observation.grids: {} bytes, expected {PACKED_GRID_BYTES}",
+            o.grids.len()
         ));
     }
     let mut vector = [0.0; crate::world::observe::VECTOR_DIM];

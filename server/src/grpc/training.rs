@@ -8,11 +8,12 @@ use tonic::{Request, Response, Status};
 use towline_proto::v1 as pb;
 use towline_proto::v1::training_server::Training;
 
-use super::{convert, to_status};
+use super::convert::{self, PACKED_GRID_BYTES};
+use super::to_status;
 use crate::host::registry::Host;
 use crate::host::training::{StepResult, TrainingBatch};
 use crate::host::BatchId;
-use crate::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
+use crate::world::observe::VECTOR_DIM;
 use crate::world::{EndCause, Episode};
 
 /// The training service.
@@ -64,9 +65,6 @@ fn episode_rows(e: &Episode, seed: u64, r: Option<&StepResult>) -> EpisodeRows {
     }
 }
 
-/// Bytes of one robot's packed grids in [`pb::BatchState::grids`].
-pub const PACKED_GRID_BYTES: usize = (GRID_CHANNELS * GRID_CELLS).div_ceil(8);
-
 /// The batch's episodes' rows as one [`pb::BatchState`] (concatenated in
 /// episode order).
 fn batch_state(rows: Vec<EpisodeRows>, robots: usize) -> pb::BatchState {
@@ -91,10 +89,8 @@ fn batch_state(rows: Vec<EpisodeRows>, robots: usize) -> pb::BatchState {
         grids.extend_from_slice(&r.grids);
         out.privileged.extend_from_slice(&r.privileged);
         out.rewards.push(r.reward);
-        out.terminated
-            .push(r.end.as_ref().is_some_and(|c| !matches!(c, EndCause::Timeout)));
-        out.truncated
-            .push(r.end.as_ref().is_some_and(|c| matches!(c, EndCause::Timeout)));
+        out.terminated.push(r.end.is_some_and(|c| c != EndCause::Timeout));
+        out.truncated.push(r.end == Some(EndCause::Timeout));
         out.seeds.push(r.seed);
         out.ticks.push(r.tick);
         if let Some(end) = &r.end {
