@@ -35,8 +35,9 @@ pub struct TrainArgs {
     /// Trainer token for --servers (the same on every server).
     #[arg(long, env = "TOWLINE_TRAINER_TOKEN", hide_env_values = true)]
     pub trainer_token: Option<String>,
-    /// Stop after this many updates (the budget otherwise).
-    #[arg(long)]
+    /// Stop after this many more updates (the budget otherwise); not with
+    /// --curriculum, whose stages run to their budgets.
+    #[arg(long, conflicts_with = "curriculum")]
     pub updates: Option<u64>,
     /// A team-size curriculum ROBOTS:AGENT_STEPS,... run stage by stage in
     /// --out (stage k starts from stage k−1's actor, distils against every

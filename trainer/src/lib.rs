@@ -11,5 +11,6 @@ pub mod nets;
 pub mod onnx;
 pub mod policy;
 pub mod run;
+pub mod sparse_conv;
 pub mod tensorboard;
 pub mod value_norm;

@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use candle_core::backprop::GradStore;
-use candle_core::{DType, Device, Tensor};
+use candle_core::{Device, Tensor};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
@@ -364,10 +364,6 @@ const CRITIC_H: usize = 256;
 const ACTION: usize = 3;
 const GRID: usize = GRID_CHANNELS * GRID_CELLS;
 
-fn u8_tensor(data: &[u8], rows: usize, cols: usize, dev: &Device) -> candle_core::Result<Tensor> {
-    Tensor::from_slice(data, (rows, cols), dev)?.to_dtype(DType::F32)
-}
-
 impl Trainer {
     /// A fresh run on `servers` (an embedded server when empty).
     pub fn new(config: PpoConfig, servers: &[ServerSpec]) -> Result<Self, TrainError> {
@@ -493,7 +489,7 @@ impl Trainer {
         let (mut finished, mut successes, mut length) = (0usize, 0usize, 0.0f32);
         for _ in 0..self.config.rollout_steps {
             let v = Tensor::from_slice(&self.batch.vectors, (a, VECTOR_DIM), &self.dev)?;
-            let g = u8_tensor(&self.batch.grids, a, GRID, &self.dev)?;
+            let g = Tensor::from_slice(&self.batch.grids, (a, GRID), &self.dev)?;
             let h = Tensor::from_slice(&self.actor_h, (a, ACTOR_H), &self.dev)?;
             let (mean, std, h_next) = self.actor.step(&v, &g, &h)?;
             // The teachers follow the same observations to keep their own states.
@@ -510,7 +506,7 @@ impl Trainer {
             let action = (&mean + (&std * Tensor::from_vec(noise, (a, ACTION), &self.dev)?)?)?;
             let log_prob = gaussian_log_prob(&action, &mean, &std)?;
             let gv = Tensor::from_slice(&self.batch.global_vectors, (e, dc), &self.dev)?;
-            let gg = u8_tensor(&self.batch.grids, e, n * GRID, &self.dev)?;
+            let gg = Tensor::from_slice(&self.batch.grids, (e, n * GRID), &self.dev)?;
             let ch = Tensor::from_slice(&self.critic_h, (e, CRITIC_H), &self.dev)?;
             let (value, ch_next) = self.critic.step(&gv, &gg, &ch)?;
 
@@ -601,7 +597,7 @@ impl Trainer {
         let (t_len, e, n) = (r.rewards.len(), self.config.envs, self.config.robots);
         let dc = self.critic.body.shape.vector;
         let gv = Tensor::from_slice(&self.batch.global_vectors, (e, dc), &self.dev)?;
-        let gg = u8_tensor(&self.batch.grids, e, n * GRID, &self.dev)?;
+        let gg = Tensor::from_slice(&self.batch.grids, (e, n * GRID), &self.dev)?;
         let ch = Tensor::from_slice(&self.critic_h, (e, CRITIC_H), &self.dev)?;
         let last: Vec<f32> = self.critic.step(&gv, &gg, &ch)?.0.to_vec1()?;
         let dn = |v: f32| self.value_norm.denormalize(v);
@@ -943,7 +939,7 @@ impl LossContext<'_> {
         }
         let rows = l * b * n;
         let v = Tensor::from_vec(vec_in, (rows, VECTOR_DIM), self.dev)?;
-        let g = u8_tensor(&grid_in, rows, GRID, self.dev)?;
+        let g = Tensor::from_slice(&grid_in, (rows, GRID), self.dev)?;
         let (mean_t, std_t) = self.actor.sequence(&v, &g, &ah, &keeps_a)?;
         let act = Tensor::from_vec(act, (rows, ACTION), self.dev)?;
         let lp = gaussian_log_prob(&act, &mean_t, &std_t)?;
@@ -963,7 +959,7 @@ impl LossContext<'_> {
             distills.push(gaussian_kl(&tm.detach(), &ts.detach(), &mean_t, &std_t)?.mean_all()?);
         }
         let gv = Tensor::from_vec(glob_in, (l * b, dc), self.dev)?;
-        let gg = u8_tensor(&grid_in, l * b, n * GRID, self.dev)?;
+        let gg = Tensor::from_slice(&grid_in, (l * b, n * GRID), self.dev)?;
         let value = self.critic.sequence(&gv, &gg, &chh, &keeps_c)?;
         let ret_t = Tensor::from_vec(ret_k, l * b, self.dev)?;
         let old_v = Tensor::from_vec(old_v, l * b, self.dev)?;

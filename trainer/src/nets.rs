@@ -1,7 +1,8 @@
 //! The paper's networks in candle, written out so every part has a backward
 //! pass: vector MLP 2×128 ReLU; grid CNN [kernel, filters, stride] = [5,8,3],
-//! [3,16,2], [3,32,2], [3,64,2], ReLU, no padding (57×57 → 1×1), as im2col +
-//! matmul (candle's conv2d weight gradient is a performance cliff); concat →
+//! [3,16,2], [3,32,2], [3,64,2], ReLU, no padding (57×57 → 1×1), the first
+//! layer as a scatter of the grids' set cells ([`SparseConv`]), the others as
+//! im2col + matmul (candle's conv2d weight gradient is a performance cliff); concat →
 //! one GRU layer (gate order r, z, n as PyTorch) with layer norm on its
 //! output; then heads of 2×128 ReLU. The actor's heads give the Gaussian's
 //! mean and std (std = 0.05 + 0.45·σ(x), bounded and smooth); the critic has hidden sizes doubled and
@@ -12,6 +13,8 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 
 use towline_server::world::observe::{GRID_CHANNELS, GRID_SIZE};
+
+use crate::sparse_conv::SparseConv;
 
 /// Layers of the grid CNN: (kernel, filters, stride).
 pub const CNN_LAYERS: [(usize, usize, usize); 4] = [(5, 8, 3), (3, 16, 2), (3, 32, 2), (3, 64, 2)];
@@ -117,6 +120,8 @@ pub struct Conv {
     positions: usize,
     patch: usize,
     filters: usize,
+    /// The same convolution over u8 cells, for a first layer.
+    sparse: SparseConv,
 }
 
 impl Conv {
@@ -155,6 +160,13 @@ impl Conv {
             positions: out * out,
             patch,
             filters,
+            sparse: SparseConv {
+                channels,
+                size,
+                kernel: k,
+                stride,
+                filters,
+            },
         };
         Ok((conv, out))
     }
@@ -169,6 +181,18 @@ impl Conv {
         y.reshape((b, self.positions, self.filters))?
             .transpose(1, 2)?
             .contiguous()?
+            .reshape((b, self.filters * self.positions))
+    }
+
+    /// As a first layer: `[B, channels·size·size]` u8 grids →
+    /// `[B, filters·out·out]`, by scattering the set cells ([`SparseConv`]).
+    fn forward_grids(&self, grids: &Tensor) -> Result<Tensor> {
+        let b = grids.dim(0)?;
+        self.sparse
+            .forward(grids, &self.w)?
+            .reshape((b, self.filters, self.positions))?
+            .broadcast_add(&self.b.reshape((1, self.filters, 1))?)?
+            .relu()?
             .reshape((b, self.filters * self.positions))
     }
 }
@@ -335,18 +359,22 @@ impl Body {
         })
     }
 
-    /// The feed-forward part: vector `[B, V]`, grids `[B, C·57·57]` (0/1 as
-    /// f32) → the GRU's input `[B, H + CNN out]`.
+    /// The feed-forward part: vector `[B, V]`, grids `[B, C·57·57]` (u8
+    /// cells, 0/1) → the GRU's input `[B, H + CNN out]`.
     pub fn encode(&self, vector: &Tensor, grids: &Tensor) -> Result<Tensor> {
         let v = self.mlp2.forward(&self.mlp1.forward(vector)?.relu()?)?.relu()?;
-        let mut g = grids.clone();
-        for c in &self.convs {
+        let (first, rest) = self
+            .convs
+            .split_first()
+            .ok_or_else(|| candle_core::Error::Msg("a CNN without layers".into()))?;
+        let mut g = first.forward_grids(grids)?;
+        for c in rest {
             g = c.forward(&g)?;
         }
         Tensor::cat(&[&v, &g], 1)
     }
 
-    /// One step: vector `[B, V]`, grids `[B, C·57·57]` (0/1 as f32), state
+    /// One step: vector `[B, V]`, grids `[B, C·57·57]` (u8 cells, 0/1), state
     /// `[B, H]` → (features `[B, H]`, next state `[B, H]`).
     pub fn step(&self, vector: &Tensor, grids: &Tensor, h: &Tensor) -> Result<(Tensor, Tensor)> {
         let next = self.gru.step(&self.encode(vector, grids)?, h)?;
@@ -596,9 +624,7 @@ mod tests {
         let actor = Actor::new(&mut rng, &dev)?;
         let b = 5;
         let v = Tensor::randn(0f32, 1.0, (b, 10), &dev)?;
-        let g = Tensor::randn(0f32, 1.0, (b, 3 * 57 * 57), &dev)?
-            .ge(0.8)?
-            .to_dtype(DType::F32)?;
+        let g = Tensor::randn(0f32, 1.0, (b, 3 * 57 * 57), &dev)?.ge(0.8)?;
         let h = zeros(b, 128, &dev)?;
         let (mean, std, next) = actor.step(&v, &g, &h)?;
         assert_eq!(mean.dims(), &[b, 3]);
@@ -620,7 +646,7 @@ mod tests {
         }
         let critic = Critic::new(2, &mut rng, &dev)?;
         let cv = Tensor::randn(0f32, 1.0, (b, 2 * 10 + 4 + 10), &dev)?;
-        let cg = Tensor::zeros((b, 6 * 57 * 57), DType::F32, &dev)?;
+        let cg = Tensor::zeros((b, 6 * 57 * 57), DType::U8, &dev)?;
         let (value, ch) = critic.step(&cv, &cg, &zeros(b, 256, &dev)?)?;
         assert_eq!(value.dims(), &[b]);
         assert_eq!(ch.dims(), &[b, 256]);
@@ -635,9 +661,7 @@ mod tests {
         let critic = Critic::new(1, &mut rng, &dev)?;
         let (t_len, b) = (4, 3);
         let v = Tensor::randn(0f32, 1.0, (t_len * b, 10), &dev)?;
-        let g = Tensor::randn(0f32, 1.0, (t_len * b, 3 * 57 * 57), &dev)?
-            .ge(0.7)?
-            .to_dtype(DType::F32)?;
+        let g = Tensor::randn(0f32, 1.0, (t_len * b, 3 * 57 * 57), &dev)?.ge(0.7)?;
         let ah0 = Tensor::randn(0f32, 1.0, (b, 128), &dev)?;
         let ch0 = Tensor::randn(0f32, 1.0, (b, 256), &dev)?;
         let cv = Tensor::randn(0f32, 1.0, (t_len * b, critic.body.shape.vector), &dev)?;

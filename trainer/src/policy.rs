@@ -52,7 +52,7 @@ impl ActorPolicy {
     fn forward(&self, o: &Observation, hidden: &[f32]) -> candle_core::Result<PolicyOutput> {
         let dev = Device::Cpu;
         let v = Tensor::from_slice(&o.vector, (1, VECTOR_DIM), &dev)?;
-        let g = Tensor::from_slice(&o.grids, (1, GRID_CHANNELS * GRID_CELLS), &dev)?.to_dtype(DType::F32)?;
+        let g = Tensor::from_slice(&o.grids, (1, GRID_CHANNELS * GRID_CELLS), &dev)?;
         let h = if hidden.len() == 128 {
             Tensor::from_slice(hidden, (1, 128), &dev)?
         } else {

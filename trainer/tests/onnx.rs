@@ -14,12 +14,12 @@ fn exported_actor_matches_the_trainer_within_1e_5() {
     let actor = Actor::new(&mut rng, &dev).expect("actor");
     let b = 4;
     let v = Tensor::randn(0f32, 1.0, (b, 10), &dev).expect("v");
+    // The trainer takes the grids' cells as u8, ONNX Runtime as f32.
     let g = Tensor::randn(0f32, 1.0, (b, 3 * 57 * 57), &dev)
         .expect("g")
         .ge(0.7)
-        .expect("ge")
-        .to_dtype(DType::F32)
-        .expect("f32");
+        .expect("ge");
+    let g_f32 = g.to_dtype(DType::F32).expect("f32");
     let h = Tensor::randn(0f32, 0.5, (b, 128), &dev).expect("h");
     let (mean, std, next) = actor.step(&v, &g, &h).expect("forward");
     let flat = |t: &Tensor| -> Vec<f32> { t.flatten_all().expect("flat").to_vec1().expect("vec") };
@@ -29,7 +29,7 @@ fn exported_actor_matches_the_trainer_within_1e_5() {
     towline_trainer::onnx::export_actor(&actor, &model).expect("export");
     let data = serde_json::json!({
         "batch": b,
-        "vector": flat(&v), "grids": flat(&g), "hidden": flat(&h),
+        "vector": flat(&v), "grids": flat(&g_f32), "hidden": flat(&h),
         "mean": flat(&mean), "std": flat(&std), "hidden_out": flat(&next),
     });
     let data_path = dir.join("data.json");
@@ -52,7 +52,7 @@ fn exported_actor_matches_the_trainer_within_1e_5() {
 
     // The agent's runtime path: `ort` with the fetched ONNX Runtime library.
     let mut policy = towline_agent::onnx_policy::OnnxPolicy::load(&model).expect("ort session");
-    let [m, s, hn] = policy.run(&flat(&v), &flat(&g), &flat(&h), b).expect("ort run");
+    let [m, s, hn] = policy.run(&flat(&v), &flat(&g_f32), &flat(&h), b).expect("ort run");
     let max_diff = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
     for (name, got, want) in [
         ("mean", &m, flat(&mean)),
