@@ -9,6 +9,7 @@ pub mod eval;
 pub mod mappo;
 pub mod nets;
 pub mod onnx;
+pub mod ops;
 pub mod policy;
 pub mod run;
 pub mod sparse_conv;

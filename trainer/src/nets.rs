@@ -14,6 +14,7 @@ use rand_distr::StandardNormal;
 
 use towline_server::world::observe::{GRID_CHANNELS, GRID_SIZE};
 
+use crate::ops::{add_bias, ConvGeometry, Im2col};
 use crate::sparse_conv::SparseConv;
 
 /// Layers of the grid CNN: (kernel, filters, stride).
@@ -105,50 +106,33 @@ impl Linear {
 
     /// Applies the layer to `[B, in]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.matmul(&self.w)?.broadcast_add(&self.b)
+        add_bias(&x.matmul(&self.w)?, &self.b)
     }
 }
 
-/// A convolution as a gather (im2col) and a matmul, ReLU after.
+/// A convolution as im2col and a matmul, ReLU after.
 pub struct Conv {
     /// Weight `[channels·k·k, filters]`.
     pub w: Tensor,
     /// Bias `[filters]`.
     pub b: Tensor,
-    /// Gather indices into the flattened input, `[positions·channels·k·k]`.
-    idx: Tensor,
-    positions: usize,
-    patch: usize,
-    filters: usize,
-    /// The same convolution over u8 cells, for a first layer.
-    sparse: SparseConv,
+    /// Its shape.
+    pub geometry: ConvGeometry,
+    /// Filters.
+    pub filters: usize,
 }
 
 impl Conv {
-    #[allow(clippy::too_many_arguments)]
     fn new(
         p: &mut Params,
         name: &str,
-        (channels, size): (usize, usize),
-        (k, filters, stride): (usize, usize, usize),
+        geometry: ConvGeometry,
+        filters: usize,
         rng: &mut impl Rng,
         dev: &Device,
-    ) -> Result<(Self, usize)> {
-        let out = (size - k) / stride + 1;
-        let mut idx = Vec::with_capacity(out * out * channels * k * k);
-        for oy in 0..out {
-            for ox in 0..out {
-                for c in 0..channels {
-                    for ky in 0..k {
-                        for kx in 0..k {
-                            idx.push((c * size * size + (oy * stride + ky) * size + ox * stride + kx) as u32);
-                        }
-                    }
-                }
-            }
-        }
-        let patch = channels * k * k;
-        let conv = Self {
+    ) -> Result<Self> {
+        let patch = geometry.patch();
+        Ok(Self {
             w: p.add(
                 format!("{name}.w"),
                 orthogonal(patch, filters, 2f32.sqrt(), rng),
@@ -156,44 +140,31 @@ impl Conv {
                 dev,
             )?,
             b: p.add(format!("{name}.b"), vec![0.0; filters], &[filters], dev)?,
-            idx: Tensor::from_vec(idx, out * out * patch, dev)?,
-            positions: out * out,
-            patch,
+            geometry,
             filters,
-            sparse: SparseConv {
-                channels,
-                size,
-                kernel: k,
-                stride,
-                filters,
-            },
-        };
-        Ok((conv, out))
+        })
     }
 
     /// `[B, channels·size·size]` (channel-major) → `[B, filters·out·out]`.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let b = x.dim(0)?;
-        let cols = x
-            .index_select(&self.idx, 1)?
-            .reshape((b * self.positions, self.patch))?;
-        let y = cols.matmul(&self.w)?.broadcast_add(&self.b)?.relu()?;
-        y.reshape((b, self.positions, self.filters))?
+        let (b, p) = (x.dim(0)?, self.geometry.positions());
+        let cols = Im2col(self.geometry).forward(x)?;
+        add_bias(&cols.matmul(&self.w)?, &self.b)?
+            .relu()?
+            .reshape((b, p, self.filters))?
             .transpose(1, 2)?
             .contiguous()?
-            .reshape((b, self.filters * self.positions))
+            .reshape((b, self.filters * p))
     }
 
     /// As a first layer: `[B, channels·size·size]` u8 grids →
     /// `[B, filters·out·out]`, by scattering the set cells ([`SparseConv`]).
     fn forward_grids(&self, grids: &Tensor) -> Result<Tensor> {
-        let b = grids.dim(0)?;
-        self.sparse
-            .forward(grids, &self.w)?
-            .reshape((b, self.filters, self.positions))?
-            .broadcast_add(&self.b.reshape((1, self.filters, 1))?)?
-            .relu()?
-            .reshape((b, self.filters * self.positions))
+        let sparse = SparseConv {
+            geometry: self.geometry,
+            filters: self.filters,
+        };
+        sparse.forward(grids, &self.w, &self.b)?.relu()
     }
 }
 
@@ -234,8 +205,8 @@ impl Gru {
     /// One step: input `[B, in]`, state `[B, hidden]` → next state.
     fn step(&self, x: &Tensor, h: &Tensor) -> Result<Tensor> {
         let n = self.hidden;
-        let gi = x.matmul(&self.w_i)?.broadcast_add(&self.b_i)?;
-        let gh = h.matmul(&self.w_h)?.broadcast_add(&self.b_h)?;
+        let gi = add_bias(&x.matmul(&self.w_i)?, &self.b_i)?;
+        let gh = add_bias(&h.matmul(&self.w_h)?, &self.b_h)?;
         let r = candle_nn::ops::sigmoid(&(gi.narrow(1, 0, n)? + gh.narrow(1, 0, n)?)?)?;
         let z = candle_nn::ops::sigmoid(&(gi.narrow(1, n, n)? + gh.narrow(1, n, n)?)?)?;
         let c = (gi.narrow(1, 2 * n, n)? + (r * gh.narrow(1, 2 * n, n)?)?)?.tanh()?;
@@ -334,17 +305,22 @@ impl Body {
         // The critic's CNN doubles the filters too.
         let scale = h / 128;
         for (k, (kernel, filters, stride)) in CNN_LAYERS.iter().enumerate() {
-            let (conv, out) = Conv::new(
+            let geometry = ConvGeometry {
+                channels: c,
+                size: s,
+                kernel: *kernel,
+                stride: *stride,
+            };
+            convs.push(Conv::new(
                 p,
                 &format!("{name}.conv{k}"),
-                (c, s),
-                (*kernel, filters * scale, *stride),
+                geometry,
+                filters * scale,
                 rng,
                 dev,
-            )?;
-            convs.push(conv);
+            )?);
             c = filters * scale;
-            s = out;
+            s = geometry.out();
         }
         let cnn_out = c * s * s;
         let gru = Gru::new(p, &format!("{name}.gru"), h + cnn_out, h, rng, dev)?;
@@ -418,16 +394,12 @@ pub const STD_MAX: f64 = 0.5;
 
 /// One convolution's tensors, for export.
 pub struct ConvParts<'a> {
-    /// Gather indices (u32).
-    pub idx: &'a Tensor,
+    /// Its shape (the gather index, patch size and positions).
+    pub geometry: ConvGeometry,
     /// Weight `[patch, filters]`.
     pub w: &'a Tensor,
     /// Bias.
     pub b: &'a Tensor,
-    /// channels·k·k.
-    pub patch: usize,
-    /// Output positions.
-    pub positions: usize,
     /// Filters.
     pub filters: usize,
 }
@@ -493,11 +465,9 @@ impl Actor {
                 .convs
                 .iter()
                 .map(|c| ConvParts {
-                    idx: &c.idx,
+                    geometry: c.geometry,
                     w: &c.w,
                     b: &c.b,
-                    patch: c.patch,
-                    positions: c.positions,
                     filters: c.filters,
                 })
                 .collect(),

@@ -265,20 +265,23 @@ pub fn actor_model(actor: &Actor) -> candle_core::Result<Vec<u8>> {
     // CNN as im2col: gather patches, matmul, relu, back to channel-major.
     let mut x = "grids".to_string();
     for (k, c) in p.convs.iter().enumerate() {
-        let idx: Vec<i64> = c.idx.to_vec1::<u32>()?.into_iter().map(i64::from).collect();
+        let idx: Vec<i64> = c.geometry.gather_index().into_iter().map(i64::from).collect();
         let idx_name = g.ints(&format!("conv{k}.idx"), &idx);
         let cols = g.node("Gather", &[&x, &idx_name], vec![attr_int("axis", 1)]);
-        let shape = g.ints(&format!("conv{k}.cols_shape"), &[-1, c.patch as i64]);
+        let shape = g.ints(&format!("conv{k}.cols_shape"), &[-1, c.geometry.patch() as i64]);
         let cols = g.node("Reshape", &[&cols, &shape], vec![]);
         let y = g.linear(&cols, &format!("conv{k}"), c.w, c.b)?;
         let y = g.node("Relu", &[&y], vec![]);
         let shape = g.ints(
             &format!("conv{k}.out_shape"),
-            &[-1, c.positions as i64, c.filters as i64],
+            &[-1, c.geometry.positions() as i64, c.filters as i64],
         );
         let y = g.node("Reshape", &[&y, &shape], vec![]);
         let y = g.node("Transpose", &[&y], vec![attr_ints("perm", vec![0, 2, 1])]);
-        let shape = g.ints(&format!("conv{k}.flat_shape"), &[-1, (c.filters * c.positions) as i64]);
+        let shape = g.ints(
+            &format!("conv{k}.flat_shape"),
+            &[-1, (c.filters * c.geometry.positions()) as i64],
+        );
         x = g.node("Reshape", &[&y, &shape], vec![]);
     }
     let feats = g.node("Concat", &[&v, &x], vec![attr_int("axis", 1)]);

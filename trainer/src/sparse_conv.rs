@@ -7,53 +7,41 @@
 //! uses (the grids are inputs): together about a quarter of the learner's
 //! time. The grids are mostly empty (about 8 % of the cells are set) and
 //! each cell lies in at most ⌈k/stride⌉² output positions, so adding weight
-//! rows for the set cells costs a few percent of that. The result is the
-//! same convolution (up to the order of float summation); the exported
-//! ONNX graph keeps the gather form.
+//! rows for the set cells costs a few percent of that. The bias is added in
+//! the same pass (and its gradient summed in the backward one). The result
+//! is the same convolution (up to the order of float summation); the
+//! exported ONNX graph keeps the gather form.
 
-use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
-/// One convolution (no padding) of `[B, channels·size·size]` u8 grids
-/// (channel-major) with a weight `[channels·k·k, filters]` → `[B, filters·out·out]`
-/// (channel-major, no bias). Cell values multiply the weights (0/1 grids add
-/// them).
+use crate::ops::ConvGeometry;
+
+/// One convolution of `[B, channels·size·size]` u8 grids (channel-major)
+/// with a weight `[channels·k·k, filters]` and a bias `[filters]` →
+/// `[B, filters·out·out]` (channel-major). Cell values multiply the weights
+/// (0/1 grids add them).
 #[derive(Clone, Copy, Debug)]
 pub struct SparseConv {
-    /// Input channels.
-    pub channels: usize,
-    /// Input side (cells).
-    pub size: usize,
-    /// Kernel side.
-    pub kernel: usize,
-    /// Stride.
-    pub stride: usize,
+    /// The convolution's shape.
+    pub geometry: ConvGeometry,
     /// Filters.
     pub filters: usize,
 }
 
 impl SparseConv {
-    /// Output side.
-    pub fn out(&self) -> usize {
-        (self.size - self.kernel) / self.stride + 1
-    }
-
-    fn cells(&self) -> usize {
-        self.channels * self.size * self.size
-    }
-
     /// Output rows (or columns) a cell at `pos` falls in, with its offset in
     /// the kernel: `(o, pos − o·stride)`.
     fn covering(&self, pos: usize) -> impl Iterator<Item = (usize, usize)> {
-        let (k, s) = (self.kernel, self.stride);
+        let (k, s) = (self.geometry.kernel, self.geometry.stride);
         let first = (pos + 1).saturating_sub(k).div_ceil(s);
-        let last = (pos / s).min(self.out() - 1);
+        let last = (pos / s).min(self.geometry.out() - 1);
         (first..=last).map(move |o| (o, pos - o * s))
     }
 
     /// Calls `f(weight row, output position, cell value)` for every set cell
     /// of one sample's grids and every output position it falls in.
     fn for_each_tap(&self, grids: &[u8], mut f: impl FnMut(usize, usize, f32)) {
-        let (size, k, out) = (self.size, self.kernel, self.out());
+        let (size, k, out) = (self.geometry.size, self.geometry.kernel, self.geometry.out());
         for (cell, &v) in grids.iter().enumerate() {
             if v == 0 {
                 continue;
@@ -67,9 +55,10 @@ impl SparseConv {
         }
     }
 
-    /// Applies it: `grids` u8 `[B, channels·size·size]`, `w` f32 `[channels·k·k, filters]`.
-    pub fn forward(&self, grids: &Tensor, w: &Tensor) -> Result<Tensor> {
-        grids.apply_op2(w, *self)
+    /// Applies it: `grids` u8 `[B, channels·size·size]`, `w` f32
+    /// `[channels·k·k, filters]`, `b` f32 `[filters]`.
+    pub fn forward(&self, grids: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
+        grids.apply_op3(w, b, *self)
     }
 }
 
@@ -80,31 +69,44 @@ fn contiguous<'a, T>(data: &'a [T], layout: &Layout, what: &str) -> Result<&'a [
     Ok(&data[start..end])
 }
 
-impl CustomOp2 for SparseConv {
+impl CustomOp3 for SparseConv {
     fn name(&self) -> &'static str {
         "towline-sparse-conv"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (CpuStorage::U8(grids), CpuStorage::F32(w)) = (s1, s2) else {
-            candle_core::bail!("sparse conv: needs u8 grids and an f32 weight")
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (CpuStorage::U8(grids), CpuStorage::F32(w), CpuStorage::F32(bias)) = (s1, s2, s3) else {
+            candle_core::bail!("sparse conv: needs u8 grids and an f32 weight and bias")
         };
-        let (grids, w) = (contiguous(grids, l1, "grids")?, contiguous(w, l2, "weight")?);
-        let (f, p) = (self.filters, self.out() * self.out());
-        if grids.len() % self.cells() != 0 || w.len() != self.channels * self.kernel * self.kernel * f {
+        let grids = contiguous(grids, l1, "grids")?;
+        let (w, bias) = (contiguous(w, l2, "weight")?, contiguous(bias, l3, "bias")?);
+        let (g, f) = (self.geometry, self.filters);
+        let p = g.positions();
+        if grids.len() % g.cells() != 0 || w.len() != g.patch() * f || bias.len() != f {
             candle_core::bail!(
-                "sparse conv: shapes {:?} and {:?} do not fit {self:?}",
+                "sparse conv: shapes {:?}, {:?} and {:?} do not fit {self:?}",
                 l1.dims(),
-                l2.dims()
+                l2.dims(),
+                l3.dims()
             )
         }
-        let b = grids.len() / self.cells();
+        let b = grids.len() / g.cells();
         let mut y = vec![0f32; b * f * p];
         // One sample's sums, position-major (weight rows are contiguous).
         let mut acc = vec![0f32; p * f];
-        for (g, yb) in grids.chunks_exact(self.cells()).zip(y.chunks_exact_mut(f * p)) {
-            acc.fill(0.0);
-            self.for_each_tap(g, |row, pos, v| {
+        for (gs, yb) in grids.chunks_exact(g.cells()).zip(y.chunks_exact_mut(f * p)) {
+            for sums in acc.chunks_exact_mut(f) {
+                sums.copy_from_slice(bias);
+            }
+            self.for_each_tap(gs, |row, pos, v| {
                 for (a, wv) in acc[pos * f..(pos + 1) * f].iter_mut().zip(&w[row * f..(row + 1) * f]) {
                     *a += v * wv;
                 }
@@ -120,21 +122,25 @@ impl CustomOp2 for SparseConv {
 
     /// No gradient for the grids (inputs); the weight's is the sum over
     /// samples of each set cell's value times the output gradient where it
-    /// fell.
+    /// fell, the bias's the sum of the output gradient over samples and
+    /// positions.
     fn bwd(
         &self,
         grids: &Tensor,
         w: &Tensor,
+        bias: &Tensor,
         _res: &Tensor,
         grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let g = grids.flatten_all()?.to_vec1::<u8>()?;
         let dy = grad.flatten_all()?.to_vec1::<f32>()?;
-        let (f, p) = (self.filters, self.out() * self.out());
+        let (f, p) = (self.filters, self.geometry.positions());
         let mut dw = vec![0f32; w.elem_count()];
+        let mut db = vec![0f32; f];
         let mut dyt = vec![0f32; p * f];
-        for (gs, dyb) in g.chunks_exact(self.cells()).zip(dy.chunks_exact(f * p)) {
+        for (gs, dyb) in g.chunks_exact(self.geometry.cells()).zip(dy.chunks_exact(f * p)) {
             for (fi, row) in dyb.chunks_exact(p).enumerate() {
+                db[fi] += row.iter().sum::<f32>();
                 for (pos, &d) in row.iter().enumerate() {
                     dyt[pos * f + fi] = d;
                 }
@@ -145,63 +151,56 @@ impl CustomOp2 for SparseConv {
                 }
             });
         }
-        Ok((None, Some(Tensor::from_vec(dw, w.dims(), w.device())?)))
+        Ok((
+            None,
+            Some(Tensor::from_vec(dw, w.dims(), w.device())?),
+            Some(Tensor::from_vec(db, bias.dims(), bias.device())?),
+        ))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ops::Im2col;
     use candle_core::{DType, Device, Var};
 
-    /// The same convolution as im2col (a gather) + matmul, in candle ops.
-    fn dense(op: &SparseConv, grids: &Tensor, w: &Tensor) -> Result<Tensor> {
-        let (s, k, st, out) = (op.size, op.kernel, op.stride, op.out());
-        let mut idx = Vec::new();
-        for oy in 0..out {
-            for ox in 0..out {
-                for c in 0..op.channels {
-                    for ky in 0..k {
-                        for kx in 0..k {
-                            idx.push((c * s * s + (oy * st + ky) * s + ox * st + kx) as u32);
-                        }
-                    }
-                }
-            }
-        }
-        let b = grids.dim(0)?;
-        let idx = Tensor::from_vec(idx, out * out * op.channels * k * k, grids.device())?;
-        let cols = grids
-            .to_dtype(DType::F32)?
-            .index_select(&idx, 1)?
-            .reshape((b * out * out, op.channels * k * k))?;
-        cols.matmul(w)?
-            .reshape((b, out * out, op.filters))?
+    /// The same convolution as im2col + matmul + bias, in candle ops.
+    fn dense(op: &SparseConv, grids: &Tensor, w: &Tensor, bias: &Tensor) -> Result<Tensor> {
+        let (b, p) = (grids.dim(0)?, op.geometry.positions());
+        Im2col(op.geometry)
+            .forward(&grids.to_dtype(DType::F32)?)?
+            .matmul(w)?
+            .broadcast_add(bias)?
+            .reshape((b, p, op.filters))?
             .transpose(1, 2)?
             .contiguous()?
-            .reshape((b, op.filters * out * out))
+            .reshape((b, op.filters * p))
     }
 
     #[test]
-    fn equals_the_dense_convolution_forward_and_in_the_weight_gradient() -> Result<()> {
+    fn equals_the_dense_convolution_forward_and_in_the_weight_and_bias_gradients() -> Result<()> {
         let dev = Device::Cpu;
         // The first layer of the actor (3 × 57², [5, 8, 3]) and of a
         // two-robot critic, on grids with ~10 % of cells set and some 2s.
         for (channels, filters) in [(3, 8), (6, 16)] {
             let op = SparseConv {
-                channels,
-                size: 57,
-                kernel: 5,
-                stride: 3,
+                geometry: ConvGeometry {
+                    channels,
+                    size: 57,
+                    kernel: 5,
+                    stride: 3,
+                },
                 filters,
             };
             let b = 4;
             let u = Tensor::rand(0f32, 1.0, (b, channels * 57 * 57), &dev)?;
             let grids = (u.ge(0.9)?.to_dtype(DType::F32)? + u.ge(0.98)?.to_dtype(DType::F32)?)?.to_dtype(DType::U8)?;
             let w = Var::from_tensor(&Tensor::randn(0f32, 1.0, (channels * 25, filters), &dev)?)?;
+            let bias = Var::from_tensor(&Tensor::randn(0f32, 1.0, filters, &dev)?)?;
             let probe = Tensor::randn(0f32, 1.0, (b, filters * 18 * 18), &dev)?;
-            let sparse = op.forward(&grids, w.as_tensor())?;
-            let reference = dense(&op, &grids, w.as_tensor())?;
+            let sparse = op.forward(&grids, w.as_tensor(), bias.as_tensor())?;
+            let reference = dense(&op, &grids, w.as_tensor(), bias.as_tensor())?;
             assert_eq!(sparse.dims(), &[b, filters * 18 * 18]);
             let diff = (&sparse - &reference)?
                 .abs()?
@@ -211,13 +210,15 @@ mod tests {
             assert!(diff < 1e-4, "forward differs by {diff}");
             let gs = (&sparse * &probe)?.sum_all()?.backward()?;
             let gd = (&reference * &probe)?.sum_all()?.backward()?;
-            let (gs, gd) = (gs.get(w.as_tensor()).unwrap(), gd.get(w.as_tensor()).unwrap());
-            let scale = gd.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
-            let diff = (gs - gd)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
-            assert!(
-                scale > 1.0 && diff < 1e-4 * scale,
-                "weight gradient differs by {diff} (of {scale})"
-            );
+            for v in [&w, &bias] {
+                let (s, d) = (gs.get(v.as_tensor()).unwrap(), gd.get(v.as_tensor()).unwrap());
+                let scale = d.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+                let diff = (s - d)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+                assert!(
+                    scale > 1.0 && diff < 1e-4 * scale,
+                    "gradient differs by {diff} (of {scale})"
+                );
+            }
         }
         Ok(())
     }
@@ -225,10 +226,12 @@ mod tests {
     #[test]
     fn a_cell_falls_in_every_output_position_whose_window_holds_it() {
         let op = SparseConv {
-            channels: 1,
-            size: 57,
-            kernel: 5,
-            stride: 3,
+            geometry: ConvGeometry {
+                channels: 1,
+                size: 57,
+                kernel: 5,
+                stride: 3,
+            },
             filters: 1,
         };
         // Windows start at 0, 3, …, 51: cell 0 is only in the first, cell 4

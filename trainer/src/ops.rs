@@ -1,0 +1,273 @@
+//! Two candle custom ops whose backward passes are cheaper than the generic
+//! ones they replace (profile of the learner, session 6):
+//!
+//! * [`add_bias`]: `x [N, F] + b [F]`. As `broadcast_add`, the bias gradient
+//!   was a strided `sum_keepdim` over the broadcast rows, a tenth of the
+//!   learner's time; here it is a row-by-row sum.
+//! * [`im2col`]: the patches of a convolution, `[B, C·S·S]` →
+//!   `[B·P, C·k·k]`. As `index_select` with a gather index, the forward looked
+//!   up an index per element and the backward (`index_add`) copied a zero
+//!   tensor and scattered one element at a time, together a third of the
+//!   learner's time; here both copy the kernel's rows as runs.
+//!
+//! Both give exactly the values of the ops they replace, and their gradients
+//! up to the order of float summation, which the tests check.
+
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
+
+fn contiguous<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(data) = s else {
+        candle_core::bail!("{what}: needs f32")
+    };
+    let (start, end) = l
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg(format!("{what}: not contiguous")))?;
+    Ok(&data[start..end])
+}
+
+/// `x [N, F] + b [F]`, row by row.
+struct AddBias;
+
+impl CustomOp2 for AddBias {
+    fn name(&self) -> &'static str {
+        "towline-add-bias"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (x, b) = (contiguous(s1, l1, "add_bias x")?, contiguous(s2, l2, "add_bias b")?);
+        if b.is_empty() || x.len() % b.len() != 0 {
+            candle_core::bail!("add_bias: {:?} + {:?}", l1.dims(), l2.dims())
+        }
+        let mut y = x.to_vec();
+        for row in y.chunks_exact_mut(b.len()) {
+            for (v, bv) in row.iter_mut().zip(b) {
+                *v += bv;
+            }
+        }
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+
+    fn bwd(&self, _x: &Tensor, b: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let g = grad.flatten_all()?.to_vec1::<f32>()?;
+        let mut db = vec![0f32; b.elem_count()];
+        for row in g.chunks_exact(db.len()) {
+            for (d, gv) in db.iter_mut().zip(row) {
+                *d += gv;
+            }
+        }
+        Ok((Some(grad.clone()), Some(Tensor::from_vec(db, b.dims(), b.device())?)))
+    }
+}
+
+/// `x [N, F] + b [F]` (a contiguous `x`; any leading shape of N rows).
+pub fn add_bias(x: &Tensor, b: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op2(b, AddBias)
+}
+
+/// The shape of a convolution without padding over `[B, channels·size·size]`
+/// channel-major inputs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ConvGeometry {
+    /// Input channels.
+    pub channels: usize,
+    /// Input side.
+    pub size: usize,
+    /// Kernel side.
+    pub kernel: usize,
+    /// Stride.
+    pub stride: usize,
+}
+
+impl ConvGeometry {
+    /// Output side.
+    pub fn out(&self) -> usize {
+        (self.size - self.kernel) / self.stride + 1
+    }
+
+    /// Output positions (out²).
+    pub fn positions(&self) -> usize {
+        self.out() * self.out()
+    }
+
+    /// Values in one patch (channels · kernel²).
+    pub fn patch(&self) -> usize {
+        self.channels * self.kernel * self.kernel
+    }
+
+    /// Input values per sample.
+    pub fn cells(&self) -> usize {
+        self.channels * self.size * self.size
+    }
+
+    /// For each output position and each patch value (channel, kernel row,
+    /// kernel column), the input value it reads: the gather form of
+    /// [`Im2col`] (the exported ONNX graph's).
+    pub fn gather_index(&self) -> Vec<u32> {
+        let (s, k, st, out) = (self.size, self.kernel, self.stride, self.out());
+        let mut idx = Vec::with_capacity(self.positions() * self.patch());
+        for oy in 0..out {
+            for ox in 0..out {
+                for c in 0..self.channels {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            idx.push((c * s * s + (oy * st + ky) * s + ox * st + kx) as u32);
+                        }
+                    }
+                }
+            }
+        }
+        idx
+    }
+}
+
+/// The patches of a convolution: `[B, C·S·S]` → `[B·P, C·k·k]`, each row one
+/// output position's patch ordered (channel, kernel row, kernel column).
+#[derive(Clone, Copy, Debug)]
+pub struct Im2col(pub ConvGeometry);
+
+impl Im2col {
+    /// Calls `f(input offset, patch offset)` for every kernel row of every
+    /// output position of one sample: a run of `kernel` values.
+    fn for_each_run(&self, mut f: impl FnMut(usize, usize)) {
+        let ConvGeometry {
+            channels,
+            size: s,
+            kernel: k,
+            stride: st,
+        } = self.0;
+        let (out, patch) = (self.0.out(), self.0.patch());
+        for oy in 0..out {
+            for ox in 0..out {
+                let pos = oy * out + ox;
+                for c in 0..channels {
+                    for ky in 0..k {
+                        f(c * s * s + (oy * st + ky) * s + ox * st, pos * patch + (c * k + ky) * k);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Applies it to `x` `[B, C·S·S]`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.contiguous()?.apply_op1(*self)
+    }
+}
+
+impl CustomOp1 for Im2col {
+    fn name(&self) -> &'static str {
+        "towline-im2col"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous(s, l, "im2col")?;
+        let g = self.0;
+        if x.len() % g.cells() != 0 {
+            candle_core::bail!("im2col: {:?} does not fit {g:?}", l.dims())
+        }
+        let (b, rows, k) = (x.len() / g.cells(), g.positions() * g.patch(), g.kernel);
+        let mut cols = vec![0f32; b * rows];
+        for (xs, cs) in x.chunks_exact(g.cells()).zip(cols.chunks_exact_mut(rows)) {
+            self.for_each_run(|from, to| cs[to..to + k].copy_from_slice(&xs[from..from + k]));
+        }
+        Ok((CpuStorage::F32(cols), Shape::from((b * g.positions(), g.patch()))))
+    }
+
+    fn bwd(&self, x: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let dy = grad.flatten_all()?.to_vec1::<f32>()?;
+        let g = self.0;
+        let (rows, k) = (g.positions() * g.patch(), g.kernel);
+        let mut dx = vec![0f32; x.elem_count()];
+        for (ds, gs) in dx.chunks_exact_mut(g.cells()).zip(dy.chunks_exact(rows)) {
+            self.for_each_run(|from, to| {
+                for (d, gv) in ds[from..from + k].iter_mut().zip(&gs[to..to + k]) {
+                    *d += gv;
+                }
+            });
+        }
+        Ok(Some(Tensor::from_vec(dx, x.dims(), x.device())?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar()
+            .unwrap()
+    }
+
+    #[test]
+    fn add_bias_equals_broadcast_add_in_value_and_both_gradients() -> Result<()> {
+        let dev = Device::Cpu;
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (37, 6), &dev)?)?;
+        let b = Var::from_tensor(&Tensor::randn(0f32, 1.0, 6, &dev)?)?;
+        let probe = Tensor::randn(0f32, 1.0, (37, 6), &dev)?;
+        let ours = add_bias(x.as_tensor(), b.as_tensor())?;
+        let reference = x.as_tensor().broadcast_add(b.as_tensor())?;
+        assert_eq!(max_diff(&ours, &reference), 0.0);
+        let go = (&ours * &probe)?.sum_all()?.backward()?;
+        let gr = (&reference * &probe)?.sum_all()?.backward()?;
+        for v in [&x, &b] {
+            let (a, r) = (go.get(v.as_tensor()).unwrap(), gr.get(v.as_tensor()).unwrap());
+            assert!(max_diff(a, r) < 1e-5, "{}", max_diff(a, r));
+        }
+        assert!(add_bias(x.as_tensor(), &Tensor::zeros(4, candle_core::DType::F32, &dev)?).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn the_gather_index_reads_each_positions_patch_in_channel_row_column_order() {
+        // One 4×4 channel, 2×2 kernels at stride 2: four positions, each
+        // reading its 2×2 block row by row.
+        let g = ConvGeometry {
+            channels: 1,
+            size: 4,
+            kernel: 2,
+            stride: 2,
+        };
+        assert_eq!(
+            g.gather_index(),
+            vec![0, 1, 4, 5, 2, 3, 6, 7, 8, 9, 12, 13, 10, 11, 14, 15]
+        );
+        // Two channels: the second channel's cells follow the first's.
+        let g2 = ConvGeometry { channels: 2, ..g };
+        assert_eq!(&g2.gather_index()[..8], &[0, 1, 4, 5, 16, 17, 20, 21]);
+    }
+
+    #[test]
+    fn im2col_equals_the_gather_it_replaces_and_its_gradient_is_the_scatter() -> Result<()> {
+        let dev = Device::Cpu;
+        // The actor's second layer: 8 channels of 18², kernel 3, stride 2.
+        let geometry = ConvGeometry {
+            channels: 8,
+            size: 18,
+            kernel: 3,
+            stride: 2,
+        };
+        let op = Im2col(geometry);
+        let b = 3;
+        let idx = Tensor::from_vec(geometry.gather_index(), 64 * 72, &dev)?;
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, 8 * 18 * 18), &dev)?)?;
+        let ours = op.forward(x.as_tensor())?;
+        let reference = x.as_tensor().index_select(&idx, 1)?.reshape((b * 64, 72))?;
+        assert_eq!(ours.dims(), &[b * 64, 72]);
+        assert_eq!(max_diff(&ours, &reference), 0.0);
+        let probe = Tensor::randn(0f32, 1.0, (b * 64, 72), &dev)?;
+        let go = (&ours * &probe)?.sum_all()?.backward()?;
+        let gr = (&reference * &probe)?.sum_all()?.backward()?;
+        let (a, r) = (go.get(x.as_tensor()).unwrap(), gr.get(x.as_tensor()).unwrap());
+        assert!(max_diff(a, r) < 1e-5, "{}", max_diff(a, r));
+        Ok(())
+    }
+}
