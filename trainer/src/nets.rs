@@ -14,7 +14,7 @@ use rand_distr::StandardNormal;
 
 use towline_server::world::observe::{GRID_CHANNELS, GRID_SIZE};
 
-use crate::ops::{add_bias, ConvGeometry, Im2col};
+use crate::ops::{add_bias, relu, ConvGeometry, Im2col};
 use crate::sparse_conv::SparseConv;
 
 /// Layers of the grid CNN: (kernel, filters, stride).
@@ -149,8 +149,7 @@ impl Conv {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (b, p) = (x.dim(0)?, self.geometry.positions());
         let cols = Im2col(self.geometry).forward(x)?;
-        add_bias(&cols.matmul(&self.w)?, &self.b)?
-            .relu()?
+        relu(&add_bias(&cols.matmul(&self.w)?, &self.b)?)?
             .reshape((b, p, self.filters))?
             .transpose(1, 2)?
             .contiguous()?
@@ -164,7 +163,7 @@ impl Conv {
             geometry: self.geometry,
             filters: self.filters,
         };
-        sparse.forward(grids, &self.w, &self.b)?.relu()
+        relu(&sparse.forward(grids, &self.w, &self.b)?)
     }
 }
 
@@ -269,7 +268,7 @@ impl Head {
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         self.out
-            .forward(&self.l2.forward(&self.l1.forward(x)?.relu()?)?.relu()?)
+            .forward(&relu(&self.l2.forward(&relu(&self.l1.forward(x)?)?)?)?)
     }
 }
 
@@ -338,7 +337,7 @@ impl Body {
     /// The feed-forward part: vector `[B, V]`, grids `[B, C·57·57]` (u8
     /// cells, 0/1) → the GRU's input `[B, H + CNN out]`.
     pub fn encode(&self, vector: &Tensor, grids: &Tensor) -> Result<Tensor> {
-        let v = self.mlp2.forward(&self.mlp1.forward(vector)?.relu()?)?.relu()?;
+        let v = relu(&self.mlp2.forward(&relu(&self.mlp1.forward(vector)?)?)?)?;
         let (first, rest) = self
             .convs
             .split_first()

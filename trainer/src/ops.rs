@@ -1,5 +1,5 @@
-//! Two candle custom ops whose backward passes are cheaper than the generic
-//! ones they replace (profile of the learner, session 6):
+//! Candle custom ops whose backward passes are cheaper than the generic ones
+//! they replace (profile of the learner, session 6):
 //!
 //! * [`add_bias`]: `x [N, F] + b [F]`. As `broadcast_add`, the bias gradient
 //!   was a strided `sum_keepdim` over the broadcast rows, a tenth of the
@@ -9,6 +9,9 @@
 //!   up an index per element and the backward (`index_add`) copied a zero
 //!   tensor and scattered one element at a time, together a third of the
 //!   learner's time; here both copy the kernel's rows as runs.
+//! * [`relu`]: candle's backward built a zero tensor, compared, converted
+//!   the mask to floats and multiplied (four passes, 8 % of the time); here
+//!   one pass keeps the gradient where the output is positive.
 //!
 //! Both give exactly the values of the ops they replace, and their gradients
 //! up to the order of float summation, which the tests check.
@@ -62,6 +65,37 @@ impl CustomOp2 for AddBias {
 /// `x [N, F] + b [F]` (a contiguous `x`; any leading shape of N rows).
 pub fn add_bias(x: &Tensor, b: &Tensor) -> Result<Tensor> {
     x.contiguous()?.apply_op2(b, AddBias)
+}
+
+/// `max(x, 0)`.
+struct Relu;
+
+impl CustomOp1 for Relu {
+    fn name(&self) -> &'static str {
+        "towline-relu"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous(s, l, "relu")?;
+        Ok((
+            CpuStorage::F32(x.iter().map(|v| v.max(0.0)).collect()),
+            l.shape().clone(),
+        ))
+    }
+
+    fn bwd(&self, x: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let (y, g) = (
+            res.flatten_all()?.to_vec1::<f32>()?,
+            grad.flatten_all()?.to_vec1::<f32>()?,
+        );
+        let dx: Vec<f32> = y.iter().zip(&g).map(|(&y, &g)| if y > 0.0 { g } else { 0.0 }).collect();
+        Ok(Some(Tensor::from_vec(dx, x.dims(), x.device())?))
+    }
+}
+
+/// `max(x, 0)` elementwise (f32).
+pub fn relu(x: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op1(Relu)
 }
 
 /// The shape of a convolution without padding over `[B, channels·size·size]`
@@ -223,6 +257,20 @@ mod tests {
             assert!(max_diff(a, r) < 1e-5, "{}", max_diff(a, r));
         }
         assert!(add_bias(x.as_tensor(), &Tensor::zeros(4, candle_core::DType::F32, &dev)?).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn relu_equals_candles_in_value_and_gradient() -> Result<()> {
+        let dev = Device::Cpu;
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (9, 7), &dev)?)?;
+        let probe = Tensor::randn(0f32, 1.0, (9, 7), &dev)?;
+        let (ours, reference) = (relu(x.as_tensor())?, x.as_tensor().relu()?);
+        assert_eq!(max_diff(&ours, &reference), 0.0);
+        let go = (&ours * &probe)?.sum_all()?.backward()?;
+        let gr = (&reference * &probe)?.sum_all()?.backward()?;
+        let (a, r) = (go.get(x.as_tensor()).unwrap(), gr.get(x.as_tensor()).unwrap());
+        assert_eq!(max_diff(a, r), 0.0);
         Ok(())
     }
 

@@ -42,14 +42,23 @@ impl SparseConv {
     /// of one sample's grids and every output position it falls in.
     fn for_each_tap(&self, grids: &[u8], mut f: impl FnMut(usize, usize, f32)) {
         let (size, k, out) = (self.geometry.size, self.geometry.kernel, self.geometry.out());
-        for (cell, &v) in grids.iter().enumerate() {
-            if v == 0 {
-                continue;
+        // Most cells are empty: skip them eight at a time.
+        for (w, word) in grids.chunks(8).enumerate() {
+            if let Ok(bytes) = <[u8; 8]>::try_from(word) {
+                if u64::from_ne_bytes(bytes) == 0 {
+                    continue;
+                }
             }
-            let (c, y, x) = (cell / (size * size), cell / size % size, cell % size);
-            for (oy, ky) in self.covering(y) {
-                for (ox, kx) in self.covering(x) {
-                    f((c * k + ky) * k + kx, oy * out + ox, f32::from(v));
+            for (i, &v) in word.iter().enumerate() {
+                if v == 0 {
+                    continue;
+                }
+                let cell = w * 8 + i;
+                let (c, y, x) = (cell / (size * size), cell / size % size, cell % size);
+                for (oy, ky) in self.covering(y) {
+                    for (ox, kx) in self.covering(x) {
+                        f((c * k + ky) * k + kx, oy * out + ox, f32::from(v));
+                    }
                 }
             }
         }
