@@ -76,13 +76,62 @@ pub fn write(csv: &Path, out: &Path) -> Result<()> {
     ]
     .iter()
     .map(|(title, column)| {
+        let y = p.column(column)?;
+        let mut series = vec![(
+            "per update".to_string(),
+            x.iter().copied().zip(y.iter().copied()).collect(),
+        )];
+        if y.len() >= 2 * SMOOTHING {
+            series.push((
+                format!("mean of {SMOOTHING} updates"),
+                x.iter().copied().zip(rolling_mean(&y, SMOOTHING)).collect(),
+            ));
+        }
         Ok(Panel {
             title: title.to_string(),
-            series: vec![(String::new(), x.iter().copied().zip(p.column(column)?).collect())],
+            series,
         })
     })
     .collect::<Result<Vec<_>>>()?;
     write_panels(out, "agent-steps", &panels)
+}
+
+/// Updates per point of the smoothed training curves: single updates'
+/// success rates (a dozen episodes each) swing between 0 and 1.
+const SMOOTHING: usize = 50;
+
+/// The mean of each value and up to `window − 1` values before it (skipping
+/// non-finite ones; NaN where all are).
+fn rolling_mean(y: &[f64], window: usize) -> Vec<f64> {
+    (0..y.len())
+        .map(|i| {
+            let w = y[i.saturating_sub(window - 1)..=i].iter().filter(|v| v.is_finite());
+            let (sum, n) = w.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+            if n == 0 {
+                f64::NAN
+            } else {
+                sum / n as f64
+            }
+        })
+        .collect()
+}
+
+/// An axis value in few characters: 1.5 M, 250 k, 0.42.
+fn compact(v: f64) -> String {
+    let a = v.abs();
+    if a >= 1e6 {
+        format!("{:.1} M", v / 1e6)
+    } else if a >= 1e4 {
+        format!("{:.0} k", v / 1e3)
+    } else if a >= 100.0 || v == v.trunc() {
+        format!("{v:.0}")
+    } else if a >= 1.0 {
+        format!("{v:.1}")
+    } else if a >= 0.1 {
+        format!("{v:.2}")
+    } else {
+        format!("{v:.3}")
+    }
 }
 
 /// Writes panels side by side (two per row) as PNG or SVG, atomically.
@@ -144,11 +193,20 @@ fn draw<DB: DrawingBackend>(
         chart
             .configure_mesh()
             .x_desc(x_label)
+            .x_label_formatter(&|x| compact(*x))
+            .y_label_formatter(&|y| compact(*y))
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(|e| err(&e))?;
+        // A smoothed companion: its raw series drawn faint beneath it.
+        let smoothed = panel.series.len() == 2 && panel.series[1].0.starts_with("mean of");
         for (k, (label, pts)) in panel.series.iter().enumerate() {
             let color = COLORS[k % COLORS.len()];
+            let color = if smoothed && k == 0 {
+                color.mix(0.25)
+            } else {
+                color.to_rgba()
+            };
             let line = pts.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite());
             let drawn = chart
                 .draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))
@@ -176,4 +234,29 @@ fn draw<DB: DrawingBackend>(
     }
     root.present().map_err(|e| err(&e))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_rolling_mean_averages_the_window_before_each_point_and_skips_gaps() {
+        let m = rolling_mean(&[1.0, 3.0, f64::NAN, 5.0, 7.0], 2);
+        assert_eq!(m[..2], [1.0, 2.0]);
+        assert_eq!(m[2], 3.0);
+        assert_eq!(m[3..], [5.0, 6.0]);
+        assert!(rolling_mean(&[f64::NAN], 3)[0].is_nan());
+    }
+
+    #[test]
+    fn axis_values_are_compact() {
+        assert_eq!(compact(1_500_000.0), "1.5 M");
+        assert_eq!(compact(250_000.0), "250 k");
+        assert_eq!(compact(400.0), "400");
+        assert_eq!(compact(3.0), "3");
+        assert_eq!(compact(2.5), "2.5");
+        assert_eq!(compact(0.42), "0.42");
+        assert_eq!(compact(0.015), "0.015");
+    }
 }
