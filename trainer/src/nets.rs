@@ -5,7 +5,7 @@
 //! im2col + matmul (candle's conv2d weight gradient is a performance cliff); concat →
 //! one GRU layer (gate order r, z, n as PyTorch) with layer norm on its
 //! output; then heads of 2×128 ReLU. The actor's heads give the Gaussian's
-//! mean and std (std = 0.05 + 0.45·σ(x), bounded and smooth); the critic has hidden sizes doubled and
+//! mean and std (std = 0.05 + 0.95·σ(x), bounded and smooth); the critic has hidden sizes doubled and
 //! one value head. Orthogonal initialisation throughout.
 
 use candle_core::{DType, Device, Result, Tensor, Var, D};
@@ -385,11 +385,13 @@ pub const STD_MIN: f64 = 0.05;
 /// steps). Both bounds are a sigmoid's, not a clip: under a clip, a std
 /// pushed past the bound by the entropy bonus gets no gradient back (the
 /// stage-1 actor after 1.28 M steps sat at exactly 1.0 for most inputs,
-/// its exploration stuck at the widest). 0.5 as in the reference MAPPO's
-/// Gaussian head (`std_y_coef`): at 1.0 a third of each dimension's samples
-/// fell outside the limits, and after 1.4 M steps the stage-1 actor's
-/// training success (~40 %) still trailed its deterministic one (46 %).
-pub const STD_MAX: f64 = 0.5;
+/// its exploration stuck at the widest). 1.0, the bound the committed
+/// stage-1 checkpoint was trained with: session 5 set 0.5 (the reference
+/// MAPPO's `std_y_coef`; at 1.0 a third of each dimension's samples fall
+/// outside the limits), and every run resumed from that checkpoint with
+/// 0.5 lost success on 1,024 maps instead of gaining (40.0 % → 39.2 % and
+/// 37.0 %, session 5; → 37.5 % at 1.77 M and 35.4 % at 2.11 M, session 6).
+pub const STD_MAX: f64 = 1.0;
 
 /// One convolution's tensors, for export.
 pub struct ConvParts<'a> {

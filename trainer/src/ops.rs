@@ -18,14 +18,21 @@
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
 
-fn contiguous<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let CpuStorage::F32(data) = s else {
-        candle_core::bail!("{what}: needs f32")
-    };
-    let (start, end) = l
+/// The part of a storage's `data` a contiguous `layout` covers; `what`
+/// names it in the error for a strided one.
+pub(crate) fn contiguous<'a, T>(data: &'a [T], layout: &Layout, what: &str) -> Result<&'a [T]> {
+    let (start, end) = layout
         .contiguous_offsets()
         .ok_or_else(|| candle_core::Error::Msg(format!("{what}: not contiguous")))?;
     Ok(&data[start..end])
+}
+
+/// [`contiguous`] for an f32 storage.
+fn f32s<'a>(s: &'a CpuStorage, layout: &Layout, what: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(data) = s else {
+        candle_core::bail!("{what}: needs f32")
+    };
+    contiguous(data, layout, what)
 }
 
 /// `x [N, F] + b [F]`, row by row.
@@ -37,7 +44,7 @@ impl CustomOp2 for AddBias {
     }
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (x, b) = (contiguous(s1, l1, "add_bias x")?, contiguous(s2, l2, "add_bias b")?);
+        let (x, b) = (f32s(s1, l1, "add_bias x")?, f32s(s2, l2, "add_bias b")?);
         if b.is_empty() || x.len() % b.len() != 0 {
             candle_core::bail!("add_bias: {:?} + {:?}", l1.dims(), l2.dims())
         }
@@ -76,7 +83,7 @@ impl CustomOp1 for Relu {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous(s, l, "relu")?;
+        let x = f32s(s, l, "relu")?;
         Ok((
             CpuStorage::F32(x.iter().map(|v| v.max(0.0)).collect()),
             l.shape().clone(),
@@ -194,7 +201,7 @@ impl CustomOp1 for Im2col {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous(s, l, "im2col")?;
+        let x = f32s(s, l, "im2col")?;
         let g = self.0;
         if x.len() % g.cells() != 0 {
             candle_core::bail!("im2col: {:?} does not fit {g:?}", l.dims())

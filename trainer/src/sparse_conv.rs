@@ -14,7 +14,7 @@
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
-use crate::ops::ConvGeometry;
+use crate::ops::{contiguous, ConvGeometry};
 
 /// One convolution of `[B, channels·size·size]` u8 grids (channel-major)
 /// with a weight `[channels·k·k, filters]` and a bias `[filters]` →
@@ -71,13 +71,6 @@ impl SparseConv {
     }
 }
 
-fn contiguous<'a, T>(data: &'a [T], layout: &Layout, what: &str) -> Result<&'a [T]> {
-    let (start, end) = layout
-        .contiguous_offsets()
-        .ok_or_else(|| candle_core::Error::Msg(format!("sparse conv: {what} is not contiguous")))?;
-    Ok(&data[start..end])
-}
-
 impl CustomOp3 for SparseConv {
     fn name(&self) -> &'static str {
         "towline-sparse-conv"
@@ -95,8 +88,11 @@ impl CustomOp3 for SparseConv {
         let (CpuStorage::U8(grids), CpuStorage::F32(w), CpuStorage::F32(bias)) = (s1, s2, s3) else {
             candle_core::bail!("sparse conv: needs u8 grids and an f32 weight and bias")
         };
-        let grids = contiguous(grids, l1, "grids")?;
-        let (w, bias) = (contiguous(w, l2, "weight")?, contiguous(bias, l3, "bias")?);
+        let grids = contiguous(grids, l1, "sparse conv grids")?;
+        let (w, bias) = (
+            contiguous(w, l2, "sparse conv weight")?,
+            contiguous(bias, l3, "sparse conv bias")?,
+        );
         let (g, f) = (self.geometry, self.filters);
         let p = g.positions();
         if grids.len() % g.cells() != 0 || w.len() != g.patch() * f || bias.len() != f {
