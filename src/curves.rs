@@ -83,7 +83,7 @@ pub fn write(csv: &Path, out: &Path) -> Result<()> {
         )];
         if y.len() >= 2 * SMOOTHING {
             series.push((
-                format!("mean of {SMOOTHING} updates"),
+                smoothed_label(),
                 x.iter().copied().zip(rolling_mean(&y, SMOOTHING)).collect(),
             ));
         }
@@ -99,6 +99,12 @@ pub fn write(csv: &Path, out: &Path) -> Result<()> {
 /// Updates per point of the smoothed training curves: single updates'
 /// success rates (a dozen episodes each) swing between 0 and 1.
 const SMOOTHING: usize = 50;
+
+/// The legend label of a smoothed training curve; [`draw`] draws the raw
+/// series before a series so labelled faintly.
+fn smoothed_label() -> String {
+    format!("mean of {SMOOTHING} updates")
+}
 
 /// The mean of each value and up to `window − 1` values before it (skipping
 /// non-finite ones; NaN where all are).
@@ -199,7 +205,7 @@ fn draw<DB: DrawingBackend>(
             .draw()
             .map_err(|e| err(&e))?;
         // A smoothed companion: its raw series drawn faint beneath it.
-        let smoothed = panel.series.len() == 2 && panel.series[1].0.starts_with("mean of");
+        let smoothed = panel.series.len() == 2 && panel.series[1].0 == smoothed_label();
         for (k, (label, pts)) in panel.series.iter().enumerate() {
             let color = COLORS[k % COLORS.len()];
             let color = if smoothed && k == 0 {
