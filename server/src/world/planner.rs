@@ -1,6 +1,14 @@
 //! The load's global planner: A* on an occupancy grid of the map whose
 //! obstacles are inflated by the load's footprint, run once at episode start,
 //! and the local goal that walks along the resulting path.
+//!
+//! The search is clearance-aware (a costmap, as in ROS navigation's inflation
+//! layer): which maps have a path is decided by the inflated obstacles alone,
+//! but a step that passes within [`COMFORT_MARGIN`] of an inflated obstacle
+//! costs more, so the path keeps to the middle of free space wherever the map
+//! leaves room. A shortest (taut-string) path grazes every corner it turns
+//! round with [`INFLATION_MARGIN`] to spare, and a towed load cuts inside its
+//! tower's turns, so such paths lead the load into the obstacle corners.
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
@@ -14,14 +22,21 @@ pub const GRID_RESOLUTION: f32 = 0.1;
 /// Clearance added to the load's circumradius when inflating obstacles (m).
 pub const INFLATION_MARGIN: f32 = 0.05;
 
+/// Clearance beyond the inflation (m) below which a step costs more.
+pub const COMFORT_MARGIN: f32 = 1.3;
+/// Extra cost per metre of a step at zero clearance, relative to 1 in the
+/// open; it falls off quadratically to 0 at [`COMFORT_MARGIN`].
+pub const PROXIMITY_WEIGHT: f32 = 25.0;
+
 /// How far obstacles are inflated for a square load of edge `load_size`: its
 /// circumradius (the load may turn) plus [`INFLATION_MARGIN`].
 pub fn inflation_for(load_size: f32) -> f32 {
     load_size * std::f32::consts::FRAC_1_SQRT_2 + INFLATION_MARGIN
 }
 
-/// A boolean occupancy grid of the arena: a cell is blocked when its centre is
-/// within the inflation radius of an obstacle or of the arena boundary.
+/// An occupancy grid of the arena: a cell is blocked when its centre is
+/// within the inflation radius of an obstacle or of the arena boundary; a free
+/// cell has a step cost that grows as its centre nears a blocked region.
 #[derive(Clone, Debug)]
 pub struct OccupancyGrid {
     /// Cell size (m).
@@ -31,6 +46,14 @@ pub struct OccupancyGrid {
     /// Cells along y.
     pub ny: usize,
     blocked: Vec<bool>,
+    /// Cost per metre of travel through each cell (1 in the open).
+    cost: Vec<f32>,
+}
+
+/// Cost per metre at `clearance` (m) beyond the inflation.
+fn cost_at(clearance: f32) -> f32 {
+    let shortfall = ((COMFORT_MARGIN - clearance) / COMFORT_MARGIN).clamp(0.0, 1.0);
+    1.0 + PROXIMITY_WEIGHT * shortfall * shortfall
 }
 
 impl OccupancyGrid {
@@ -39,36 +62,40 @@ impl OccupancyGrid {
     pub fn new(width: f32, height: f32, obstacles: &[Rect], inflation: f32, resolution: f32) -> Self {
         let nx = (width / resolution).ceil().max(1.0) as usize;
         let ny = (height / resolution).ceil().max(1.0) as usize;
-        let mut blocked = vec![false; nx * ny];
+        let centre = |i: usize, j: usize| Vec2::new((i as f32 + 0.5) * resolution, (j as f32 + 0.5) * resolution);
+        // Distance from each cell centre to the nearest boundary or obstacle,
+        // exact within reach of the comfort margin (further is all the same).
+        let reach = inflation + COMFORT_MARGIN;
+        let mut distance = vec![reach; nx * ny];
         for j in 0..ny {
             for i in 0..nx {
-                let c = Vec2::new((i as f32 + 0.5) * resolution, (j as f32 + 0.5) * resolution);
-                if c.x < inflation || c.y < inflation || c.x > width - inflation || c.y > height - inflation {
-                    blocked[j * nx + i] = true;
-                }
+                let c = centre(i, j);
+                let d = c.x.min(c.y).min(width - c.x).min(height - c.y);
+                distance[j * nx + i] = d.min(reach);
             }
         }
         for o in obstacles {
-            let r = o.bounding_radius() + inflation;
+            let r = o.bounding_radius() + reach;
             let p = o.pose.position();
             let i0 = ((p.x - r) / resolution).floor().max(0.0) as usize;
             let j0 = ((p.y - r) / resolution).floor().max(0.0) as usize;
-            let i1 = (((p.x + r) / resolution).ceil() as usize).min(nx);
-            let j1 = (((p.y + r) / resolution).ceil() as usize).min(ny);
+            let i1 = (((p.x + r) / resolution).ceil().max(0.0) as usize).min(nx);
+            let j1 = (((p.y + r) / resolution).ceil().max(0.0) as usize).min(ny);
             for j in j0..j1 {
                 for i in i0..i1 {
-                    let c = Vec2::new((i as f32 + 0.5) * resolution, (j as f32 + 0.5) * resolution);
-                    if o.distance_to_point(c) <= inflation {
-                        blocked[j * nx + i] = true;
-                    }
+                    let d = &mut distance[j * nx + i];
+                    *d = d.min(o.distance_to_point(centre(i, j)));
                 }
             }
         }
+        let blocked = distance.iter().map(|&d| d <= inflation).collect();
+        let cost = distance.iter().map(|&d| cost_at(d - inflation)).collect();
         Self {
             resolution,
             nx,
             ny,
             blocked,
+            cost,
         }
     }
 
@@ -96,8 +123,27 @@ impl OccupancyGrid {
         (0..=n).all(|k| self.is_free(a + (b - a) * (k as f32 / n as f32)))
     }
 
-    /// A* from `start` to `goal` (8-connected, no corner cutting), then
-    /// shortened by line-of-sight; the polyline starts at `start` and ends at
+    /// The cost of travelling the segment `a`–`b`: its length weighted by the
+    /// cells it passes through, sampled every half cell (midpoint rule).
+    /// Infinite when it leaves the free cells.
+    pub fn segment_cost(&self, a: Vec2, b: Vec2) -> f32 {
+        let length = (b - a).length();
+        let n = (length / (0.5 * self.resolution)).ceil().max(1.0) as usize;
+        let per_sample = length / n as f32;
+        (0..n)
+            .map(|k| {
+                let p = a + (b - a) * ((k as f32 + 0.5) / n as f32);
+                match self.cell_of(p) {
+                    Some((i, j)) if !self.blocked[j * self.nx + i] => self.cost[j * self.nx + i] * per_sample,
+                    _ => f32::INFINITY,
+                }
+            })
+            .sum()
+    }
+
+    /// A* from `start` to `goal` over the cell costs (8-connected, no corner
+    /// cutting), then shortened wherever a straight segment costs no more than
+    /// the stretch it replaces; the polyline starts at `start` and ends at
     /// `goal`. `None` when either end is blocked or no path exists.
     pub fn plan(&self, start: Vec2, goal: Vec2) -> Option<Path> {
         let (si, sj) = self.cell_of(start)?;
@@ -146,7 +192,7 @@ impl OccupancyGrid {
                 } else {
                     1.0
                 };
-                let ng = g[cell] + step;
+                let ng = g[cell] + step * 0.5 * (self.cost[cell] + self.cost[idx(ni, nj)]);
                 if ng < g[idx(ni, nj)] {
                     g[idx(ni, nj)] = ng;
                     parent[idx(ni, nj)] = cell;
@@ -179,14 +225,23 @@ impl OccupancyGrid {
         Some(Path::new(self.shortcut(&raw)))
     }
 
-    /// Greedy line-of-sight shortening: from each kept point jump to the
-    /// farthest later point visible from it.
+    /// Greedy shortening: from each kept point jump to the farthest later
+    /// point whose straight segment is free and costs no more than the raw
+    /// stretch between them (so a shortcut never trades clearance for length).
     fn shortcut(&self, raw: &[Vec2]) -> Vec<Vec2> {
+        // raw_cost[k]: cost of the raw polyline from raw[0] to raw[k].
+        let mut raw_cost = vec![0.0f32; raw.len()];
+        for k in 1..raw.len() {
+            raw_cost[k] = raw_cost[k - 1] + self.segment_cost(raw[k - 1], raw[k]).min(f32::MAX);
+        }
         let mut out = vec![raw[0]];
         let mut i = 0;
         while i + 1 < raw.len() {
             let mut j = raw.len() - 1;
-            while j > i + 1 && !self.segment_free(raw[i], raw[j]) {
+            while j > i + 1
+                && !(self.segment_free(raw[i], raw[j])
+                    && self.segment_cost(raw[i], raw[j]) <= (raw_cost[j] - raw_cost[i]) * (1.0 + 1e-4))
+            {
                 j -= 1;
             }
             out.push(raw[j]);
@@ -312,6 +367,53 @@ mod tests {
         let full = Rect::new(Pose2::new(5.0, 5.0, 0.0), 1.0, 10.0);
         let grid = OccupancyGrid::new(10.0, 10.0, &[full], 0.4, 0.1);
         assert!(grid.plan(Vec2::new(2.0, 5.0), Vec2::new(8.0, 5.0)).is_none());
+    }
+
+    /// Distance from `obstacle` to the nearest point of `path`, sampled every 1 cm.
+    fn closest_approach(path: &Path, obstacle: &Rect) -> f32 {
+        let n = (path.length() / 0.01) as usize;
+        (0..=n)
+            .map(|k| obstacle.distance_to_point(path.point_at(k as f32 * 0.01)))
+            .fold(f32::INFINITY, f32::min)
+    }
+
+    #[test]
+    fn path_keeps_comfort_clearance_where_the_map_has_room() {
+        // One obstacle in the straight line from start to goal, open space around.
+        let block = Rect::new(Pose2::new(5.0, 5.0, 0.0), 1.0, 1.0);
+        let inflation = 0.4;
+        let grid = OccupancyGrid::new(10.0, 10.0, &[block], inflation, 0.1);
+        let (start, goal) = (Vec2::new(2.0, 5.2), Vec2::new(8.0, 5.2));
+        let path = grid.plan(start, goal).expect("path round the block");
+        let clearance = closest_approach(&path, &block);
+        // A taut string would pass at the inflation radius (0.4 m); the
+        // costmap keeps at least half the comfort margin in the open ...
+        assert!(
+            clearance > inflation + 0.5 * COMFORT_MARGIN,
+            "closest approach {clearance} m"
+        );
+        // ... for a detour of at most a quarter: the taut path is ~6.4 m here.
+        assert!(path.length() < 8.0, "length {}", path.length());
+        for w in path.points.windows(2) {
+            assert!(grid.segment_free(w[0], w[1]));
+        }
+        // Through a doorway narrower than twice the comfort margin (a wall of
+        // blocks at x = 5 with a 2 m gap, y 4–6) the path still exists and
+        // crosses the middle; a taut string would graze the gap's corners.
+        let wall: Vec<Rect> = [0.5, 1.5, 2.5, 3.5, 6.5, 7.5, 8.5, 9.5]
+            .iter()
+            .map(|&y| Rect::new(Pose2::new(5.0, y, 0.0), 1.0, 1.0))
+            .collect();
+        let grid = OccupancyGrid::new(10.0, 10.0, &wall, inflation, 0.1);
+        let path = grid
+            .plan(Vec2::new(2.0, 2.0), Vec2::new(8.0, 8.0))
+            .expect("path through the doorway");
+        let n = (path.length() / 0.01) as usize;
+        let crossing = (0..=n)
+            .map(|k| path.point_at(k as f32 * 0.01))
+            .find(|p| p.x >= 5.0)
+            .expect("path crosses x = 5");
+        assert!((crossing.y - 5.0).abs() < 0.15, "doorway crossed at y = {}", crossing.y);
     }
 
     #[test]
