@@ -1,6 +1,7 @@
-//! towline-trainer: learning and evaluating decentralized towing policies.
-//! For now it holds the evaluation that reproduces the paper's Table I
-//! ([`eval`]); MAPPO and the curriculum arrive with their issue.
+//! towline-trainer: learning and evaluating decentralized towing policies:
+//! MAPPO ([`mappo`]) over rollouts of the training plane ([`rollout`],
+//! [`env`]), the curriculum ([`run`]), ONNX export ([`onnx`]) and the
+//! evaluation that reproduces the paper's Table I ([`eval`]).
 #![warn(missing_docs)]
 
 pub mod adam;
@@ -11,6 +12,7 @@ pub mod nets;
 pub mod onnx;
 pub mod ops;
 pub mod policy;
+pub mod rollout;
 pub mod run;
 pub mod sparse_conv;
 pub mod tensorboard;

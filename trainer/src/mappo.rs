@@ -15,20 +15,20 @@
 //! A = E·n agents.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
-use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
-use towline_proto::v1 as pb;
-use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
+use towline_server::world::observe::VECTOR_DIM;
 
 use crate::adam::Adam;
-use crate::env::{Batch, BatchEnv, EnvError, ServerSpec};
+use crate::env::{BatchEnv, EnvError, ServerSpec};
 use crate::nets::{gaussian_entropy, gaussian_kl, gaussian_log_prob, Actor, Critic};
+use crate::rollout::{Collector, PerStep, Rollout, StepEnd, ACTION, ACTOR_H, CRITIC_H, GRID};
 use crate::value_norm::ValueNorm;
 
 // ------------------------------------------------------------------ config
@@ -103,6 +103,18 @@ pub struct PpoConfig {
     /// order). Default 2, the cores of the project's machine; the result
     /// depends on this number, not on the machine.
     pub learner_threads: usize,
+    /// Collect the next rollout on its own thread while the learner updates
+    /// on this one. The next rollout is then collected with a snapshot of
+    /// the networks from before the update, so its data is one update stale
+    /// (PPO's ratio is taken against the log-probabilities it was sampled
+    /// with, so the objective stays correct). Default false: on the
+    /// project's 2-core machine with the embedded server the learner keeps
+    /// both cores busy already, and overlapping measured 780–890 agent-steps/s
+    /// against 840 in turn (the rollout took 0.8–1.0 s beside the learner
+    /// instead of 0.3 s alone, and slowed it by 0.2–0.4 s). It pays where
+    /// the episodes step elsewhere (`--servers` on other machines) or where
+    /// there are cores to spare.
+    pub overlap: bool,
 }
 
 impl Default for PpoConfig {
@@ -132,6 +144,7 @@ impl Default for PpoConfig {
             critic_privileged: true,
             critic_reset: true,
             learner_threads: 2,
+            overlap: false,
         }
     }
 }
@@ -214,9 +227,10 @@ pub struct UpdateLog {
     pub distill_loss: f32,
     /// charts/sps: agent-steps per second of wall time.
     pub sps: f32,
-    /// Seconds spent stepping environments in this update.
+    /// Seconds the rollout learned on took to collect (with `overlap`, on
+    /// its own thread during the previous update).
     pub env_seconds: f32,
-    /// Seconds spent learning in this update.
+    /// Seconds this update's learning took.
     pub learn_seconds: f32,
 }
 
@@ -242,69 +256,7 @@ pub enum TrainError {
     },
 }
 
-// ------------------------------------------------------------------ storage
-
-/// One value per episode per step, `[T][E]`.
-type PerStep = Vec<Vec<f32>>;
-
-/// One rollout, step-major.
-struct Rollout {
-    vectors: Vec<Vec<f32>>,        // [T][A·10]
-    grids: Vec<Vec<u8>>,           // [T][A·C·57·57]
-    global: Vec<Vec<f32>>,         // [T][E·Dc]
-    actor_h: Vec<Vec<f32>>,        // [T][A·128] (state before the step)
-    teacher_h: Vec<Vec<Vec<f32>>>, // [T][K][A·128] frozen actors' states
-    critic_h: Vec<Vec<f32>>,       // [T][E·256]
-    starts: Vec<Vec<bool>>,        // [T][E]: the step begins a new episode
-    actions: Vec<Vec<f32>>,        // [T][A·3]
-    log_probs: Vec<Vec<f32>>,      // [T][A]
-    values: Vec<Vec<f32>>,         // [T][E] (normalized)
-    rewards: Vec<Vec<f32>>,        // [T][E]
-    ends: Vec<Vec<StepEnd>>,       // [T][E]
-}
-
-impl Rollout {
-    fn new() -> Self {
-        Self {
-            vectors: vec![],
-            grids: vec![],
-            global: vec![],
-            actor_h: vec![],
-            teacher_h: vec![],
-            critic_h: vec![],
-            starts: vec![],
-            actions: vec![],
-            log_probs: vec![],
-            values: vec![],
-            rewards: vec![],
-            ends: vec![],
-        }
-    }
-}
-
-/// How a rollout step left its episode, for GAE.
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum StepEnd {
-    /// The episode goes on.
-    Running,
-    /// The load reached the goal: bootstrapped with `goal_value`.
-    Goal,
-    /// A collision (or an abort): nothing follows.
-    Terminated,
-    /// The timeout: bootstrapped with the value of the state it ended in.
-    Truncated,
-}
-
-impl StepEnd {
-    fn of(goal: bool, terminated: bool, truncated: bool) -> Self {
-        match (goal, terminated, truncated) {
-            (true, _, _) => Self::Goal,
-            (_, true, _) => Self::Terminated,
-            (_, _, true) => Self::Truncated,
-            _ => Self::Running,
-        }
-    }
-}
+// --------------------------------------------------------------------- GAE
 
 /// GAE over one episode slot's steps: `values` denormalized, `last` the
 /// value of the state after the final step → (advantages, returns).
@@ -344,25 +296,22 @@ pub struct Trainer {
     actor_opt: Adam,
     critic_opt: Adam,
     value_norm: ValueNorm,
-    env: BatchEnv,
+    /// The episodes (taken out while a rollout runs on its own thread).
+    collector: Option<Collector>,
+    /// With `overlap`: the networks' snapshot the next rollout is collected with.
+    behaviour: Option<(Actor, Critic)>,
+    /// With `overlap`: the rollout collected during the last update.
+    pending: Option<Rollout>,
     /// Progress.
     pub progress: Progress,
+    /// The learner's RNG (minibatch order).
     rng: rand_pcg::Pcg64Mcg,
-    batch: Batch,
-    actor_h: Vec<f32>,
-    critic_h: Vec<f32>,
-    starts: Vec<bool>,
-    /// Frozen actors of earlier curriculum stages (distillation teachers).
-    teachers: Vec<Actor>,
-    teacher_h: Vec<Vec<f32>>,
+    /// Frozen actors of earlier curriculum stages (distillation teachers),
+    /// shared with the rollout thread.
+    teachers: Arc<Vec<Actor>>,
     /// `learner_threads` threads for the parts of each minibatch.
     learner_pool: rayon::ThreadPool,
 }
-
-const ACTOR_H: usize = 128;
-const CRITIC_H: usize = 256;
-const ACTION: usize = 3;
-const GRID: usize = GRID_CHANNELS * GRID_CELLS;
 
 impl Trainer {
     /// A fresh run on `servers` (an embedded server when empty).
@@ -377,33 +326,37 @@ impl Trainer {
         let mut env = BatchEnv::new(servers, &config.scenario, config.robots, config.envs, seed_base)?;
         let seeds = (0..config.envs as u64).map(|i| seed_base + i).collect();
         let batch = env.reset(seeds)?;
-        let agents = config.envs * config.robots;
+        let collector = Collector::new(
+            env,
+            batch,
+            config.envs,
+            config.robots,
+            config.rollout_steps,
+            critic.body.shape.vector,
+            config.critic_privileged,
+            rng.random(),
+        );
         let learner_pool = rayon::ThreadPoolBuilder::new()
             .num_threads(config.learner_threads)
             .thread_name(|i| format!("learner-{i}"))
             .build()
             .map_err(|e| TrainError::Config(format!("learner_threads: {e}")))?;
-        let mut trainer = Self {
+        Ok(Self {
             learner_pool,
             actor_opt: Adam::new(config.actor_lr),
             critic_opt: Adam::new(config.critic_lr),
             value_norm: ValueNorm::default(),
-            actor_h: vec![0.0; agents * ACTOR_H],
-            critic_h: vec![0.0; config.envs * CRITIC_H],
-            starts: vec![true; config.envs],
-            teachers: Vec::new(),
-            teacher_h: Vec::new(),
+            collector: Some(collector),
+            behaviour: None,
+            pending: None,
+            teachers: Arc::new(Vec::new()),
             progress: Progress::default(),
             config,
             dev,
             actor,
             critic,
-            env,
             rng,
-            batch,
-        };
-        trainer.mask_privileged();
-        Ok(trainer)
+        })
     }
 
     fn agents(&self) -> usize {
@@ -415,15 +368,10 @@ impl Trainer {
     /// actor); the critic stays fresh.
     pub fn set_curriculum(&mut self, init: Option<&Actor>, teachers: Vec<Actor>) -> Result<(), TrainError> {
         if let Some(init) = init {
-            for ((n1, v1), (n2, v2)) in self.actor.params.vars.iter().zip(&init.params.vars) {
-                if n1 != n2 {
-                    return Err(TrainError::Config(format!("actor parameter {n1} does not match {n2}")));
-                }
-                v1.set(v2.as_tensor())?;
-            }
+            self.actor.params.copy_from(&init.params).map_err(TrainError::Config)?;
         }
-        self.teacher_h = vec![vec![0.0; self.agents() * ACTOR_H]; teachers.len()];
-        self.teachers = teachers;
+        self.collector_mut()?.set_teachers(teachers.len());
+        self.teachers = Arc::new(teachers);
         Ok(())
     }
 
@@ -449,142 +397,13 @@ impl Trainer {
         Ok(copied)
     }
 
-    // -------------------------------------------------------------- rollout
-
-    /// Collects one rollout of T steps. When a server is lost mid-rollout,
-    /// the rollout is discarded, the episodes restart on the servers that
-    /// remain (see [`BatchEnv::recover`]) and the rollout starts over.
-    fn collect(&mut self, log: &mut UpdateLog) -> Result<Rollout, TrainError> {
-        loop {
-            match self.collect_once(log) {
-                Err(TrainError::Env(EnvError::Lost { url, status })) => {
-                    eprintln!(
-                        "towline train: lost {url} ({}); restarting the rollout's episodes",
-                        status.message()
-                    );
-                    self.batch = self.env.recover()?;
-                    self.mask_privileged();
-                    self.actor_h.fill(0.0);
-                    self.critic_h.fill(0.0);
-                    for th in &mut self.teacher_h {
-                        th.fill(0.0);
-                    }
-                    self.starts.fill(true);
-                }
-                other => return other,
-            }
-        }
+    fn collector_mut(&mut self) -> Result<&mut Collector, TrainError> {
+        self.collector.as_mut().ok_or_else(lost_collector)
     }
 
     /// Servers lost and recovered from so far.
     pub fn recoveries(&self) -> usize {
-        self.env.recoveries
-    }
-
-    /// One attempt at a rollout.
-    fn collect_once(&mut self, log: &mut UpdateLog) -> Result<Rollout, TrainError> {
-        let (e, n, a) = (self.config.envs, self.config.robots, self.agents());
-        let dc = self.critic.body.shape.vector;
-        let mut r = Rollout::new();
-        let (mut finished, mut successes, mut length) = (0usize, 0usize, 0.0f32);
-        for _ in 0..self.config.rollout_steps {
-            let v = Tensor::from_slice(&self.batch.vectors, (a, VECTOR_DIM), &self.dev)?;
-            let g = Tensor::from_slice(&self.batch.grids, (a, GRID), &self.dev)?;
-            let h = Tensor::from_slice(&self.actor_h, (a, ACTOR_H), &self.dev)?;
-            let (mean, std, h_next) = self.actor.step(&v, &g, &h)?;
-            // The teachers follow the same observations to keep their own states.
-            let mut teacher_before = Vec::with_capacity(self.teachers.len());
-            for (j, teacher) in self.teachers.iter().enumerate() {
-                let th = Tensor::from_slice(&self.teacher_h[j], (a, ACTOR_H), &self.dev)?;
-                let (_, _, th_next) = teacher.step(&v, &g, &th)?;
-                teacher_before.push(std::mem::replace(
-                    &mut self.teacher_h[j],
-                    th_next.flatten_all()?.to_vec1()?,
-                ));
-            }
-            let noise: Vec<f32> = (0..a * ACTION).map(|_| self.rng.sample(StandardNormal)).collect();
-            let action = (&mean + (&std * Tensor::from_vec(noise, (a, ACTION), &self.dev)?)?)?;
-            let log_prob = gaussian_log_prob(&action, &mean, &std)?;
-            let gv = Tensor::from_slice(&self.batch.global_vectors, (e, dc), &self.dev)?;
-            let gg = Tensor::from_slice(&self.batch.grids, (e, n * GRID), &self.dev)?;
-            let ch = Tensor::from_slice(&self.critic_h, (e, CRITIC_H), &self.dev)?;
-            let (value, ch_next) = self.critic.step(&gv, &gg, &ch)?;
-
-            let actions: Vec<f32> = action.flatten_all()?.to_vec1()?;
-            let twists = actions
-                .chunks(ACTION)
-                .map(|c| {
-                    let t = action_to_twist(c);
-                    pb::Twist {
-                        forward: t.forward,
-                        lateral: t.lateral,
-                        yaw_rate: t.yaw_rate,
-                    }
-                })
-                .collect();
-            r.vectors.push(std::mem::take(&mut self.batch.vectors));
-            r.grids.push(std::mem::take(&mut self.batch.grids));
-            r.global.push(std::mem::take(&mut self.batch.global_vectors));
-            r.actor_h
-                .push(std::mem::replace(&mut self.actor_h, h_next.flatten_all()?.to_vec1()?));
-            r.critic_h
-                .push(std::mem::replace(&mut self.critic_h, ch_next.flatten_all()?.to_vec1()?));
-            r.teacher_h.push(teacher_before);
-            r.starts.push(self.starts.clone());
-            r.actions.push(actions);
-            r.log_probs.push(log_prob.to_vec1()?);
-            r.values.push(value.to_vec1()?);
-
-            self.batch = self.env.step(twists)?;
-            self.mask_privileged();
-            for k in 0..e {
-                let ended = self.batch.terminated[k] || self.batch.truncated[k];
-                self.starts[k] = ended;
-                if ended {
-                    self.actor_h[k * n * ACTOR_H..(k + 1) * n * ACTOR_H].fill(0.0);
-                    for th in &mut self.teacher_h {
-                        th[k * n * ACTOR_H..(k + 1) * n * ACTOR_H].fill(0.0);
-                    }
-                    self.critic_h[k * CRITIC_H..(k + 1) * CRITIC_H].fill(0.0);
-                }
-            }
-            for m in &self.batch.finished {
-                finished += 1;
-                successes += m.success as usize;
-                length += m.duration;
-            }
-            r.rewards.push(self.batch.rewards.clone());
-            let b = &self.batch;
-            r.ends.push(
-                (0..e)
-                    .map(|k| StepEnd::of(b.goals[k], b.terminated[k], b.truncated[k]))
-                    .collect(),
-            );
-        }
-        self.progress.agent_steps += (r.rewards.len() * a) as u64;
-        self.progress.episodes += finished as u64;
-        log.episodes = finished;
-        log.success_rate = if finished > 0 {
-            successes as f32 / finished as f32
-        } else {
-            0.0
-        };
-        log.episode_length = if finished > 0 { length / finished as f32 } else { 0.0 };
-        let steps = (r.rewards.len() * e) as f32;
-        log.reward = r.rewards.iter().flatten().sum::<f32>() / steps.max(1.0);
-        Ok(r)
-    }
-
-    /// The "critic without privileged state" ablation zeroes those values.
-    fn mask_privileged(&mut self) {
-        if self.config.critic_privileged {
-            return;
-        }
-        let dc = self.critic.body.shape.vector;
-        let own = self.config.robots * VECTOR_DIM;
-        for row in self.batch.global_vectors.chunks_mut(dc) {
-            row[own..].fill(0.0);
-        }
+        self.collector.as_ref().map_or(0, Collector::recoveries)
     }
 
     // ------------------------------------------------------------------ GAE
@@ -594,12 +413,8 @@ impl Trainer {
     /// true next state is gone with the auto-reset), a goal with
     /// `goal_value`, a collision with 0.
     fn gae(&self, r: &Rollout) -> Result<(PerStep, PerStep), TrainError> {
-        let (t_len, e, n) = (r.rewards.len(), self.config.envs, self.config.robots);
-        let dc = self.critic.body.shape.vector;
-        let gv = Tensor::from_slice(&self.batch.global_vectors, (e, dc), &self.dev)?;
-        let gg = Tensor::from_slice(&self.batch.grids, (e, n * GRID), &self.dev)?;
-        let ch = Tensor::from_slice(&self.critic_h, (e, CRITIC_H), &self.dev)?;
-        let last: Vec<f32> = self.critic.step(&gv, &gg, &ch)?.0.to_vec1()?;
+        let (t_len, e) = (r.rewards.len(), self.config.envs);
+        let last = &r.last_values;
         let dn = |v: f32| self.value_norm.denormalize(v);
         let mut adv = vec![vec![0.0f32; e]; t_len];
         let mut ret = vec![vec![0.0f32; e]; t_len];
@@ -698,21 +513,97 @@ impl Trainer {
         Ok(())
     }
 
-    /// One rollout and one update.
+    /// One update on one rollout. Without `overlap`: collect, then learn.
+    /// With it: learn on the rollout collected during the previous update
+    /// (after a start or a resume, one collected now) while the next one is
+    /// collected on another thread with a snapshot of the networks from
+    /// before this update.
     pub fn iterate(&mut self) -> Result<UpdateLog, TrainError> {
         let mut log = UpdateLog::default();
         let t0 = Instant::now();
-        let r = self.collect(&mut log)?;
-        let t1 = Instant::now();
-        let (adv, ret) = self.gae(&r)?;
-        self.update(&r, &adv, &ret, &mut log)?;
+        let r = match self.pending.take() {
+            Some(r) => r,
+            None => {
+                let collector = self.collector.as_mut().ok_or_else(lost_collector)?;
+                collector.collect(&self.actor, &self.critic, &self.teachers)?
+            }
+        };
+        if self.config.overlap {
+            let behaviour = self.snapshot()?;
+            let mut collector = self.collector.take().ok_or_else(lost_collector)?;
+            let teachers = Arc::clone(&self.teachers);
+            let (next, learned) = std::thread::scope(|s| {
+                let rollout = std::thread::Builder::new()
+                    .name("rollout".into())
+                    .spawn_scoped(s, || collector.collect(&behaviour.0, &behaviour.1, &teachers));
+                let learned = self.learn(&r, &mut log);
+                let next = match rollout {
+                    Ok(handle) => handle
+                        .join()
+                        .unwrap_or_else(|_| Err(TrainError::Config("the rollout thread panicked".into()))),
+                    Err(e) => Err(TrainError::Config(format!("cannot start the rollout thread: {e}"))),
+                };
+                (next, learned)
+            });
+            self.collector = Some(collector);
+            self.behaviour = Some(behaviour);
+            learned?;
+            self.pending = Some(next?);
+        } else {
+            self.learn(&r, &mut log)?;
+        }
         self.progress.updates += 1;
+        self.progress.agent_steps += (r.rewards.len() * self.agents()) as u64;
+        self.progress.episodes += r.finished as u64;
         log.update = self.progress.updates;
         log.agent_steps = self.progress.agent_steps;
-        log.env_seconds = (t1 - t0).as_secs_f32();
-        log.learn_seconds = t1.elapsed().as_secs_f32();
+        log.episodes = r.finished;
+        log.success_rate = if r.finished > 0 {
+            r.successes as f32 / r.finished as f32
+        } else {
+            0.0
+        };
+        log.episode_length = if r.finished > 0 {
+            r.duration_sum / r.finished as f32
+        } else {
+            0.0
+        };
+        let steps = (r.rewards.len() * self.config.envs) as f32;
+        log.reward = r.rewards.iter().flatten().sum::<f32>() / steps.max(1.0);
+        log.env_seconds = r.seconds;
         log.sps = (self.config.rollout_steps * self.agents()) as f32 / t0.elapsed().as_secs_f32();
         Ok(log)
+    }
+
+    /// GAE and the PPO epochs on `r`; fills the losses and `learn_seconds`.
+    fn learn(&mut self, r: &Rollout, log: &mut UpdateLog) -> Result<(), TrainError> {
+        let t = Instant::now();
+        let (adv, ret) = self.gae(r)?;
+        self.update(r, &adv, &ret, log)?;
+        log.learn_seconds = t.elapsed().as_secs_f32();
+        Ok(())
+    }
+
+    /// Copies of the actor and critic as they are now (reusing the last
+    /// snapshot's storage), for a rollout that runs while they learn.
+    fn snapshot(&mut self) -> Result<(Actor, Critic), TrainError> {
+        let (actor, critic) = match self.behaviour.take() {
+            Some(b) => b,
+            None => {
+                // Initial values are overwritten below; the RNG only shapes them.
+                let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0);
+                (
+                    Actor::new(&mut rng, &self.dev)?,
+                    Critic::new(self.config.robots, &mut rng, &self.dev)?,
+                )
+            }
+        };
+        actor.params.copy_from(&self.actor.params).map_err(TrainError::Config)?;
+        critic
+            .params
+            .copy_from(&self.critic.params)
+            .map_err(TrainError::Config)?;
+        Ok((actor, critic))
     }
 
     // ----------------------------------------------------------- checkpoint
@@ -796,6 +687,12 @@ impl Trainer {
         t.progress = meta.progress;
         Ok(t)
     }
+}
+
+/// The error for a trainer whose episodes are gone (only after a rollout
+/// thread could not hand them back).
+fn lost_collector() -> TrainError {
+    TrainError::Config("the training episodes are gone (a rollout thread failed)".into())
 }
 
 /// What `checkpoint.json` holds.

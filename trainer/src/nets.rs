@@ -46,6 +46,21 @@ impl Params {
         Ok(())
     }
 
+    /// Copies every variable's values from `other`, a network of the same
+    /// shape. The error names the first parameter that does not match.
+    pub fn copy_from(&self, other: &Params) -> std::result::Result<(), String> {
+        if self.vars.len() != other.vars.len() {
+            return Err(format!("{} parameters, not {}", other.vars.len(), self.vars.len()));
+        }
+        for ((n1, v1), (n2, v2)) in self.vars.iter().zip(&other.vars) {
+            if n1 != n2 {
+                return Err(format!("parameter {n2} does not match {n1}"));
+            }
+            v1.set(v2.as_tensor()).map_err(|e| format!("{n1}: {e}"))?;
+        }
+        Ok(())
+    }
+
     fn add(&mut self, name: String, data: Vec<f32>, shape: &[usize], dev: &Device) -> Result<Tensor> {
         let var = Var::from_tensor(&Tensor::from_vec(data, shape, dev)?)?;
         let t = var.as_tensor().clone();

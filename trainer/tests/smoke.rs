@@ -19,13 +19,8 @@ fn tiny(robots: usize) -> PpoConfig {
 #[test]
 fn tiny_run_trains_and_resumes_exactly() {
     let mut t = Trainer::new(tiny(2), &[]).expect("trainer");
-    let before: Vec<f32> = t.actor.params.vars[0]
-        .1
-        .as_tensor()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap();
+    let before = first_actor_param(&t);
+    assert!(!before.is_empty());
     for k in 1..=2 {
         let log = t.iterate().expect("iterate");
         assert_eq!(log.update, k);
@@ -44,13 +39,7 @@ fn tiny_run_trains_and_resumes_exactly() {
             log.approx_kl
         );
     }
-    let after: Vec<f32> = t.actor.params.vars[0]
-        .1
-        .as_tensor()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap();
+    let after = first_actor_param(&t);
     assert_ne!(before, after, "the actor must learn something");
 
     let dir = std::env::temp_dir().join(format!("towline-ckpt-{}", std::process::id()));
@@ -72,6 +61,47 @@ fn tiny_run_trains_and_resumes_exactly() {
     }
     assert!(!dir.join("checkpoint.json.tmp").exists());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The actor's first parameter tensor, flattened.
+fn first_actor_param(t: &Trainer) -> Vec<f32> {
+    let values = t.actor.params.vars[0].1.as_tensor().flatten_all();
+    values.and_then(|v| v.to_vec1()).unwrap_or_default()
+}
+
+#[test]
+fn overlapped_rollouts_lag_the_learner_by_exactly_one_update() {
+    let mut in_turn = Trainer::new(tiny(1), &[]).expect("trainer");
+    let mut overlapped = Trainer::new(
+        PpoConfig {
+            overlap: true,
+            ..tiny(1)
+        },
+        &[],
+    )
+    .expect("trainer");
+    // The first rollout is collected before any update either way, so the
+    // first update is the same ...
+    let (a, b) = (
+        in_turn.iterate().expect("iterate"),
+        overlapped.iterate().expect("iterate"),
+    );
+    assert!(!first_actor_param(&in_turn).is_empty());
+    assert_eq!(first_actor_param(&in_turn), first_actor_param(&overlapped));
+    assert_eq!((a.agent_steps, a.reward), (b.agent_steps, b.reward));
+    // ... the second learns on a rollout sampled by the weights before the
+    // first update (in turn: after it), so the weights part.
+    let (a, b) = (
+        in_turn.iterate().expect("iterate"),
+        overlapped.iterate().expect("iterate"),
+    );
+    assert_eq!(a.agent_steps, 2 * 10 * 2);
+    assert_eq!(b.agent_steps, 2 * 10 * 2);
+    assert!(b.env_seconds > 0.0 && b.learn_seconds > 0.0);
+    assert_ne!(first_actor_param(&in_turn), first_actor_param(&overlapped));
+    for v in [b.policy_loss, b.value_loss, b.entropy, b.approx_kl] {
+        assert!(v.is_finite(), "{b:?}");
+    }
 }
 
 #[test]

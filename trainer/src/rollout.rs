@@ -1,0 +1,296 @@
+//! Rollouts through the training plane: the episodes and the recurrent
+//! states that run across rollouts ([`Collector`]), and what one rollout
+//! stores for the update ([`Rollout`]). A collector steps its episodes with
+//! whichever actor and critic it is handed, so it can run on its own thread
+//! with a snapshot of the networks while the learner updates the originals
+//! (see [`crate::mappo::PpoConfig::overlap`]).
+
+use candle_core::{Device, Tensor};
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+use towline_proto::v1 as pb;
+use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
+
+use crate::env::{Batch, BatchEnv, EnvError};
+use crate::mappo::{action_to_twist, TrainError};
+use crate::nets::{gaussian_log_prob, Actor, Critic};
+
+/// Actor GRU width.
+pub(crate) const ACTOR_H: usize = 128;
+/// Critic GRU width.
+pub(crate) const CRITIC_H: usize = 256;
+/// Action dimensions (forward, lateral, yaw rate).
+pub(crate) const ACTION: usize = 3;
+/// Bytes of one agent's grids.
+pub(crate) const GRID: usize = GRID_CHANNELS * GRID_CELLS;
+
+/// One value per episode per step, `[T][E]`.
+pub(crate) type PerStep = Vec<Vec<f32>>;
+
+/// One rollout, step-major (T steps, E episodes, A agents, K teachers).
+pub(crate) struct Rollout {
+    pub(crate) vectors: Vec<Vec<f32>>,        // [T][A·10]
+    pub(crate) grids: Vec<Vec<u8>>,           // [T][A·C·57·57]
+    pub(crate) global: Vec<Vec<f32>>,         // [T][E·Dc]
+    pub(crate) actor_h: Vec<Vec<f32>>,        // [T][A·128] (state before the step)
+    pub(crate) teacher_h: Vec<Vec<Vec<f32>>>, // [T][K][A·128] frozen actors' states
+    pub(crate) critic_h: Vec<Vec<f32>>,       // [T][E·256]
+    pub(crate) starts: Vec<Vec<bool>>,        // [T][E]: the step begins a new episode
+    pub(crate) actions: Vec<Vec<f32>>,        // [T][A·3]
+    pub(crate) log_probs: Vec<Vec<f32>>,      // [T][A]
+    pub(crate) values: Vec<Vec<f32>>,         // [T][E] (normalized)
+    pub(crate) rewards: Vec<Vec<f32>>,        // [T][E]
+    pub(crate) ends: Vec<Vec<StepEnd>>,       // [T][E]
+    /// `[E]` (normalized): the critic's value of the state after the last
+    /// step, from the same critic as `values`.
+    pub(crate) last_values: Vec<f32>,
+    /// Episodes that ended during the rollout.
+    pub(crate) finished: usize,
+    /// Of those, how many reached the goal.
+    pub(crate) successes: usize,
+    /// Their summed durations (s).
+    pub(crate) duration_sum: f32,
+    /// Wall time the collection took (s).
+    pub(crate) seconds: f32,
+}
+
+/// How a rollout step left its episode, for GAE.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum StepEnd {
+    /// The episode goes on.
+    Running,
+    /// The load reached the goal: bootstrapped with `goal_value`.
+    Goal,
+    /// A collision (or an abort): nothing follows.
+    Terminated,
+    /// The timeout: bootstrapped with the value of the state it ended in.
+    Truncated,
+}
+
+impl StepEnd {
+    /// The end of a step from the training plane's flags.
+    pub(crate) fn of(goal: bool, terminated: bool, truncated: bool) -> Self {
+        match (goal, terminated, truncated) {
+            (true, _, _) => Self::Goal,
+            (_, true, _) => Self::Terminated,
+            (_, _, true) => Self::Truncated,
+            _ => Self::Running,
+        }
+    }
+}
+
+/// The training episodes and everything about them that outlives one
+/// rollout: the latest observations, the recurrent states of the actor,
+/// the critic and the teachers, and the sampling noise's RNG.
+pub(crate) struct Collector {
+    env: BatchEnv,
+    batch: Batch,
+    envs: usize,
+    robots: usize,
+    steps: usize,
+    /// Width of the critic's vector input (own states + privileged values).
+    critic_vector: usize,
+    critic_privileged: bool,
+    dev: Device,
+    rng: rand_pcg::Pcg64Mcg,
+    actor_h: Vec<f32>,
+    critic_h: Vec<f32>,
+    teacher_h: Vec<Vec<f32>>,
+    starts: Vec<bool>,
+}
+
+impl Collector {
+    /// Episodes of `env`, reset to `batch`, for T = `steps` per rollout;
+    /// `seed` seeds the action noise.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn new(
+        env: BatchEnv,
+        batch: Batch,
+        envs: usize,
+        robots: usize,
+        steps: usize,
+        critic_vector: usize,
+        critic_privileged: bool,
+        seed: u64,
+    ) -> Self {
+        let mut c = Self {
+            env,
+            batch,
+            envs,
+            robots,
+            steps,
+            critic_vector,
+            critic_privileged,
+            dev: Device::Cpu,
+            rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed),
+            actor_h: vec![0.0; envs * robots * ACTOR_H],
+            critic_h: vec![0.0; envs * CRITIC_H],
+            teacher_h: Vec::new(),
+            starts: vec![true; envs],
+        };
+        c.mask_privileged();
+        c
+    }
+
+    /// Keeps recurrent states for `teachers` frozen actors from now on.
+    pub(crate) fn set_teachers(&mut self, teachers: usize) {
+        self.teacher_h = vec![vec![0.0; self.envs * self.robots * ACTOR_H]; teachers];
+    }
+
+    /// Servers lost and recovered from so far.
+    pub(crate) fn recoveries(&self) -> usize {
+        self.env.recoveries
+    }
+
+    /// Collects one rollout of T steps with `actor` and `critic`. When a
+    /// server is lost mid-rollout, the rollout is discarded, the episodes
+    /// restart on the servers that remain (see [`BatchEnv::recover`]) and
+    /// the rollout starts over.
+    pub(crate) fn collect(
+        &mut self,
+        actor: &Actor,
+        critic: &Critic,
+        teachers: &[Actor],
+    ) -> Result<Rollout, TrainError> {
+        loop {
+            match self.collect_once(actor, critic, teachers) {
+                Err(TrainError::Env(EnvError::Lost { url, status })) => {
+                    eprintln!(
+                        "towline train: lost {url} ({}); restarting the rollout's episodes",
+                        status.message()
+                    );
+                    self.batch = self.env.recover()?;
+                    self.mask_privileged();
+                    self.actor_h.fill(0.0);
+                    self.critic_h.fill(0.0);
+                    for th in &mut self.teacher_h {
+                        th.fill(0.0);
+                    }
+                    self.starts.fill(true);
+                }
+                other => return other,
+            }
+        }
+    }
+
+    /// One attempt at a rollout.
+    fn collect_once(&mut self, actor: &Actor, critic: &Critic, teachers: &[Actor]) -> Result<Rollout, TrainError> {
+        let (e, n) = (self.envs, self.robots);
+        let a = e * n;
+        let mut r = Rollout {
+            vectors: vec![],
+            grids: vec![],
+            global: vec![],
+            actor_h: vec![],
+            teacher_h: vec![],
+            critic_h: vec![],
+            starts: vec![],
+            actions: vec![],
+            log_probs: vec![],
+            values: vec![],
+            rewards: vec![],
+            ends: vec![],
+            last_values: vec![],
+            finished: 0,
+            successes: 0,
+            duration_sum: 0.0,
+            seconds: 0.0,
+        };
+        let t0 = std::time::Instant::now();
+        for _ in 0..self.steps {
+            let v = Tensor::from_slice(&self.batch.vectors, (a, VECTOR_DIM), &self.dev)?;
+            let g = Tensor::from_slice(&self.batch.grids, (a, GRID), &self.dev)?;
+            let h = Tensor::from_slice(&self.actor_h, (a, ACTOR_H), &self.dev)?;
+            let (mean, std, h_next) = actor.step(&v, &g, &h)?;
+            // The teachers follow the same observations to keep their own states.
+            let mut teacher_before = Vec::with_capacity(teachers.len());
+            for (j, teacher) in teachers.iter().enumerate() {
+                let th = Tensor::from_slice(&self.teacher_h[j], (a, ACTOR_H), &self.dev)?;
+                let (_, _, th_next) = teacher.step(&v, &g, &th)?;
+                teacher_before.push(std::mem::replace(
+                    &mut self.teacher_h[j],
+                    th_next.flatten_all()?.to_vec1()?,
+                ));
+            }
+            let noise: Vec<f32> = (0..a * ACTION).map(|_| self.rng.sample(StandardNormal)).collect();
+            let action = (&mean + (&std * Tensor::from_vec(noise, (a, ACTION), &self.dev)?)?)?;
+            let log_prob = gaussian_log_prob(&action, &mean, &std)?;
+            let (value, ch_next) = self.critic_value(critic)?;
+
+            let actions: Vec<f32> = action.flatten_all()?.to_vec1()?;
+            let twists = actions
+                .chunks(ACTION)
+                .map(|c| {
+                    let t = action_to_twist(c);
+                    pb::Twist {
+                        forward: t.forward,
+                        lateral: t.lateral,
+                        yaw_rate: t.yaw_rate,
+                    }
+                })
+                .collect();
+            r.vectors.push(std::mem::take(&mut self.batch.vectors));
+            r.grids.push(std::mem::take(&mut self.batch.grids));
+            r.global.push(std::mem::take(&mut self.batch.global_vectors));
+            r.actor_h
+                .push(std::mem::replace(&mut self.actor_h, h_next.flatten_all()?.to_vec1()?));
+            r.critic_h
+                .push(std::mem::replace(&mut self.critic_h, ch_next.flatten_all()?.to_vec1()?));
+            r.teacher_h.push(teacher_before);
+            r.starts.push(self.starts.clone());
+            r.actions.push(actions);
+            r.log_probs.push(log_prob.to_vec1()?);
+            r.values.push(value.to_vec1()?);
+
+            self.batch = self.env.step(twists)?;
+            self.mask_privileged();
+            for k in 0..e {
+                let ended = self.batch.terminated[k] || self.batch.truncated[k];
+                self.starts[k] = ended;
+                if ended {
+                    self.actor_h[k * n * ACTOR_H..(k + 1) * n * ACTOR_H].fill(0.0);
+                    for th in &mut self.teacher_h {
+                        th[k * n * ACTOR_H..(k + 1) * n * ACTOR_H].fill(0.0);
+                    }
+                    self.critic_h[k * CRITIC_H..(k + 1) * CRITIC_H].fill(0.0);
+                }
+            }
+            for m in &self.batch.finished {
+                r.finished += 1;
+                r.successes += m.success as usize;
+                r.duration_sum += m.duration;
+            }
+            r.rewards.push(self.batch.rewards.clone());
+            let b = &self.batch;
+            r.ends.push(
+                (0..e)
+                    .map(|k| StepEnd::of(b.goals[k], b.terminated[k], b.truncated[k]))
+                    .collect(),
+            );
+        }
+        r.last_values = self.critic_value(critic)?.0.to_vec1()?;
+        r.seconds = t0.elapsed().as_secs_f32();
+        Ok(r)
+    }
+
+    /// The critic's (normalized) values `[E]` of the current global states
+    /// and its next recurrent state.
+    fn critic_value(&self, critic: &Critic) -> Result<(Tensor, Tensor), TrainError> {
+        let (e, n) = (self.envs, self.robots);
+        let gv = Tensor::from_slice(&self.batch.global_vectors, (e, self.critic_vector), &self.dev)?;
+        let gg = Tensor::from_slice(&self.batch.grids, (e, n * GRID), &self.dev)?;
+        let ch = Tensor::from_slice(&self.critic_h, (e, CRITIC_H), &self.dev)?;
+        Ok(critic.step(&gv, &gg, &ch)?)
+    }
+
+    /// The "critic without privileged state" ablation zeroes those values.
+    fn mask_privileged(&mut self) {
+        if self.critic_privileged {
+            return;
+        }
+        let own = self.robots * VECTOR_DIM;
+        for row in self.batch.global_vectors.chunks_mut(self.critic_vector) {
+            row[own..].fill(0.0);
+        }
+    }
+}
