@@ -259,6 +259,50 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
 }
 
 #[test]
+fn onnx_runtime_fetched_by_several_processes_at_once_works_for_all() {
+    // A fresh cache, and three processes that each need ONNX Runtime first
+    // (as parallel tests and a demo's agents do on a fresh machine).
+    let dir = fresh_dir("ort-fetch");
+    let policy = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/checkpoints/paper/stage1-1robots/actor.onnx"
+    );
+    let children: Vec<_> = (0..3)
+        .map(|k| {
+            std::process::Command::new(env!("CARGO_BIN_EXE_towline"))
+                .args([
+                    "eval",
+                    "--policy",
+                    policy,
+                    "--robots",
+                    "1",
+                    "--maps",
+                    "1",
+                    "--no-baseline",
+                ])
+                .args(["--out", &format!("out{k}")])
+                .env("XDG_CACHE_HOME", dir.join("cache"))
+                .env_remove("ORT_DYLIB_PATH")
+                .current_dir(&dir)
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .expect("spawn towline eval")
+        })
+        .collect();
+    for child in children {
+        let out = child.wait_with_output().expect("wait");
+        assert!(out.status.success(), "{:?}", text(&out));
+    }
+    let cached: Vec<String> = std::fs::read_dir(dir.join("cache/towline/onnxruntime-1.31.1"))
+        .expect("cache dir")
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .collect();
+    // One library and no temporaries left behind.
+    assert_eq!(cached, vec!["libonnxruntime.so.1.31.1".to_string()], "{cached:?}");
+}
+
+#[test]
 fn decentralized_eval_gives_the_in_process_table() {
     let dir = fresh_dir("eval-decentralized");
     let policy = concat!(

@@ -24,7 +24,10 @@ pub const ORT_SHA256: &str = "fc44112fbe06d7d689c57e11d3862031f64711007e4ee020f8
 /// Hidden state size of the actor.
 const HIDDEN: usize = 128;
 
-/// Where the runtime library is, fetching it on first need.
+/// Where the runtime library is, fetching it on first need. Processes that
+/// fetch at once (parallel tests, a demo's agents) each download into their
+/// own temporary names and rename the checked library into place, which is
+/// atomic: whichever lands last replaces an identical file.
 pub fn runtime_library() -> Result<PathBuf, String> {
     if let Ok(p) = std::env::var("ORT_DYLIB_PATH") {
         return Ok(PathBuf::from(p));
@@ -39,7 +42,13 @@ pub fn runtime_library() -> Result<PathBuf, String> {
         return Ok(lib);
     }
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let wheels = dir.join("wheel");
+    static FETCHES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let unique = format!(
+        "{}-{}",
+        std::process::id(),
+        FETCHES.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    );
+    let wheels = dir.join(format!("wheel-{unique}"));
     let status = std::process::Command::new("python3")
         .args([
             "-m",
@@ -64,7 +73,7 @@ pub fn runtime_library() -> Result<PathBuf, String> {
         .filter_map(|e| e.ok().map(|e| e.path()))
         .find(|p| p.extension().is_some_and(|x| x == "whl"))
         .ok_or("pip downloaded no wheel")?;
-    let tmp = lib.with_extension("part");
+    let tmp = dir.join(format!("libonnxruntime.part-{unique}"));
     let script = format!(
         "import zipfile,sys; open(sys.argv[2],'wb').write(zipfile.ZipFile(sys.argv[1]).read('onnxruntime/capi/libonnxruntime.so.{ORT_VERSION}'))"
     );
@@ -84,8 +93,8 @@ pub fn runtime_library() -> Result<PathBuf, String> {
             "libonnxruntime checksum mismatch: got {got}, expected {ORT_SHA256}"
         ));
     }
-    std::fs::rename(&tmp, &lib).map_err(|e| e.to_string())?;
     let _ = std::fs::remove_dir_all(&wheels);
+    std::fs::rename(&tmp, &lib).map_err(|e| format!("{}: {e}", lib.display()))?;
     Ok(lib)
 }
 
