@@ -258,15 +258,18 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
     );
 }
 
+/// The committed stage-1 checkpoint's exported actor.
+const STAGE1_ACTOR: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/models/checkpoints/paper/stage1-1robots/actor.onnx"
+);
+
 #[test]
 fn onnx_runtime_fetched_by_several_processes_at_once_works_for_all() {
     // A fresh cache, and three processes that each need ONNX Runtime first
     // (as parallel tests and a demo's agents do on a fresh machine).
     let dir = fresh_dir("ort-fetch");
-    let policy = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/models/checkpoints/paper/stage1-1robots/actor.onnx"
-    );
+    let policy = STAGE1_ACTOR;
     let children: Vec<_> = (0..3)
         .map(|k| {
             std::process::Command::new(env!("CARGO_BIN_EXE_towline"))
@@ -305,10 +308,7 @@ fn onnx_runtime_fetched_by_several_processes_at_once_works_for_all() {
 #[test]
 fn decentralized_eval_gives_the_in_process_table() {
     let dir = fresh_dir("eval-decentralized");
-    let policy = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/models/checkpoints/paper/stage1-1robots/actor.onnx"
-    );
+    let policy = STAGE1_ACTOR;
     let table = |extra: &[&str], out: &str| -> serde_json::Value {
         let mut args = vec![
             "eval", "--policy", policy, "--robots", "1,2", "--maps", "3", "--out", out,

@@ -28,7 +28,7 @@ use towline_server::world::observe::VECTOR_DIM;
 use crate::adam::Adam;
 use crate::env::{BatchEnv, EnvError, ServerSpec};
 use crate::nets::{gaussian_entropy, gaussian_kl, gaussian_log_prob, Actor, Critic};
-use crate::rollout::{Collector, PerStep, Rollout, StepEnd, ACTION, ACTOR_H, CRITIC_H, GRID};
+use crate::rollout::{Collector, PerStep, Rollout, RolloutShape, StepEnd, ACTION, ACTOR_H, CRITIC_H, GRID};
 use crate::value_norm::ValueNorm;
 
 // ------------------------------------------------------------------ config
@@ -326,16 +326,14 @@ impl Trainer {
         let mut env = BatchEnv::new(servers, &config.scenario, config.robots, config.envs, seed_base)?;
         let seeds = (0..config.envs as u64).map(|i| seed_base + i).collect();
         let batch = env.reset(seeds)?;
-        let collector = Collector::new(
-            env,
-            batch,
-            config.envs,
-            config.robots,
-            config.rollout_steps,
-            critic.body.shape.vector,
-            config.critic_privileged,
-            rng.random(),
-        );
+        let shape = RolloutShape {
+            envs: config.envs,
+            robots: config.robots,
+            steps: config.rollout_steps,
+            critic_vector: critic.body.shape.vector,
+            critic_privileged: config.critic_privileged,
+        };
+        let collector = Collector::new(env, batch, shape, rng.random());
         let learner_pool = rayon::ThreadPoolBuilder::new()
             .num_threads(config.learner_threads)
             .thread_name(|i| format!("learner-{i}"))

@@ -79,18 +79,28 @@ impl StepEnd {
     }
 }
 
+/// The sizes and options a collector's rollouts have.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct RolloutShape {
+    /// Episodes (E).
+    pub(crate) envs: usize,
+    /// Robots per episode (n).
+    pub(crate) robots: usize,
+    /// Steps per rollout (T).
+    pub(crate) steps: usize,
+    /// Width of the critic's vector input (own states + privileged values).
+    pub(crate) critic_vector: usize,
+    /// Whether the critic sees the privileged values (else they are zeroed).
+    pub(crate) critic_privileged: bool,
+}
+
 /// The training episodes and everything about them that outlives one
 /// rollout: the latest observations, the recurrent states of the actor,
 /// the critic and the teachers, and the sampling noise's RNG.
 pub(crate) struct Collector {
     env: BatchEnv,
     batch: Batch,
-    envs: usize,
-    robots: usize,
-    steps: usize,
-    /// Width of the critic's vector input (own states + privileged values).
-    critic_vector: usize,
-    critic_privileged: bool,
+    shape: RolloutShape,
     dev: Device,
     rng: rand_pcg::Pcg64Mcg,
     actor_h: Vec<f32>,
@@ -100,27 +110,14 @@ pub(crate) struct Collector {
 }
 
 impl Collector {
-    /// Episodes of `env`, reset to `batch`, for T = `steps` per rollout;
-    /// `seed` seeds the action noise.
-    #[allow(clippy::too_many_arguments)]
-    pub(crate) fn new(
-        env: BatchEnv,
-        batch: Batch,
-        envs: usize,
-        robots: usize,
-        steps: usize,
-        critic_vector: usize,
-        critic_privileged: bool,
-        seed: u64,
-    ) -> Self {
+    /// Episodes of `env`, reset to `batch`, collected in rollouts of
+    /// `shape`; `seed` seeds the action noise.
+    pub(crate) fn new(env: BatchEnv, batch: Batch, shape: RolloutShape, seed: u64) -> Self {
+        let (envs, robots) = (shape.envs, shape.robots);
         let mut c = Self {
             env,
             batch,
-            envs,
-            robots,
-            steps,
-            critic_vector,
-            critic_privileged,
+            shape,
             dev: Device::Cpu,
             rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed),
             actor_h: vec![0.0; envs * robots * ACTOR_H],
@@ -134,7 +131,7 @@ impl Collector {
 
     /// Keeps recurrent states for `teachers` frozen actors from now on.
     pub(crate) fn set_teachers(&mut self, teachers: usize) {
-        self.teacher_h = vec![vec![0.0; self.envs * self.robots * ACTOR_H]; teachers];
+        self.teacher_h = vec![vec![0.0; self.shape.envs * self.shape.robots * ACTOR_H]; teachers];
     }
 
     /// Servers lost and recovered from so far.
@@ -175,7 +172,7 @@ impl Collector {
 
     /// One attempt at a rollout.
     fn collect_once(&mut self, actor: &Actor, critic: &Critic, teachers: &[Actor]) -> Result<Rollout, TrainError> {
-        let (e, n) = (self.envs, self.robots);
+        let (e, n) = (self.shape.envs, self.shape.robots);
         let a = e * n;
         let mut r = Rollout {
             vectors: vec![],
@@ -197,7 +194,7 @@ impl Collector {
             seconds: 0.0,
         };
         let t0 = std::time::Instant::now();
-        for _ in 0..self.steps {
+        for _ in 0..self.shape.steps {
             let v = Tensor::from_slice(&self.batch.vectors, (a, VECTOR_DIM), &self.dev)?;
             let g = Tensor::from_slice(&self.batch.grids, (a, GRID), &self.dev)?;
             let h = Tensor::from_slice(&self.actor_h, (a, ACTOR_H), &self.dev)?;
@@ -276,8 +273,8 @@ impl Collector {
     /// The critic's (normalized) values `[E]` of the current global states
     /// and its next recurrent state.
     fn critic_value(&self, critic: &Critic) -> Result<(Tensor, Tensor), TrainError> {
-        let (e, n) = (self.envs, self.robots);
-        let gv = Tensor::from_slice(&self.batch.global_vectors, (e, self.critic_vector), &self.dev)?;
+        let (e, n) = (self.shape.envs, self.shape.robots);
+        let gv = Tensor::from_slice(&self.batch.global_vectors, (e, self.shape.critic_vector), &self.dev)?;
         let gg = Tensor::from_slice(&self.batch.grids, (e, n * GRID), &self.dev)?;
         let ch = Tensor::from_slice(&self.critic_h, (e, CRITIC_H), &self.dev)?;
         Ok(critic.step(&gv, &gg, &ch)?)
@@ -285,11 +282,11 @@ impl Collector {
 
     /// The "critic without privileged state" ablation zeroes those values.
     fn mask_privileged(&mut self) {
-        if self.critic_privileged {
+        if self.shape.critic_privileged {
             return;
         }
-        let own = self.robots * VECTOR_DIM;
-        for row in self.batch.global_vectors.chunks_mut(self.critic_vector) {
+        let own = self.shape.robots * VECTOR_DIM;
+        for row in self.batch.global_vectors.chunks_mut(self.shape.critic_vector) {
             row[own..].fill(0.0);
         }
     }
