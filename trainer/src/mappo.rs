@@ -111,9 +111,11 @@ pub struct PpoConfig {
     /// project's 2-core machine with the embedded server the learner keeps
     /// both cores busy already, and overlapping measured 780–890 agent-steps/s
     /// against 840 in turn (the rollout took 0.8–1.0 s beside the learner
-    /// instead of 0.3 s alone, and slowed it by 0.2–0.4 s). It pays where
-    /// the episodes step elsewhere (`--servers` on other machines) or where
-    /// there are cores to spare.
+    /// instead of 0.3 s alone, and slowed it by 0.2–0.4 s). With 64
+    /// episodes (the committed stage-1 run's setting) it measured 780–845
+    /// against 775–795 (+~6 %, median of updates 2–4 in two alternating
+    /// runs each). It pays most where the episodes step elsewhere
+    /// (`--servers` on other machines) or where there are cores to spare.
     pub overlap: bool,
 }
 
