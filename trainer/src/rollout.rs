@@ -28,6 +28,7 @@ pub(crate) const GRID: usize = GRID_CHANNELS * GRID_CELLS;
 pub(crate) type PerStep = Vec<Vec<f32>>;
 
 /// One rollout, step-major (T steps, E episodes, A agents, K teachers).
+#[derive(Default)]
 pub(crate) struct Rollout {
     pub(crate) vectors: Vec<Vec<f32>>,        // [T][A·10]
     pub(crate) grids: Vec<Vec<u8>>,           // [T][A·C·57·57]
@@ -174,25 +175,7 @@ impl Collector {
     fn collect_once(&mut self, actor: &Actor, critic: &Critic, teachers: &[Actor]) -> Result<Rollout, TrainError> {
         let (e, n) = (self.shape.envs, self.shape.robots);
         let a = e * n;
-        let mut r = Rollout {
-            vectors: vec![],
-            grids: vec![],
-            global: vec![],
-            actor_h: vec![],
-            teacher_h: vec![],
-            critic_h: vec![],
-            starts: vec![],
-            actions: vec![],
-            log_probs: vec![],
-            values: vec![],
-            rewards: vec![],
-            ends: vec![],
-            last_values: vec![],
-            finished: 0,
-            successes: 0,
-            duration_sum: 0.0,
-            seconds: 0.0,
-        };
+        let mut r = Rollout::default();
         let t0 = std::time::Instant::now();
         for _ in 0..self.shape.steps {
             let v = Tensor::from_slice(&self.batch.vectors, (a, VECTOR_DIM), &self.dev)?;
