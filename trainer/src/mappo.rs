@@ -105,17 +105,22 @@ pub struct PpoConfig {
     pub learner_threads: usize,
     /// Collect the next rollout on its own thread while the learner updates
     /// on this one. The next rollout is then collected with a snapshot of
-    /// the networks from before the update, so its data is one update stale
-    /// (PPO's ratio is taken against the log-probabilities it was sampled
-    /// with, so the objective stays correct). Default false: on the
-    /// project's 2-core machine with the embedded server the learner keeps
-    /// both cores busy already, and overlapping measured 780–890 agent-steps/s
-    /// against 840 in turn (the rollout took 0.8–1.0 s beside the learner
-    /// instead of 0.3 s alone, and slowed it by 0.2–0.4 s). With 64
-    /// episodes (the committed stage-1 run's setting) it measured 780–845
-    /// against 775–795 (+~6 %, median of updates 2–4 in two alternating
-    /// runs each). It pays most where the episodes step elsewhere
-    /// (`--servers` on other machines) or where there are cores to spare.
+    /// the networks from before the update, so its data is one update
+    /// stale, and it is learned with the decoupled PPO objective (Hilton et
+    /// al. 2021, "Batch size-invariance for policy optimization"): the
+    /// ratio is taken against the proximal policy (the weights at the start
+    /// of the update, one forward pass over the rollout) and clipped as
+    /// usual, each sample weighted by π_prox/π_behaviour (at most 2).
+    /// Clipping against the behaviour policy instead, as plain PPO would,
+    /// ran away on the committed stage-1 checkpoint: approx-KL 0.011 at the
+    /// first update, 0.019, 0.023, 0.031, 0.046, 0.063, … 0.4 by the 18th
+    /// (samples already past the clip give no gradient, so nothing holds
+    /// them), against a steady 0.010–0.012 in turn.
+    /// Default false: on the project's 2-core machine with the embedded
+    /// server the learner keeps both cores busy already (the rollout slows
+    /// it about as much as it saves). It pays where the episodes step
+    /// elsewhere (`--servers` on other machines) or where there are cores to
+    /// spare.
     pub overlap: bool,
 }
 
@@ -437,10 +442,14 @@ impl Trainer {
     /// `learner_threads` parts of equal size on as many threads (candle's
     /// CPU ops are mostly single-threaded), then combined by part size: the
     /// gradient of the whole minibatch's mean loss, up to float summation
-    /// order.
+    /// order. A `stale` rollout (sampled by the weights before the last
+    /// update) is learned with the decoupled objective (see
+    /// [`PpoConfig::overlap`]): first the log-probabilities of its actions
+    /// under the weights as they are now, the proximal policy.
     fn update(
         &mut self,
         r: &Rollout,
+        stale: bool,
         adv: &[Vec<f32>],
         ret: &[Vec<f32>],
         log: &mut UpdateLog,
@@ -456,6 +465,29 @@ impl Trainer {
         let chunks: Vec<(usize, usize)> = (0..e)
             .flat_map(|k| (0..r.rewards.len() / l).map(move |s| (k, s * l)))
             .collect();
+        let mut ctx = LossContext {
+            config: &c,
+            dev: &self.dev,
+            actor: &self.actor,
+            critic: &self.critic,
+            teachers: &self.teachers,
+            value_norm: &self.value_norm,
+            rollout: r,
+            adv,
+            ret,
+            adv_mean: mean,
+            adv_sd: sd,
+            proximal: None,
+        };
+        let proximal = if stale {
+            let parts = on_pool(&self.learner_pool, &chunks, c.learner_threads, |part| {
+                ctx.log_probs(part)
+            })?;
+            Some(scatter_log_probs(r, c.robots, l, &chunks, &parts, c.learner_threads))
+        } else {
+            None
+        };
+        ctx.proximal = proximal.as_deref();
         let mut totals = PartLoss::default();
         let mut count = 0.0;
         for _ in 0..c.ppo_epochs {
@@ -463,34 +495,7 @@ impl Trainer {
             order.shuffle(&mut self.rng);
             let per = order.len().div_ceil(c.minibatches);
             for group in order.chunks(per) {
-                let ctx = LossContext {
-                    config: &c,
-                    dev: &self.dev,
-                    actor: &self.actor,
-                    critic: &self.critic,
-                    teachers: &self.teachers,
-                    value_norm: &self.value_norm,
-                    rollout: r,
-                    adv,
-                    ret,
-                    adv_mean: mean,
-                    adv_sd: sd,
-                };
-                let parts: Vec<&[(usize, usize)]> = group.chunks(group.len().div_ceil(c.learner_threads)).collect();
-                // One task per part on the learner pool; candle's own
-                // parallel loops inside a part share the same threads rather
-                // than oversubscribing the cores.
-                let mut results: Vec<Option<Result<PartLoss, TrainError>>> = parts.iter().map(|_| None).collect();
-                self.learner_pool.scope(|s| {
-                    for (slot, part) in results.iter_mut().zip(&parts) {
-                        let ctx = &ctx;
-                        s.spawn(move |_| *slot = Some(ctx.part(part)));
-                    }
-                });
-                let mut parts: Vec<PartLoss> = results
-                    .into_iter()
-                    .map(|r| r.unwrap_or_else(|| Err(TrainError::Config("a learner task did not run".into()))))
-                    .collect::<Result<_, _>>()?;
+                let mut parts = on_pool(&self.learner_pool, group, c.learner_threads, |part| ctx.part(part))?;
                 let grads = combine(
                     &mut parts,
                     self.actor.params.vars.iter().chain(&self.critic.params.vars),
@@ -521,11 +526,12 @@ impl Trainer {
     pub fn iterate(&mut self) -> Result<UpdateLog, TrainError> {
         let mut log = UpdateLog::default();
         let t0 = Instant::now();
-        let r = match self.pending.take() {
-            Some(r) => r,
+        // A pending rollout was sampled by the weights before the last update.
+        let (r, stale) = match self.pending.take() {
+            Some(r) => (r, true),
             None => {
                 let collector = self.collector.as_mut().ok_or_else(lost_collector)?;
-                collector.collect(&self.actor, &self.critic, &self.teachers)?
+                (collector.collect(&self.actor, &self.critic, &self.teachers)?, false)
             }
         };
         if self.config.overlap {
@@ -536,7 +542,7 @@ impl Trainer {
                 let rollout = std::thread::Builder::new()
                     .name("rollout".into())
                     .spawn_scoped(s, || collector.collect(&behaviour.0, &behaviour.1, &teachers));
-                let learned = self.learn(&r, &mut log);
+                let learned = self.learn(&r, stale, &mut log);
                 let next = match rollout {
                     Ok(handle) => handle
                         .join()
@@ -550,7 +556,7 @@ impl Trainer {
             learned?;
             self.pending = Some(next?);
         } else {
-            self.learn(&r, &mut log)?;
+            self.learn(&r, stale, &mut log)?;
         }
         self.progress.updates += 1;
         self.progress.agent_steps += (r.rewards.len() * self.agents()) as u64;
@@ -575,11 +581,12 @@ impl Trainer {
         Ok(log)
     }
 
-    /// GAE and the PPO epochs on `r`; fills the losses and `learn_seconds`.
-    fn learn(&mut self, r: &Rollout, log: &mut UpdateLog) -> Result<(), TrainError> {
+    /// GAE and the PPO epochs on `r` (`stale`: sampled by the weights
+    /// before the last update); fills the losses and `learn_seconds`.
+    fn learn(&mut self, r: &Rollout, stale: bool, log: &mut UpdateLog) -> Result<(), TrainError> {
         let t = Instant::now();
         let (adv, ret) = self.gae(r)?;
-        self.update(r, &adv, &ret, log)?;
+        self.update(r, stale, &adv, &ret, log)?;
         log.learn_seconds = t.elapsed().as_secs_f32();
         Ok(())
     }
@@ -721,6 +728,86 @@ struct LossContext<'a> {
     ret: &'a [Vec<f32>],
     adv_mean: f32,
     adv_sd: f32,
+    /// With a stale rollout: its actions' log-probabilities `[T][A]` under
+    /// the weights at the start of this update (the proximal policy).
+    proximal: Option<&'a [Vec<f32>]>,
+}
+
+/// Upper bound on the importance weight π_prox / π_behaviour of the
+/// decoupled objective (a one-update-stale rollout keeps it near 1; the
+/// bound keeps a rare far-off sample from dominating a minibatch).
+const PROXIMAL_WEIGHT_MAX: f64 = 2.0;
+
+/// `group` in `threads` parts of equal size (the last may be shorter).
+fn split(group: &[(usize, usize)], threads: usize) -> std::slice::Chunks<'_, (usize, usize)> {
+    group.chunks(group.len().div_ceil(threads))
+}
+
+/// Runs `f` on each [`split`] part of `group`, one task per part on `pool`
+/// (candle's own parallel loops inside a part share the same threads
+/// rather than oversubscribing the cores); results in part order.
+fn on_pool<T: Send>(
+    pool: &rayon::ThreadPool,
+    group: &[(usize, usize)],
+    threads: usize,
+    f: impl Fn(&[(usize, usize)]) -> Result<T, TrainError> + Sync,
+) -> Result<Vec<T>, TrainError> {
+    let parts: Vec<&[(usize, usize)]> = split(group, threads).collect();
+    let mut results: Vec<Option<Result<T, TrainError>>> = parts.iter().map(|_| None).collect();
+    pool.scope(|s| {
+        for (slot, part) in results.iter_mut().zip(&parts) {
+            let f = &f;
+            s.spawn(move |_| *slot = Some(f(part)));
+        }
+    });
+    results
+        .into_iter()
+        .map(|r| r.unwrap_or_else(|| Err(TrainError::Config("a learner task did not run".into()))))
+        .collect()
+}
+
+/// Log-probabilities computed per [`split`] part of `chunks` (rows
+/// step-major within a part) put back in the rollout's `[T][A]`
+/// layout.
+fn scatter_log_probs(
+    r: &Rollout,
+    robots: usize,
+    chunk_len: usize,
+    chunks: &[(usize, usize)],
+    parts: &[Vec<f32>],
+    threads: usize,
+) -> PerStep {
+    let mut out: PerStep = r.log_probs.iter().map(|row| vec![0.0; row.len()]).collect();
+    for (group, lp) in split(chunks, threads).zip(parts) {
+        let b = group.len();
+        for step in 0..chunk_len {
+            for (j, &(k, t0)) in group.iter().enumerate() {
+                for i in 0..robots {
+                    out[t0 + step][k * robots + i] = lp[(step * b + j) * robots + i];
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The rollout's rows for some chunks, step-major (step, chunk, robot),
+/// as the networks take them.
+struct ChunkRows {
+    /// Actor states at each chunk's start `[b·n, 128]`.
+    actor_h: Tensor,
+    /// Vector observations `[l·b·n, 10]`.
+    vectors: Tensor,
+    /// Grids `[l·b·n, C·57·57]` (u8).
+    grids: Tensor,
+    /// Actions taken `[l·b·n, 3]`.
+    actions: Tensor,
+    /// Per step, 0 where a new episode starts inside a chunk (per agent
+    /// `[b·n, 1]` and per episode `[b, 1]`).
+    keeps_agent: Vec<Tensor>,
+    keeps_episode: Vec<Tensor>,
+    /// The grids' bytes (the critic takes them too, as `[l·b, n·C·57·57]`).
+    grid_bytes: Vec<u8>,
 }
 
 /// One part of a minibatch: its gradients and loss terms (or, summed
@@ -780,21 +867,66 @@ fn combine<'a>(
 }
 
 impl LossContext<'_> {
+    /// The rollout's actor-side rows for the chunks `group`.
+    fn rows(&self, group: &[(usize, usize)]) -> Result<ChunkRows, TrainError> {
+        let (n, l) = (self.config.robots, self.config.chunk_len);
+        let (b, r) = (group.len(), self.rollout);
+        let mut ah = Vec::with_capacity(b * n * ACTOR_H);
+        for &(k, t0) in group {
+            ah.extend_from_slice(&r.actor_h[t0][k * n * ACTOR_H..(k + 1) * n * ACTOR_H]);
+        }
+        let (mut vec_in, mut grid_in, mut act) = (vec![], vec![], vec![]);
+        let (mut keeps_agent, mut keeps_episode) = (Vec::with_capacity(l), Vec::with_capacity(l));
+        for step in 0..l {
+            let (mut keep_a, mut keep_c) = (Vec::with_capacity(b * n), Vec::with_capacity(b));
+            for &(k, t0) in group {
+                let t = t0 + step;
+                vec_in.extend_from_slice(&r.vectors[t][k * n * VECTOR_DIM..(k + 1) * n * VECTOR_DIM]);
+                grid_in.extend_from_slice(&r.grids[t][k * n * GRID..(k + 1) * n * GRID]);
+                act.extend_from_slice(&r.actions[t][k * n * ACTION..(k + 1) * n * ACTION]);
+                // Inside a chunk, a new episode starts from a zero state.
+                let keep: f32 = if step > 0 && r.starts[t][k] { 0.0 } else { 1.0 };
+                keep_a.extend(std::iter::repeat_n(keep, n));
+                keep_c.push(keep);
+            }
+            keeps_agent.push(Tensor::from_vec(keep_a, (b * n, 1), self.dev)?);
+            keeps_episode.push(Tensor::from_vec(keep_c, (b, 1), self.dev)?);
+        }
+        let rows = l * b * n;
+        Ok(ChunkRows {
+            actor_h: Tensor::from_vec(ah, (b * n, ACTOR_H), self.dev)?,
+            vectors: Tensor::from_vec(vec_in, (rows, VECTOR_DIM), self.dev)?,
+            grids: Tensor::from_slice(&grid_in, (rows, GRID), self.dev)?,
+            actions: Tensor::from_vec(act, (rows, ACTION), self.dev)?,
+            keeps_agent,
+            keeps_episode,
+            grid_bytes: grid_in,
+        })
+    }
+
+    /// The log-probabilities of the chunks' actions under the actor as it
+    /// is, step-major (step, chunk, robot), without gradients.
+    fn log_probs(&self, group: &[(usize, usize)]) -> Result<Vec<f32>, TrainError> {
+        let x = self.rows(group)?;
+        let (mean, std) = self.actor.sequence(&x.vectors, &x.grids, &x.actor_h, &x.keeps_agent)?;
+        Ok(gaussian_log_prob(&x.actions, &mean.detach(), &std.detach())?.to_vec1()?)
+    }
+
     /// The loss of the chunks `group` (each `chunk_len` steps from its
-    /// start), and its gradients.
+    /// start), and its gradients. Against a stale rollout's proximal
+    /// log-probabilities the ratio is π/π_prox, clipped as usual, and each
+    /// sample weighs π_prox/π_behaviour (at most [`PROXIMAL_WEIGHT_MAX`]).
     fn part(&self, group: &[(usize, usize)]) -> Result<PartLoss, TrainError> {
         let c = self.config;
         let (n, l) = (c.robots, c.chunk_len);
         let dc = self.critic.body.shape.vector;
         let b = group.len();
-        // Hidden states at each chunk's start: actor [b·n, 128], critic [b, 256].
-        let mut ah = Vec::with_capacity(b * n * ACTOR_H);
+        let x = self.rows(group)?;
+        // Critic states at each chunk's start [b, 256], teachers' [b·n, 128].
         let mut chh = Vec::with_capacity(b * CRITIC_H);
         for &(k, t0) in group {
-            ah.extend_from_slice(&self.rollout.actor_h[t0][k * n * ACTOR_H..(k + 1) * n * ACTOR_H]);
             chh.extend_from_slice(&self.rollout.critic_h[t0][k * CRITIC_H..(k + 1) * CRITIC_H]);
         }
-        let ah = Tensor::from_vec(ah, (b * n, ACTOR_H), self.dev)?;
         let chh = Tensor::from_vec(chh, (b, CRITIC_H), self.dev)?;
         let mut teacher_hs = Vec::with_capacity(self.teachers.len());
         for j in 0..self.teachers.len() {
@@ -804,46 +936,37 @@ impl LossContext<'_> {
             }
             teacher_hs.push(Tensor::from_vec(th, (b * n, ACTOR_H), self.dev)?);
         }
-        // The chunk's l steps, step-major: the networks run their
-        // feed-forward parts once over all l·b rows (Body::sequence).
-        let (mut vec_in, mut grid_in, mut glob_in, mut act, mut old_lp) = (vec![], vec![], vec![], vec![], vec![]);
+        let (mut glob_in, mut old_lp, mut prox_lp) = (vec![], vec![], vec![]);
         let (mut a_k, mut ret_k, mut old_v) = (vec![], vec![], vec![]);
-        let (mut keeps_a, mut keeps_c) = (Vec::with_capacity(l), Vec::with_capacity(l));
         for step in 0..l {
-            let (mut keep_a, mut keep_c) = (Vec::with_capacity(b * n), Vec::with_capacity(b));
             for &(k, t0) in group {
                 let t = t0 + step;
-                vec_in.extend_from_slice(&self.rollout.vectors[t][k * n * VECTOR_DIM..(k + 1) * n * VECTOR_DIM]);
-                grid_in.extend_from_slice(&self.rollout.grids[t][k * n * GRID..(k + 1) * n * GRID]);
                 glob_in.extend_from_slice(&self.rollout.global[t][k * dc..(k + 1) * dc]);
-                act.extend_from_slice(&self.rollout.actions[t][k * n * ACTION..(k + 1) * n * ACTION]);
                 old_lp.extend_from_slice(&self.rollout.log_probs[t][k * n..(k + 1) * n]);
+                if let Some(p) = self.proximal {
+                    prox_lp.extend_from_slice(&p[t][k * n..(k + 1) * n]);
+                }
                 let an = (self.adv[t][k] - self.adv_mean) / self.adv_sd;
                 a_k.extend(std::iter::repeat_n(an, n));
                 ret_k.push(self.value_norm.normalize(self.ret[t][k]));
                 old_v.push(self.rollout.values[t][k]);
-                // Inside a chunk, a new episode starts from a zero state.
-                let keep: f32 = if step > 0 && self.rollout.starts[t][k] {
-                    0.0
-                } else {
-                    1.0
-                };
-                keep_a.extend(std::iter::repeat_n(keep, n));
-                keep_c.push(keep);
             }
-            keeps_a.push(Tensor::from_vec(keep_a, (b * n, 1), self.dev)?);
-            keeps_c.push(Tensor::from_vec(keep_c, (b, 1), self.dev)?);
         }
         let rows = l * b * n;
-        let v = Tensor::from_vec(vec_in, (rows, VECTOR_DIM), self.dev)?;
-        let g = Tensor::from_slice(&grid_in, (rows, GRID), self.dev)?;
-        let (mean_t, std_t) = self.actor.sequence(&v, &g, &ah, &keeps_a)?;
-        let act = Tensor::from_vec(act, (rows, ACTION), self.dev)?;
-        let lp = gaussian_log_prob(&act, &mean_t, &std_t)?;
+        let (mean_t, std_t) = self.actor.sequence(&x.vectors, &x.grids, &x.actor_h, &x.keeps_agent)?;
+        let lp = gaussian_log_prob(&x.actions, &mean_t, &std_t)?;
         let old_lp = Tensor::from_vec(old_lp, rows, self.dev)?;
-        let log_ratio = (&lp - &old_lp)?;
-        let ratio = log_ratio.exp()?;
         let a_t = Tensor::from_vec(a_k, rows, self.dev)?;
+        // The ratio's anchor, and the samples' weights (1 when in turn).
+        let (anchor, a_t) = if self.proximal.is_some() {
+            let prox = Tensor::from_vec(prox_lp, rows, self.dev)?;
+            let weight = (&prox - &old_lp)?.exp()?.clamp(0.0, PROXIMAL_WEIGHT_MAX)?;
+            (prox, (a_t * weight)?)
+        } else {
+            (old_lp, a_t)
+        };
+        let log_ratio = (&lp - &anchor)?;
+        let ratio = log_ratio.exp()?;
         let surr1 = (&ratio * &a_t)?;
         let surr2 = (ratio.clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef)? * &a_t)?;
         let pg = surr1.minimum(&surr2)?.neg()?.mean_all()?;
@@ -852,12 +975,12 @@ impl LossContext<'_> {
         // Distillation: KL(teacher ‖ student), teachers frozen.
         let mut distills = Vec::new();
         for (teacher, th) in self.teachers.iter().zip(&teacher_hs) {
-            let (tm, ts) = teacher.sequence(&v, &g, th, &keeps_a)?;
+            let (tm, ts) = teacher.sequence(&x.vectors, &x.grids, th, &x.keeps_agent)?;
             distills.push(gaussian_kl(&tm.detach(), &ts.detach(), &mean_t, &std_t)?.mean_all()?);
         }
         let gv = Tensor::from_vec(glob_in, (l * b, dc), self.dev)?;
-        let gg = Tensor::from_slice(&grid_in, (l * b, n * GRID), self.dev)?;
-        let value = self.critic.sequence(&gv, &gg, &chh, &keeps_c)?;
+        let gg = Tensor::from_slice(&x.grid_bytes, (l * b, n * GRID), self.dev)?;
+        let value = self.critic.sequence(&gv, &gg, &chh, &x.keeps_episode)?;
         let ret_t = Tensor::from_vec(ret_k, l * b, self.dev)?;
         let old_v = Tensor::from_vec(old_v, l * b, self.dev)?;
         let clipped = (&old_v + (&value - &old_v)?.clamp(-c.clip_coef, c.clip_coef)?)?;

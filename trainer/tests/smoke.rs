@@ -105,6 +105,29 @@ fn overlapped_rollouts_lag_the_learner_by_exactly_one_update() {
 }
 
 #[test]
+fn a_stale_rollout_is_clipped_against_the_weights_it_is_learned_from() {
+    // One epoch of one minibatch: the loss terms are taken before the only
+    // optimizer step, so against the proximal policy (the weights at the
+    // start of the update) the ratio is exactly 1 and approx-KL 0, even
+    // though the rollout was sampled by the weights one big step earlier.
+    let config = PpoConfig {
+        overlap: true,
+        ppo_epochs: 1,
+        minibatches: 1,
+        actor_lr: 0.05,
+        ..tiny(1)
+    };
+    let mut t = Trainer::new(config, &[]).expect("trainer");
+    let first = t.iterate().expect("iterate");
+    assert!(first.approx_kl.abs() < 1e-6, "in-turn start: {first:?}");
+    let before = first_actor_param(&t);
+    let second = t.iterate().expect("iterate");
+    assert!(second.approx_kl.abs() < 1e-6, "against the proximal policy: {second:?}");
+    assert!(second.policy_loss.is_finite());
+    assert_ne!(before, first_actor_param(&t), "the actor must still learn");
+}
+
+#[test]
 fn bad_configs_name_the_field() {
     let c = PpoConfig {
         rollout_steps: 12,
