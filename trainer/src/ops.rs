@@ -16,7 +16,7 @@
 //! Both give exactly the values of the ops they replace, and their gradients
 //! up to the order of float summation, which the tests check.
 
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Storage, Tensor, WithDType};
 
 /// The part of a storage's `data` a contiguous `layout` covers; `what`
 /// names it in the error for a strided one.
@@ -25,6 +25,21 @@ pub(crate) fn contiguous<'a, T>(data: &'a [T], layout: &Layout, what: &str) -> R
         .contiguous_offsets()
         .ok_or_else(|| candle_core::Error::Msg(format!("{what}: not contiguous")))?;
     Ok(&data[start..end])
+}
+
+/// Calls `f` with a tensor's values, read in place from its storage (a
+/// strided tensor is made contiguous first). The backward passes read their
+/// gradients so instead of copying them out with `to_vec1`, which was most
+/// of the learner's memcpy time.
+pub(crate) fn with_values<T: WithDType, R>(t: &Tensor, what: &str, f: impl FnOnce(&[T]) -> Result<R>) -> Result<R> {
+    if !t.is_contiguous() {
+        return with_values(&t.contiguous()?, what, f);
+    }
+    let (storage, layout) = t.storage_and_layout();
+    let Storage::Cpu(cpu) = &*storage else {
+        candle_core::bail!("{what}: needs a CPU tensor")
+    };
+    f(contiguous(cpu.as_slice::<T>()?, layout, what)?)
 }
 
 /// [`contiguous`] for an f32 storage.
@@ -58,13 +73,15 @@ impl CustomOp2 for AddBias {
     }
 
     fn bwd(&self, _x: &Tensor, b: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let g = grad.flatten_all()?.to_vec1::<f32>()?;
         let mut db = vec![0f32; b.elem_count()];
-        for row in g.chunks_exact(db.len()) {
-            for (d, gv) in db.iter_mut().zip(row) {
-                *d += gv;
+        with_values(grad, "add_bias grad", |g: &[f32]| {
+            for row in g.chunks_exact(db.len()) {
+                for (d, gv) in db.iter_mut().zip(row) {
+                    *d += gv;
+                }
             }
-        }
+            Ok(())
+        })?;
         Ok((Some(grad.clone()), Some(Tensor::from_vec(db, b.dims(), b.device())?)))
     }
 }
@@ -91,11 +108,14 @@ impl CustomOp1 for Relu {
     }
 
     fn bwd(&self, x: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let (y, g) = (
-            res.flatten_all()?.to_vec1::<f32>()?,
-            grad.flatten_all()?.to_vec1::<f32>()?,
-        );
-        let dx: Vec<f32> = y.iter().zip(&g).map(|(&y, &g)| if y > 0.0 { g } else { 0.0 }).collect();
+        let dx = with_values(res, "relu output", |y: &[f32]| {
+            with_values(grad, "relu grad", |g: &[f32]| {
+                Ok(y.iter()
+                    .zip(g)
+                    .map(|(&y, &g)| if y > 0.0 { g } else { 0.0 })
+                    .collect::<Vec<f32>>())
+            })
+        })?;
         Ok(Some(Tensor::from_vec(dx, x.dims(), x.device())?))
     }
 }
@@ -207,25 +227,29 @@ impl CustomOp1 for Im2col {
             candle_core::bail!("im2col: {:?} does not fit {g:?}", l.dims())
         }
         let (b, rows, k) = (x.len() / g.cells(), g.positions() * g.patch(), g.kernel);
-        let mut cols = vec![0f32; b * rows];
-        for (xs, cs) in x.chunks_exact(g.cells()).zip(cols.chunks_exact_mut(rows)) {
-            self.for_each_run(|from, to| cs[to..to + k].copy_from_slice(&xs[from..from + k]));
+        // The runs come in patch order, so the columns are appended (no
+        // zero-filled buffer to overwrite).
+        let mut cols = Vec::with_capacity(b * rows);
+        for xs in x.chunks_exact(g.cells()) {
+            self.for_each_run(|from, _| cols.extend_from_slice(&xs[from..from + k]));
         }
         Ok((CpuStorage::F32(cols), Shape::from((b * g.positions(), g.patch()))))
     }
 
     fn bwd(&self, x: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let dy = grad.flatten_all()?.to_vec1::<f32>()?;
         let g = self.0;
         let (rows, k) = (g.positions() * g.patch(), g.kernel);
         let mut dx = vec![0f32; x.elem_count()];
-        for (ds, gs) in dx.chunks_exact_mut(g.cells()).zip(dy.chunks_exact(rows)) {
-            self.for_each_run(|from, to| {
-                for (d, gv) in ds[from..from + k].iter_mut().zip(&gs[to..to + k]) {
-                    *d += gv;
-                }
-            });
-        }
+        with_values(grad, "im2col grad", |dy: &[f32]| {
+            for (ds, gs) in dx.chunks_exact_mut(g.cells()).zip(dy.chunks_exact(rows)) {
+                self.for_each_run(|from, to| {
+                    for (d, gv) in ds[from..from + k].iter_mut().zip(&gs[to..to + k]) {
+                        *d += gv;
+                    }
+                });
+            }
+            Ok(())
+        })?;
         Ok(Some(Tensor::from_vec(dx, x.dims(), x.device())?))
     }
 }

@@ -14,7 +14,7 @@
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
-use crate::ops::{contiguous, ConvGeometry};
+use crate::ops::{contiguous, with_values, ConvGeometry};
 
 /// One convolution of `[B, channels·size·size]` u8 grids (channel-major)
 /// with a weight `[channels·k·k, filters]` and a bias `[filters]` →
@@ -137,25 +137,28 @@ impl CustomOp3 for SparseConv {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let g = grids.flatten_all()?.to_vec1::<u8>()?;
-        let dy = grad.flatten_all()?.to_vec1::<f32>()?;
         let (f, p) = (self.filters, self.geometry.positions());
         let mut dw = vec![0f32; w.elem_count()];
         let mut db = vec![0f32; f];
         let mut dyt = vec![0f32; p * f];
-        for (gs, dyb) in g.chunks_exact(self.geometry.cells()).zip(dy.chunks_exact(f * p)) {
-            for (fi, row) in dyb.chunks_exact(p).enumerate() {
-                db[fi] += row.iter().sum::<f32>();
-                for (pos, &d) in row.iter().enumerate() {
-                    dyt[pos * f + fi] = d;
+        with_values(grids, "sparse conv grids", |g: &[u8]| {
+            with_values(grad, "sparse conv grad", |dy: &[f32]| {
+                for (gs, dyb) in g.chunks_exact(self.geometry.cells()).zip(dy.chunks_exact(f * p)) {
+                    for (fi, row) in dyb.chunks_exact(p).enumerate() {
+                        db[fi] += row.iter().sum::<f32>();
+                        for (pos, &d) in row.iter().enumerate() {
+                            dyt[pos * f + fi] = d;
+                        }
+                    }
+                    self.for_each_tap(gs, |row, pos, v| {
+                        for (d, &gv) in dw[row * f..(row + 1) * f].iter_mut().zip(&dyt[pos * f..(pos + 1) * f]) {
+                            *d += v * gv;
+                        }
+                    });
                 }
-            }
-            self.for_each_tap(gs, |row, pos, v| {
-                for (d, &gv) in dw[row * f..(row + 1) * f].iter_mut().zip(&dyt[pos * f..(pos + 1) * f]) {
-                    *d += v * gv;
-                }
-            });
-        }
+                Ok(())
+            })
+        })?;
         Ok((
             None,
             Some(Tensor::from_vec(dw, w.dims(), w.device())?),
