@@ -43,7 +43,10 @@ pub struct PpoConfig {
     pub scenario: String,
     /// Team size. Default 1.
     pub robots: usize,
-    /// Parallel episodes. Default 16.
+    /// Parallel episodes. Default 64 (6,400 samples per update at 100
+    /// steps): resumed with 16 the stage-1 actor fell 47.9 → 38.2 % success
+    /// within 0.4 M steps, with 64 it rose to 57.2 % by 5.09 M (session 7,
+    /// `models/checkpoints/paper/trials/session7/`).
     pub envs: usize,
     /// Steps per episode per rollout (T). Default 100.
     pub rollout_steps: usize,
@@ -55,8 +58,10 @@ pub struct PpoConfig {
     pub critic_lr: f64,
     /// PPO epochs per rollout. Default 5.
     pub ppo_epochs: usize,
-    /// Minibatches per epoch. Default 1 (one batch of every chunk: small
-    /// batches leave the 2 cores idle between tiny matmuls).
+    /// Minibatches per epoch. Default 2 (3,200 samples each at the default
+    /// envs; small batches leave the 2 cores idle between tiny matmuls). The
+    /// learner's memory grows with a minibatch's agent-samples: ~1.7 GB
+    /// peak for one robot at the defaults, so raise it with the team size.
     pub minibatches: usize,
     /// PPO ratio clip (clip_coef). Default 0.2.
     pub clip_coef: f64,
@@ -79,8 +84,10 @@ pub struct PpoConfig {
     /// timeout, worth up to α/(1−γ) = 60 at γ 0.99 — so success outweighs
     /// speed and a collision forfeits it. Our episodes end at the goal (no
     /// samples spent waiting there), and this adds that value back. Default
-    /// 60; 0 values the goal as only its one step's α (sessions 1–4 trained
-    /// so: fast, 0.40 m/s, and 40 % success at 1.4 M steps).
+    /// 0, which values the goal as only its one step's α: the committed
+    /// stage-1 run trained so throughout, and every trial with 60 (or 120 at
+    /// γ 0.995, critic re-fitted first) from its 1.40 M checkpoint lost
+    /// success (40 → 30–38 %, faster and more collisions; sessions 4 and 6).
     pub goal_value: f32,
     /// Recurrent chunk length. Default 10.
     pub chunk_len: usize,
@@ -130,13 +137,13 @@ impl Default for PpoConfig {
             seed: 1,
             scenario: "random".into(),
             robots: 1,
-            envs: 16,
+            envs: 64,
             rollout_steps: 100,
             total_agent_steps: 15_000_000,
             actor_lr: 5e-4,
             critic_lr: 5e-4,
             ppo_epochs: 5,
-            minibatches: 1,
+            minibatches: 2,
             clip_coef: 0.2,
             entropy_coef: 0.01,
             value_coef: 1.0,
@@ -144,7 +151,7 @@ impl Default for PpoConfig {
             max_grad_norm: 10.0,
             gamma: 0.99,
             gae_lambda: 0.95,
-            goal_value: 60.0,
+            goal_value: 0.0,
             chunk_len: 10,
             checkpoint_minutes: 10.0,
             distill_coef: 1.0,
