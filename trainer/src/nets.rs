@@ -172,13 +172,14 @@ impl Conv {
     }
 
     /// As a first layer: `[B, channels·size·size]` u8 grids →
-    /// `[B, filters·out·out]`, by scattering the set cells ([`SparseConv`]).
+    /// `[B, filters·out·out]`, by scattering the set cells ([`SparseConv`],
+    /// which applies the ReLU itself).
     fn forward_grids(&self, grids: &Tensor) -> Result<Tensor> {
         let sparse = SparseConv {
             geometry: self.geometry,
             filters: self.filters,
         };
-        relu(&sparse.forward(grids, &self.w, &self.b)?)
+        sparse.forward(grids, &self.w, &self.b)
     }
 }
 

@@ -1,5 +1,6 @@
-//! The CNN's first layer over the occupancy grids as a scatter of the
-//! nonzero cells, a candle custom op with its own backward pass.
+//! The CNN's first layer over the occupancy grids (convolution and ReLU) as
+//! a scatter of the nonzero cells, a candle custom op with its own backward
+//! pass.
 //!
 //! Done as im2col + matmul (like the other layers), the first layer gathered
 //! 24,300 floats per sample (324 positions × a 75-cell patch) and its
@@ -8,18 +9,19 @@
 //! time. The grids are mostly empty (about 8 % of the cells are set) and
 //! each cell lies in at most ⌈k/stride⌉² output positions, so adding weight
 //! rows for the set cells costs a few percent of that. The bias is added in
-//! the same pass (and its gradient summed in the backward one). The result
-//! is the same convolution (up to the order of float summation); the
-//! exported ONNX graph keeps the gather form.
+//! the same pass (and its gradient summed in the backward one), and so is
+//! the ReLU (its output is the layer's largest tensor: fused, neither pass
+//! makes another copy of it). The result is the same convolution (up to the
+//! order of float summation); the exported ONNX graph keeps the gather form.
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
 use crate::ops::{contiguous, with_values, ConvGeometry};
 
 /// One convolution of `[B, channels·size·size]` u8 grids (channel-major)
-/// with a weight `[channels·k·k, filters]` and a bias `[filters]` →
-/// `[B, filters·out·out]` (channel-major). Cell values multiply the weights
-/// (0/1 grids add them).
+/// with a weight `[channels·k·k, filters]` and a bias `[filters]`, then
+/// ReLU → `[B, filters·out·out]` (channel-major). Cell values multiply the
+/// weights (0/1 grids add them).
 #[derive(Clone, Copy, Debug)]
 pub struct SparseConv {
     /// The convolution's shape.
@@ -64,7 +66,7 @@ impl SparseConv {
         }
     }
 
-    /// Applies it: `grids` u8 `[B, channels·size·size]`, `w` f32
+    /// Applies it (ReLU included): `grids` u8 `[B, channels·size·size]`, `w` f32
     /// `[channels·k·k, filters]`, `b` f32 `[filters]`.
     pub fn forward(&self, grids: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
         grids.apply_op3(w, b, *self)
@@ -118,7 +120,7 @@ impl CustomOp3 for SparseConv {
             });
             for (pos, sums) in acc.chunks_exact(f).enumerate() {
                 for (fi, &s) in sums.iter().enumerate() {
-                    yb[fi * p + pos] = s;
+                    yb[fi * p + pos] = s.max(0.0);
                 }
             }
         }
@@ -128,35 +130,45 @@ impl CustomOp3 for SparseConv {
     /// No gradient for the grids (inputs); the weight's is the sum over
     /// samples of each set cell's value times the output gradient where it
     /// fell, the bias's the sum of the output gradient over samples and
-    /// positions.
+    /// positions, both with the gradient zeroed where the ReLU cut.
     fn bwd(
         &self,
         grids: &Tensor,
         w: &Tensor,
         bias: &Tensor,
-        _res: &Tensor,
+        res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (f, p) = (self.filters, self.geometry.positions());
         let mut dw = vec![0f32; w.elem_count()];
         let mut db = vec![0f32; f];
         let mut dyt = vec![0f32; p * f];
+        let (cells, block) = (self.geometry.cells(), f * p);
         with_values(grids, "sparse conv grids", |g: &[u8]| {
-            with_values(grad, "sparse conv grad", |dy: &[f32]| {
-                for (gs, dyb) in g.chunks_exact(self.geometry.cells()).zip(dy.chunks_exact(f * p)) {
-                    for (fi, row) in dyb.chunks_exact(p).enumerate() {
-                        db[fi] += row.iter().sum::<f32>();
-                        for (pos, &d) in row.iter().enumerate() {
-                            dyt[pos * f + fi] = d;
+            with_values(res, "sparse conv output", |y: &[f32]| {
+                with_values(grad, "sparse conv grad", |dy: &[f32]| {
+                    let samples = g
+                        .chunks_exact(cells)
+                        .zip(y.chunks_exact(block))
+                        .zip(dy.chunks_exact(block));
+                    for ((gs, yb), dyb) in samples {
+                        for (fi, (row, out)) in dyb.chunks_exact(p).zip(yb.chunks_exact(p)).enumerate() {
+                            let mut sum = 0.0;
+                            for (pos, (&d, &o)) in row.iter().zip(out).enumerate() {
+                                let d = if o > 0.0 { d } else { 0.0 };
+                                sum += d;
+                                dyt[pos * f + fi] = d;
+                            }
+                            db[fi] += sum;
                         }
+                        self.for_each_tap(gs, |row, pos, v| {
+                            for (d, &gv) in dw[row * f..(row + 1) * f].iter_mut().zip(&dyt[pos * f..(pos + 1) * f]) {
+                                *d += v * gv;
+                            }
+                        });
                     }
-                    self.for_each_tap(gs, |row, pos, v| {
-                        for (d, &gv) in dw[row * f..(row + 1) * f].iter_mut().zip(&dyt[pos * f..(pos + 1) * f]) {
-                            *d += v * gv;
-                        }
-                    });
-                }
-                Ok(())
+                    Ok(())
+                })
             })
         })?;
         Ok((
@@ -173,7 +185,7 @@ mod tests {
     use crate::ops::Im2col;
     use candle_core::{DType, Device, Var};
 
-    /// The same convolution as im2col + matmul + bias, in candle ops.
+    /// The same convolution and ReLU as im2col + matmul + bias, in candle ops.
     fn dense(op: &SparseConv, grids: &Tensor, w: &Tensor, bias: &Tensor) -> Result<Tensor> {
         let (b, p) = (grids.dim(0)?, op.geometry.positions());
         Im2col(op.geometry)
@@ -183,11 +195,12 @@ mod tests {
             .reshape((b, p, op.filters))?
             .transpose(1, 2)?
             .contiguous()?
-            .reshape((b, op.filters * p))
+            .reshape((b, op.filters * p))?
+            .relu()
     }
 
     #[test]
-    fn equals_the_dense_convolution_forward_and_in_the_weight_and_bias_gradients() -> Result<()> {
+    fn equals_the_dense_convolution_and_relu_forward_and_in_the_weight_and_bias_gradients() -> Result<()> {
         let dev = Device::Cpu;
         // The first layer of the actor (3 × 57², [5, 8, 3]) and of a
         // two-robot critic, on grids with ~10 % of cells set and some 2s.
