@@ -486,11 +486,16 @@ impl Trainer {
             adv_sd: sd,
             proximal: None,
         };
+        let per = chunks.len().div_ceil(c.minibatches);
         let proximal = if stale {
-            let parts = on_pool(&self.learner_pool, &chunks, c.learner_threads, |part| {
-                ctx.log_probs(part)
-            })?;
-            Some(scatter_log_probs(r, c.robots, l, &chunks, &parts, c.learner_threads))
+            // Minibatch-sized groups: the forward pass keeps its graph
+            // alive, so the memory peak stays the minibatches' own.
+            let mut lp: PerStep = r.log_probs.iter().map(|row| vec![0.0; row.len()]).collect();
+            for group in chunks.chunks(per) {
+                let parts = on_pool(&self.learner_pool, group, c.learner_threads, |part| ctx.log_probs(part))?;
+                scatter_log_probs(&mut lp, c.robots, l, group, &parts, c.learner_threads);
+            }
+            Some(lp)
         } else {
             None
         };
@@ -500,7 +505,6 @@ impl Trainer {
         for _ in 0..c.ppo_epochs {
             let mut order = chunks.clone();
             order.shuffle(&mut self.rng);
-            let per = order.len().div_ceil(c.minibatches);
             for group in order.chunks(per) {
                 let mut parts = on_pool(&self.learner_pool, group, c.learner_threads, |part| ctx.part(part))?;
                 let grads = combine(
@@ -773,18 +777,16 @@ fn on_pool<T: Send>(
         .collect()
 }
 
-/// Log-probabilities computed per [`split`] part of `chunks` (rows
-/// step-major within a part) put back in the rollout's `[T][A]`
-/// layout.
+/// Puts log-probabilities computed per [`split`] part of `chunks` (rows
+/// step-major within a part) into `out`, in the rollout's `[T][A]` layout.
 fn scatter_log_probs(
-    r: &Rollout,
+    out: &mut PerStep,
     robots: usize,
     chunk_len: usize,
     chunks: &[(usize, usize)],
     parts: &[Vec<f32>],
     threads: usize,
-) -> PerStep {
-    let mut out: PerStep = r.log_probs.iter().map(|row| vec![0.0; row.len()]).collect();
+) {
     for (group, lp) in split(chunks, threads).zip(parts) {
         let b = group.len();
         for step in 0..chunk_len {
@@ -795,7 +797,6 @@ fn scatter_log_probs(
             }
         }
     }
-    out
 }
 
 /// The rollout's rows for some chunks, step-major (step, chunk, robot),

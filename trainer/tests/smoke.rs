@@ -128,6 +128,29 @@ fn a_stale_rollout_is_clipped_against_the_weights_it_is_learned_from() {
 }
 
 #[test]
+fn proximal_log_probabilities_land_on_their_own_samples_across_minibatches() {
+    // Frozen weights: behaviour and proximal policy are the same network, so
+    // every sample's proximal log-probability equals the one it was sampled
+    // with (KL exactly 0) only if each minibatch group's values are put back
+    // on their own (step, agent) slots.
+    let config = PpoConfig {
+        overlap: true,
+        ppo_epochs: 1,
+        minibatches: 2,
+        actor_lr: 0.0,
+        critic_lr: 0.0,
+        // Several chunks per part, so a mixed-up layout would show.
+        envs: 4,
+        learner_threads: 1,
+        ..tiny(2)
+    };
+    let mut t = Trainer::new(config, &[]).expect("trainer");
+    t.iterate().expect("iterate");
+    let second = t.iterate().expect("iterate");
+    assert!(second.approx_kl.abs() < 1e-6, "{second:?}");
+}
+
+#[test]
 fn bad_configs_name_the_field() {
     let c = PpoConfig {
         rollout_steps: 12,
