@@ -40,74 +40,22 @@ impl SparseConv {
         (first..=last).map(move |o| (o, pos - o * s))
     }
 
-    /// The tap table of this geometry (see [`Taps`]).
-    fn taps(&self) -> Taps {
-        let g = self.geometry;
-        let plane = g.size * g.size;
-        let cells = (0..g.cells())
-            .map(|cell| {
-                let (c, y, x) = (cell / plane, cell / g.size % g.size, cell % g.size);
-                ((c * g.kernel * g.kernel) as u32, y as u16, x as u16)
-            })
-            .collect();
-        let mut cover = Vec::new();
-        let mut starts = vec![0];
-        for pos in 0..g.size {
-            cover.extend(self.covering(pos).map(|(o, off)| (o as u32, off as u32)));
-            starts.push(cover.len());
-        }
-        Taps {
-            cells,
-            cover,
-            starts,
-            kernel: g.kernel,
-            out: g.out(),
-        }
-    }
-
-    /// Applies it (ReLU included): `grids` u8 `[B, channels·size·size]`, `w` f32
-    /// `[channels·k·k, filters]`, `b` f32 `[filters]`.
-    pub fn forward(&self, grids: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
-        grids.apply_op3(w, b, *self)
-    }
-}
-
-/// Where the cells of one sample's grids fall, precomputed for a geometry
-/// once per call: the integer divisions that located each set cell were
-/// most of the op's time.
-struct Taps {
-    /// Per cell: its channel's first weight row (c·k²), its row and column.
-    cells: Vec<(u32, u16, u16)>,
-    /// Per row (or column) index, its `(output index, kernel offset)` pairs
-    /// ([`SparseConv::covering`]) at `cover[starts[i]..starts[i + 1]]`.
-    cover: Vec<(u32, u32)>,
-    starts: Vec<usize>,
-    kernel: usize,
-    out: usize,
-}
-
-impl Taps {
-    fn covering(&self, pos: u16) -> &[(u32, u32)] {
-        let pos = usize::from(pos);
-        &self.cover[self.starts[pos]..self.starts[pos + 1]]
-    }
-
     /// Calls `f(weight row, output position, value)` for every output
     /// position the cell `cell` (of value `v`) falls in.
     #[inline(always)]
     fn visit(&self, cell: usize, v: u8, f: &mut impl FnMut(usize, usize, f32)) {
-        let (base, y, x) = self.cells[cell];
-        for &(oy, ky) in self.covering(y) {
-            for &(ox, kx) in self.covering(x) {
-                let row = base as usize + ky as usize * self.kernel + kx as usize;
-                f(row, oy as usize * self.out + ox as usize, f32::from(v));
+        let (size, k, out) = (self.geometry.size, self.geometry.kernel, self.geometry.out());
+        let (c, y, x) = (cell / (size * size), cell / size % size, cell % size);
+        for (oy, ky) in self.covering(y) {
+            for (ox, kx) in self.covering(x) {
+                f((c * k + ky) * k + kx, oy * out + ox, f32::from(v));
             }
         }
     }
 
     /// Calls `f(weight row, output position, cell value)` for every set cell
     /// of one sample's grids and every output position it falls in.
-    fn for_each(&self, grids: &[u8], mut f: impl FnMut(usize, usize, f32)) {
+    fn for_each_tap(&self, grids: &[u8], mut f: impl FnMut(usize, usize, f32)) {
         // Most cells are empty: eight at a time, visiting only the set ones
         // (the high bit of each nonzero byte, found without a branch per cell).
         const LOW7: u64 = 0x7f7f_7f7f_7f7f_7f7f;
@@ -129,6 +77,12 @@ impl Taps {
                 self.visit(done + i, v, &mut f);
             }
         }
+    }
+
+    /// Applies it (ReLU included): `grids` u8 `[B, channels·size·size]`, `w` f32
+    /// `[channels·k·k, filters]`, `b` f32 `[filters]`.
+    pub fn forward(&self, grids: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
+        grids.apply_op3(w, b, *self)
     }
 }
 
@@ -168,12 +122,11 @@ impl CustomOp3 for SparseConv {
         let mut y = vec![0f32; b * f * p];
         // One sample's sums, position-major (weight rows are contiguous).
         let mut acc = vec![0f32; p * f];
-        let taps = self.taps();
         for (gs, yb) in grids.chunks_exact(g.cells()).zip(y.chunks_exact_mut(f * p)) {
             for sums in acc.chunks_exact_mut(f) {
                 sums.copy_from_slice(bias);
             }
-            taps.for_each(gs, |row, pos, v| {
+            self.for_each_tap(gs, |row, pos, v| {
                 for (a, wv) in acc[pos * f..(pos + 1) * f].iter_mut().zip(&w[row * f..(row + 1) * f]) {
                     *a += v * wv;
                 }
@@ -204,7 +157,6 @@ impl CustomOp3 for SparseConv {
         let mut db = vec![0f32; f];
         let mut dyt = vec![0f32; p * f];
         let (cells, block) = (self.geometry.cells(), f * p);
-        let taps = self.taps();
         with_values(grids, "sparse conv grids", |g: &[u8]| {
             with_values(res, "sparse conv output", |y: &[f32]| {
                 with_values(grad, "sparse conv grad", |dy: &[f32]| {
@@ -222,7 +174,7 @@ impl CustomOp3 for SparseConv {
                             }
                             db[fi] += sum;
                         }
-                        taps.for_each(gs, |row, pos, v| {
+                        self.for_each_tap(gs, |row, pos, v| {
                             for (d, &gv) in dw[row * f..(row + 1) * f].iter_mut().zip(&dyt[pos * f..(pos + 1) * f]) {
                                 *d += v * gv;
                             }
