@@ -814,8 +814,6 @@ struct ChunkRows {
     /// `[b·n, 1]` and per episode `[b, 1]`).
     keeps_agent: Vec<Tensor>,
     keeps_episode: Vec<Tensor>,
-    /// The grids' bytes (the critic takes them too, as `[l·b, n·C·57·57]`).
-    grid_bytes: Vec<u8>,
 }
 
 /// One part of a minibatch: its gradients and loss terms (or, summed
@@ -904,11 +902,10 @@ impl LossContext<'_> {
         Ok(ChunkRows {
             actor_h: Tensor::from_vec(ah, (b * n, ACTOR_H), self.dev)?,
             vectors: Tensor::from_vec(vec_in, (rows, VECTOR_DIM), self.dev)?,
-            grids: Tensor::from_slice(&grid_in, (rows, GRID), self.dev)?,
+            grids: Tensor::from_vec(grid_in, (rows, GRID), self.dev)?,
             actions: Tensor::from_vec(act, (rows, ACTION), self.dev)?,
             keeps_agent,
             keeps_episode,
-            grid_bytes: grid_in,
         })
     }
 
@@ -987,7 +984,8 @@ impl LossContext<'_> {
             distills.push(gaussian_kl(&tm.detach(), &ts.detach(), &mean_t, &std_t)?.mean_all()?);
         }
         let gv = Tensor::from_vec(glob_in, (l * b, dc), self.dev)?;
-        let gg = Tensor::from_slice(&x.grid_bytes, (l * b, n * GRID), self.dev)?;
+        // The same bytes, a team's robots side by side per row (no copy).
+        let gg = x.grids.reshape((l * b, n * GRID))?;
         let value = self.critic.sequence(&gv, &gg, &chh, &x.keeps_episode)?;
         let ret_t = Tensor::from_vec(ret_k, l * b, self.dev)?;
         let old_v = Tensor::from_vec(old_v, l * b, self.dev)?;
