@@ -927,25 +927,23 @@ impl LossContext<'_> {
         let dc = self.critic.body.shape.vector;
         let b = group.len();
         let x = self.rows(group)?;
-        // Critic states at each chunk's start [b, 256], teachers' [b·n, 128].
+        // Critic states at each chunk's start [b, 256].
         let mut chh = Vec::with_capacity(b * CRITIC_H);
         for &(k, t0) in group {
             chh.extend_from_slice(&self.rollout.critic_h[t0][k * CRITIC_H..(k + 1) * CRITIC_H]);
         }
         let chh = Tensor::from_vec(chh, (b, CRITIC_H), self.dev)?;
-        let mut teacher_hs = Vec::with_capacity(self.teachers.len());
-        for j in 0..self.teachers.len() {
-            let mut th = Vec::with_capacity(b * n * ACTOR_H);
-            for &(k, t0) in group {
-                th.extend_from_slice(&self.rollout.teacher_h[t0][j][k * n * ACTOR_H..(k + 1) * n * ACTOR_H]);
-            }
-            teacher_hs.push(Tensor::from_vec(th, (b * n, ACTOR_H), self.dev)?);
-        }
+        // Each teacher's (mean, std) rows, as the rollout recorded them.
+        let mut teacher_in = vec![(vec![], vec![]); self.teachers.len()];
         let (mut glob_in, mut old_lp, mut prox_lp) = (vec![], vec![], vec![]);
         let (mut a_k, mut ret_k, mut old_v) = (vec![], vec![], vec![]);
         for step in 0..l {
             for &(k, t0) in group {
                 let t = t0 + step;
+                for ((means, stds), (tm, ts)) in teacher_in.iter_mut().zip(&self.rollout.teacher_out[t]) {
+                    means.extend_from_slice(&tm[k * n * ACTION..(k + 1) * n * ACTION]);
+                    stds.extend_from_slice(&ts[k * n * ACTION..(k + 1) * n * ACTION]);
+                }
                 glob_in.extend_from_slice(&self.rollout.global[t][k * dc..(k + 1) * dc]);
                 old_lp.extend_from_slice(&self.rollout.log_probs[t][k * n..(k + 1) * n]);
                 if let Some(p) = self.proximal {
@@ -978,10 +976,11 @@ impl LossContext<'_> {
         let entropy = gaussian_entropy(&std_t)?.mean_all()?;
         let approx_kl = ((&ratio - 1.0)? - &log_ratio)?.mean_all()?;
         // Distillation: KL(teacher ‖ student), teachers frozen.
-        let mut distills = Vec::new();
-        for (teacher, th) in self.teachers.iter().zip(&teacher_hs) {
-            let (tm, ts) = teacher.sequence(&x.vectors, &x.grids, th, &x.keeps_agent)?;
-            distills.push(gaussian_kl(&tm.detach(), &ts.detach(), &mean_t, &std_t)?.mean_all()?);
+        let mut distills = Vec::with_capacity(teacher_in.len());
+        for (means, stds) in teacher_in {
+            let tm = Tensor::from_vec(means, (rows, ACTION), self.dev)?;
+            let ts = Tensor::from_vec(stds, (rows, ACTION), self.dev)?;
+            distills.push(gaussian_kl(&tm, &ts, &mean_t, &std_t)?.mean_all()?);
         }
         let gv = Tensor::from_vec(glob_in, (l * b, dc), self.dev)?;
         // The same bytes, a team's robots side by side per row (no copy).

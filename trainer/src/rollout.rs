@@ -30,18 +30,22 @@ pub(crate) type PerStep = Vec<Vec<f32>>;
 /// One rollout, step-major (T steps, E episodes, A agents, K teachers).
 #[derive(Default)]
 pub(crate) struct Rollout {
-    pub(crate) vectors: Vec<Vec<f32>>,        // [T][A·10]
-    pub(crate) grids: Vec<Vec<u8>>,           // [T][A·C·57·57]
-    pub(crate) global: Vec<Vec<f32>>,         // [T][E·Dc]
-    pub(crate) actor_h: Vec<Vec<f32>>,        // [T][A·128] (state before the step)
-    pub(crate) teacher_h: Vec<Vec<Vec<f32>>>, // [T][K][A·128] frozen actors' states
-    pub(crate) critic_h: Vec<Vec<f32>>,       // [T][E·256]
-    pub(crate) starts: Vec<Vec<bool>>,        // [T][E]: the step begins a new episode
-    pub(crate) actions: Vec<Vec<f32>>,        // [T][A·3]
-    pub(crate) log_probs: Vec<Vec<f32>>,      // [T][A]
-    pub(crate) values: Vec<Vec<f32>>,         // [T][E] (normalized)
-    pub(crate) rewards: Vec<Vec<f32>>,        // [T][E]
-    pub(crate) ends: Vec<Vec<StepEnd>>,       // [T][E]
+    pub(crate) vectors: Vec<Vec<f32>>, // [T][A·10]
+    pub(crate) grids: Vec<Vec<u8>>,    // [T][A·C·57·57]
+    pub(crate) global: Vec<Vec<f32>>,  // [T][E·Dc]
+    pub(crate) actor_h: Vec<Vec<f32>>, // [T][A·128] (state before the step)
+    /// `[T][K]`: each frozen actor's (mean `[A·3]`, std `[A·3]`) for the
+    /// step's observations, for the distillation loss (computed once here,
+    /// where the teachers step anyway to keep their states, instead of again
+    /// in every epoch of the update).
+    pub(crate) teacher_out: Vec<Vec<(Vec<f32>, Vec<f32>)>>,
+    pub(crate) critic_h: Vec<Vec<f32>>,  // [T][E·256]
+    pub(crate) starts: Vec<Vec<bool>>,   // [T][E]: the step begins a new episode
+    pub(crate) actions: Vec<Vec<f32>>,   // [T][A·3]
+    pub(crate) log_probs: Vec<Vec<f32>>, // [T][A]
+    pub(crate) values: Vec<Vec<f32>>,    // [T][E] (normalized)
+    pub(crate) rewards: Vec<Vec<f32>>,   // [T][E]
+    pub(crate) ends: Vec<Vec<StepEnd>>,  // [T][E]
     /// `[E]` (normalized): the critic's value of the state after the last
     /// step, from the same critic as `values`.
     pub(crate) last_values: Vec<f32>,
@@ -182,15 +186,14 @@ impl Collector {
             let g = Tensor::from_slice(&self.batch.grids, (a, GRID), &self.dev)?;
             let h = Tensor::from_slice(&self.actor_h, (a, ACTOR_H), &self.dev)?;
             let (mean, std, h_next) = actor.step(&v, &g, &h)?;
-            // The teachers follow the same observations to keep their own states.
-            let mut teacher_before = Vec::with_capacity(teachers.len());
+            // The teachers follow the same observations to keep their own
+            // states; their action distributions are the distillation targets.
+            let mut teacher_out = Vec::with_capacity(teachers.len());
             for (j, teacher) in teachers.iter().enumerate() {
                 let th = Tensor::from_slice(&self.teacher_h[j], (a, ACTOR_H), &self.dev)?;
-                let (_, _, th_next) = teacher.step(&v, &g, &th)?;
-                teacher_before.push(std::mem::replace(
-                    &mut self.teacher_h[j],
-                    th_next.flatten_all()?.to_vec1()?,
-                ));
+                let (tm, ts, th_next) = teacher.step(&v, &g, &th)?;
+                self.teacher_h[j] = th_next.flatten_all()?.to_vec1()?;
+                teacher_out.push((tm.flatten_all()?.to_vec1()?, ts.flatten_all()?.to_vec1()?));
             }
             let noise: Vec<f32> = (0..a * ACTION).map(|_| self.rng.sample(StandardNormal)).collect();
             let action = (&mean + (&std * Tensor::from_vec(noise, (a, ACTION), &self.dev)?)?)?;
@@ -216,7 +219,7 @@ impl Collector {
                 .push(std::mem::replace(&mut self.actor_h, h_next.flatten_all()?.to_vec1()?));
             r.critic_h
                 .push(std::mem::replace(&mut self.critic_h, ch_next.flatten_all()?.to_vec1()?));
-            r.teacher_h.push(teacher_before);
+            r.teacher_out.push(teacher_out);
             r.starts.push(self.starts.clone());
             r.actions.push(actions);
             r.log_probs.push(log_prob.to_vec1()?);

@@ -264,3 +264,36 @@ fn without_critic_reset_a_stage_starts_from_the_previous_critic_where_shapes_agr
     let total = t.critic.params.vars.len();
     assert_eq!(copied, total - 2, "all but mlp1.w and conv0.w of {total}");
 }
+
+#[test]
+fn distillation_targets_are_the_teachers_own_outputs_on_every_sample() {
+    // A teacher identical to the frozen student: KL(teacher ‖ student) is 0
+    // on every sample only if each sample's recorded teacher distribution
+    // is put against the student's output for that same (step, robot).
+    use rand::SeedableRng;
+    use towline_trainer::nets::Actor;
+    let config = PpoConfig {
+        ppo_epochs: 1,
+        minibatches: 2,
+        actor_lr: 0.0,
+        critic_lr: 0.0,
+        envs: 4,
+        learner_threads: 1,
+        ..tiny(2)
+    };
+    let mut t = Trainer::new(config.clone(), &[]).expect("trainer");
+    let twin = Actor::new(&mut rand_pcg::Pcg64Mcg::seed_from_u64(3), &candle_core::Device::Cpu).expect("actor");
+    twin.params.copy_from(&t.actor.params).expect("copy");
+    t.set_curriculum(None, vec![twin]).expect("curriculum");
+    for _ in 0..2 {
+        let log = t.iterate().expect("iterate");
+        // (A one-step shift of the targets reads ~2e-5 here.)
+        assert!(log.distill_loss.abs() < 1e-9, "{log:?}");
+    }
+    // A different teacher is a real distance.
+    let mut t = Trainer::new(config, &[]).expect("trainer");
+    let other = Actor::new(&mut rand_pcg::Pcg64Mcg::seed_from_u64(3), &candle_core::Device::Cpu).expect("actor");
+    t.set_curriculum(None, vec![other]).expect("curriculum");
+    let log = t.iterate().expect("iterate");
+    assert!(log.distill_loss > 1e-3, "{log:?}");
+}
