@@ -8,6 +8,14 @@ This sets `actor.std.out` back to its initialisation (orthogonal, gain 0.01,
 zero bias: std at the middle of its range) and zeroes that layer's Adam
 moments; every other tensor is copied byte for byte. The write is atomic.
 
+Session 9 used it again, on the stage-1 checkpoint (the stage-2 teacher) and
+on the stage-2 checkpoint at 2.70 M agent-steps, with `entropy_coef` 0.
+Mid-stage the optimizer's step count is large, so Adam's bias correction no
+longer scales the zeroed moments up: the first updates move that layer by
+~3x the learning rate (approx-KL 0.13 for a few updates, 0.02-0.05 after
+~30). A stage's first update starts a fresh optimizer, where this does not
+arise.
+
     python3 reset_std_head.py stage1-1robots/checkpoint.safetensors
 """
 import json
