@@ -16,6 +16,21 @@ fn tiny(robots: usize) -> PpoConfig {
     }
 }
 
+/// Frozen weights (learning rates 0), one epoch of two minibatches with
+/// several chunks per part, 2 robots: a sample put on the wrong (step,
+/// robot) slot would show.
+fn frozen_layout_config() -> PpoConfig {
+    PpoConfig {
+        ppo_epochs: 1,
+        minibatches: 2,
+        actor_lr: 0.0,
+        critic_lr: 0.0,
+        envs: 4,
+        learner_threads: 1,
+        ..tiny(2)
+    }
+}
+
 #[test]
 fn tiny_run_trains_and_resumes_exactly() {
     let mut t = Trainer::new(tiny(2), &[]).expect("trainer");
@@ -135,14 +150,7 @@ fn proximal_log_probabilities_land_on_their_own_samples_across_minibatches() {
     // on their own (step, agent) slots.
     let config = PpoConfig {
         overlap: true,
-        ppo_epochs: 1,
-        minibatches: 2,
-        actor_lr: 0.0,
-        critic_lr: 0.0,
-        // Several chunks per part, so a mixed-up layout would show.
-        envs: 4,
-        learner_threads: 1,
-        ..tiny(2)
+        ..frozen_layout_config()
     };
     let mut t = Trainer::new(config, &[]).expect("trainer");
     t.iterate().expect("iterate");
@@ -272,15 +280,7 @@ fn distillation_targets_are_the_teachers_own_outputs_on_every_sample() {
     // is put against the student's output for that same (step, robot).
     use rand::SeedableRng;
     use towline_trainer::nets::Actor;
-    let config = PpoConfig {
-        ppo_epochs: 1,
-        minibatches: 2,
-        actor_lr: 0.0,
-        critic_lr: 0.0,
-        envs: 4,
-        learner_threads: 1,
-        ..tiny(2)
-    };
+    let config = frozen_layout_config();
     let mut t = Trainer::new(config.clone(), &[]).expect("trainer");
     let twin = Actor::new(&mut rand_pcg::Pcg64Mcg::seed_from_u64(3), &candle_core::Device::Cpu).expect("actor");
     twin.params.copy_from(&t.actor.params).expect("copy");
