@@ -477,7 +477,6 @@ impl Trainer {
             dev: &self.dev,
             actor: &self.actor,
             critic: &self.critic,
-            teachers: &self.teachers,
             value_norm: &self.value_norm,
             rollout: r,
             adv,
@@ -732,7 +731,6 @@ struct LossContext<'a> {
     dev: &'a Device,
     actor: &'a Actor,
     critic: &'a Critic,
-    teachers: &'a [Actor],
     value_norm: &'a ValueNorm,
     rollout: &'a Rollout,
     adv: &'a [Vec<f32>],
@@ -934,7 +932,8 @@ impl LossContext<'_> {
         }
         let chh = Tensor::from_vec(chh, (b, CRITIC_H), self.dev)?;
         // Each teacher's (mean, std) rows, as the rollout recorded them.
-        let mut teacher_in = vec![(vec![], vec![]); self.teachers.len()];
+        let teachers = self.rollout.teacher_out.first().map_or(0, Vec::len);
+        let mut teacher_in = vec![(vec![], vec![]); teachers];
         let (mut glob_in, mut old_lp, mut prox_lp) = (vec![], vec![], vec![]);
         let (mut a_k, mut ret_k, mut old_v) = (vec![], vec![], vec![]);
         for step in 0..l {

@@ -30,22 +30,18 @@ pub(crate) type PerStep = Vec<Vec<f32>>;
 /// One rollout, step-major (T steps, E episodes, A agents, K teachers).
 #[derive(Default)]
 pub(crate) struct Rollout {
-    pub(crate) vectors: Vec<Vec<f32>>, // [T][A·10]
-    pub(crate) grids: Vec<Vec<u8>>,    // [T][A·C·57·57]
-    pub(crate) global: Vec<Vec<f32>>,  // [T][E·Dc]
-    pub(crate) actor_h: Vec<Vec<f32>>, // [T][A·128] (state before the step)
-    /// `[T][K]`: each frozen actor's (mean `[A·3]`, std `[A·3]`) for the
-    /// step's observations, for the distillation loss (computed once here,
-    /// where the teachers step anyway to keep their states, instead of again
-    /// in every epoch of the update).
-    pub(crate) teacher_out: Vec<Vec<(Vec<f32>, Vec<f32>)>>,
-    pub(crate) critic_h: Vec<Vec<f32>>,  // [T][E·256]
-    pub(crate) starts: Vec<Vec<bool>>,   // [T][E]: the step begins a new episode
-    pub(crate) actions: Vec<Vec<f32>>,   // [T][A·3]
-    pub(crate) log_probs: Vec<Vec<f32>>, // [T][A]
-    pub(crate) values: Vec<Vec<f32>>,    // [T][E] (normalized)
-    pub(crate) rewards: Vec<Vec<f32>>,   // [T][E]
-    pub(crate) ends: Vec<Vec<StepEnd>>,  // [T][E]
+    pub(crate) vectors: Vec<Vec<f32>>,                      // [T][A·10]
+    pub(crate) grids: Vec<Vec<u8>>,                         // [T][A·C·57·57]
+    pub(crate) global: Vec<Vec<f32>>,                       // [T][E·Dc]
+    pub(crate) actor_h: Vec<Vec<f32>>,                      // [T][A·128] (state before the step)
+    pub(crate) teacher_out: Vec<Vec<(Vec<f32>, Vec<f32>)>>, // [T][K] (mean, std) [A·3] each
+    pub(crate) critic_h: Vec<Vec<f32>>,                     // [T][E·256]
+    pub(crate) starts: Vec<Vec<bool>>,                      // [T][E]: the step begins a new episode
+    pub(crate) actions: Vec<Vec<f32>>,                      // [T][A·3]
+    pub(crate) log_probs: Vec<Vec<f32>>,                    // [T][A]
+    pub(crate) values: Vec<Vec<f32>>,                       // [T][E] (normalized)
+    pub(crate) rewards: Vec<Vec<f32>>,                      // [T][E]
+    pub(crate) ends: Vec<Vec<StepEnd>>,                     // [T][E]
     /// `[E]` (normalized): the critic's value of the state after the last
     /// step, from the same critic as `values`.
     pub(crate) last_values: Vec<f32>,
@@ -187,7 +183,8 @@ impl Collector {
             let h = Tensor::from_slice(&self.actor_h, (a, ACTOR_H), &self.dev)?;
             let (mean, std, h_next) = actor.step(&v, &g, &h)?;
             // The teachers follow the same observations to keep their own
-            // states; their action distributions are the distillation targets.
+            // states; their action distributions are the distillation
+            // targets, kept so the update need not run the teachers again.
             let mut teacher_out = Vec::with_capacity(teachers.len());
             for (j, teacher) in teachers.iter().enumerate() {
                 let th = Tensor::from_slice(&self.teacher_h[j], (a, ACTOR_H), &self.dev)?;

@@ -10,7 +10,7 @@
 //! each sample's rows are first turned into bit masks, and each output
 //! position adds the weight rows of the set cells in its window, found by
 //! shifting and masking those bits. The sums stay in registers (a filter
-//! count known at compile time, [`Filters`]): scattering every set cell
+//! count known at compile time, 8 or 16): scattering every set cell
 //! into the positions it falls in instead, as this op first did, chained
 //! each position's read-modify-write through memory and ran at about a
 //! third of the speed. The bias is added in the same pass (and its gradient
