@@ -10,7 +10,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .file_descriptor_set_path(out.join("towline_descriptor.bin"))
         // Packed grids decode as slices of the received buffer, not copies.
         .bytes(".towline.v1.Observation.grids")
-        .bytes(".towline.v1.BatchState.grids")
+        .bytes(".towline.v1.BatchState.grid_runs")
         .compile_protos(&["towline/v1/towline.proto"], &["."])?;
     println!("cargo:rerun-if-changed=towline/v1/towline.proto");
     Ok(())

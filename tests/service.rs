@@ -10,7 +10,9 @@ use tonic::Code;
 use towline_agent::baseline::Baseline;
 use towline_agent::rollout::run_episode;
 use towline_proto::v1 as pb;
+use towline_server::grpc::grid_runs;
 use towline_server::host::replay;
+use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS};
 use towline_server::world::scenario::Scenario;
 use towline_server::world::{Episode, EpisodeConfig};
 
@@ -435,7 +437,25 @@ fn training_plane_steps_batches_and_rejects_bad_actions() {
         let state = created.state.expect("state");
         assert_eq!((state.episodes, state.robots), (4, 2));
         assert_eq!(state.vectors.len(), 4 * 2 * 10);
-        assert_eq!(state.grids.len(), 4 * 2 * 1219);
+        // The grids' runs decode to exactly the cells of the same episode in-process.
+        let mut cells = Vec::new();
+        grid_runs::decode_into(&state.grid_runs, &state.grid_run_counts, &mut cells).expect("runs decode");
+        let robot_cells = GRID_CHANNELS * GRID_CELLS;
+        assert_eq!(cells.len(), 4 * 2 * robot_cells);
+        let config = EpisodeConfig::new(Scenario::named("random").expect("scenario"), 2, 1001);
+        let local = Episode::new(config).expect("episode");
+        let want: Vec<u8> = local
+            .observations()
+            .iter()
+            .flat_map(|o| o.grids.iter().copied())
+            .collect();
+        assert!(want.contains(&1), "the episode sees something");
+        assert_eq!(cells[2 * robot_cells..4 * robot_cells], want[..]);
+        assert!(
+            state.grid_runs.len() < 2 * 1219,
+            "{} bytes of runs for 8 robots",
+            state.grid_runs.len()
+        );
         assert_eq!(state.privileged_dim, 4 + 2 * 5);
         assert_eq!(state.privileged.len(), 4 * (4 + 2 * 5));
         assert_eq!(state.seeds, vec![1000, 1001, 1002, 1003]);

@@ -16,9 +16,10 @@ use tonic::transport::Channel;
 use towline_proto::v1 as pb;
 use towline_proto::v1::training_client::TrainingClient;
 use towline_server::grpc;
-use towline_server::grpc::convert::{self, PACKED_GRID_BYTES};
+use towline_server::grpc::{convert, grid_runs};
 use towline_server::host::registry::{Host, Limits, ServerTokens};
 use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
+use towline_server::world::params::RandomizationParams;
 
 type Client = TrainingClient<InterceptedService<Channel, Bearer>>;
 
@@ -110,6 +111,8 @@ pub struct BatchEnv {
     rt: tokio::runtime::Runtime,
     shards: Vec<Shard>,
     scenario: String,
+    /// Domain randomization of every batch created.
+    randomization: pb::Randomization,
     /// Episodes.
     pub envs: usize,
     /// Robots per episode.
@@ -157,13 +160,14 @@ fn split(total: usize, parts: usize) -> Vec<usize> {
 impl BatchEnv {
     /// Connects to `servers` (an embedded loopback server when empty) and
     /// creates the batches: `envs` episodes of `robots` robots, seeds from
-    /// `seed_base`.
+    /// `seed_base`, drawn from `randomization`.
     pub fn new(
         servers: &[ServerSpec],
         scenario: &str,
         robots: usize,
         envs: usize,
         seed_base: u64,
+        randomization: &RandomizationParams,
     ) -> Result<Self, EnvError> {
         let rt = tokio::runtime::Runtime::new().map_err(|e| EnvError::Other(e.to_string()))?;
         let (specs, embedded) = if servers.is_empty() {
@@ -221,6 +225,7 @@ impl BatchEnv {
             rt,
             shards,
             scenario: scenario.to_string(),
+            randomization: convert::randomization_to_pb(randomization),
             envs,
             robots,
             next_seed: seed_base,
@@ -254,6 +259,7 @@ impl BatchEnv {
                 robots,
                 episodes: n as u32,
                 seed_base: base,
+                randomization: Some(self.randomization),
                 ..Default::default()
             };
             base += n as u64;
@@ -432,7 +438,7 @@ fn decode(state: pb::BatchState, robots: usize) -> Result<Batch, EnvError> {
     let p = state.privileged_dim as usize;
     for (field, len, want) in [
         ("vectors", state.vectors.len(), e * robots * VECTOR_DIM),
-        ("grids", state.grids.len(), e * robots * PACKED_GRID_BYTES),
+        ("grid_run_counts", state.grid_run_counts.len(), e * robots),
         ("privileged", state.privileged.len(), e * p),
         ("rewards", state.rewards.len(), e),
         ("terminated", state.terminated.len(), e),
@@ -451,9 +457,8 @@ fn decode(state: pb::BatchState, robots: usize) -> Result<Batch, EnvError> {
         global_vectors.extend_from_slice(&state.privileged[k * p..(k + 1) * p]);
     }
     let mut grids = Vec::with_capacity(e * robots * GRID_CHANNELS * GRID_CELLS);
-    for block in state.grids.chunks_exact(PACKED_GRID_BYTES) {
-        convert::unpack_bits_into(block, GRID_CHANNELS * GRID_CELLS, &mut grids);
-    }
+    grid_runs::decode_into(&state.grid_runs, &state.grid_run_counts, &mut grids)
+        .map_err(|e| EnvError::Other(format!("batch state.{e}")))?;
     let mut b = Batch {
         vectors: state.vectors,
         grids,
@@ -488,20 +493,22 @@ mod tests {
     /// index is divisible by k + r + 2.
     fn state(e: usize, n: usize) -> pb::BatchState {
         let p = 4 + 5 * n;
-        let mut grids = Vec::new();
+        let mut runs = Vec::new();
+        let mut counts = Vec::new();
         for k in 0..e {
             for r in 0..n {
                 let cells: Vec<u8> = (0..GRID_CHANNELS * GRID_CELLS)
                     .map(|c| u8::from(c % (k + r + 2) == 0))
                     .collect();
-                convert::pack_bits_into(&cells, &mut grids);
+                counts.push(grid_runs::encode_into(&cells, &mut runs));
             }
         }
         pb::BatchState {
             episodes: e as u32,
             robots: n as u32,
             vectors: (0..e * n * VECTOR_DIM).map(|v| v as f32).collect(),
-            grids: grids.into(),
+            grid_runs: runs.into(),
+            grid_run_counts: counts,
             privileged_dim: p as u32,
             privileged: (0..e * p).map(|v| -(v as f32)).collect(),
             rewards: vec![0.5; e],
@@ -552,14 +559,48 @@ mod tests {
     #[test]
     fn a_malformed_batch_state_names_its_field() {
         let mut s = state(3, 2);
-        s.grids = s.grids.slice(1..);
+        s.grid_run_counts.pop();
         let err = error(decode(s, 2));
-        assert!(err.contains("state.grids: 7313 values, expected 7314"), "{err}");
+        assert!(err.contains("state.grid_run_counts: 5 values, expected 6"), "{err}");
+        let mut s = state(3, 2);
+        s.grid_runs = s.grid_runs.slice(1..);
+        let err = error(decode(s, 2));
+        assert!(err.contains("state.grid_runs: "), "{err}");
         let mut s = state(3, 2);
         s.ended[0].episode = 3;
         let err = error(decode(s, 2));
         assert!(err.contains("state.ended: episode 3 of a batch of 3"), "{err}");
         let err = error(decode(state(3, 2), 4));
         assert!(err.contains("2 robots per episode, expected 4"), "{err}");
+    }
+
+    #[test]
+    fn the_batches_draw_from_the_configured_randomization() {
+        use towline_server::world::params::Range;
+        let randomization = RandomizationParams {
+            load_mass: Range::fixed(4.5),
+            friction: Range::fixed(0.6),
+            feasible_force_margin: 0.0,
+            ..RandomizationParams::default()
+        };
+        let (e, n) = (3, 2);
+        let mut env = BatchEnv::new(&[], "random", n, e, 5, &randomization).expect("embedded server");
+        let b = env.reset(vec![5, 6, 7]).expect("reset");
+        // Each critic row: the robots' vectors, then [μ, load mass, ...].
+        let row = b.global_vectors.len() / e;
+        for k in 0..e {
+            let privileged = &b.global_vectors[k * row + n * VECTOR_DIM..];
+            assert_eq!(privileged[..2], [0.6, 4.5], "episode {k}");
+        }
+        // With the default margin the same mass range is capped for 2 robots
+        // (2 · 10 N / (1.2 · 0.6 · 9.81) = 2.83 kg).
+        let capped = RandomizationParams {
+            feasible_force_margin: 1.2,
+            ..randomization
+        };
+        let mut env = BatchEnv::new(&[], "random", n, e, 5, &capped).expect("embedded server");
+        let b = env.reset(vec![5, 6, 7]).expect("reset");
+        let mass = b.global_vectors[n * VECTOR_DIM + 1];
+        assert!((mass - 2.832).abs() < 0.01, "{mass}");
     }
 }

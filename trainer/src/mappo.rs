@@ -24,6 +24,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use towline_server::world::observe::VECTOR_DIM;
+use towline_server::world::params::RandomizationParams;
 
 use crate::adam::Adam;
 use crate::env::{BatchEnv, EnvError, ServerSpec};
@@ -89,6 +90,14 @@ pub struct PpoConfig {
     /// γ 0.995, critic re-fitted first) from its 1.40 M checkpoint lost
     /// success (40 → 30–38 %, faster and more collisions; sessions 4 and 6).
     pub goal_value: f32,
+    /// Value of the state after a collision (or an abort), which GAE
+    /// bootstraps such an end with: ≤ 0, a penalty the trainer adds, not the
+    /// environment (whose reward stays the paper's, with no collision
+    /// term). Without it a collision only forfeits the progress still to
+    /// come, which is nothing where the team must first reorient (the
+    /// local-goal progress is ≤ 0 while it swings around the load), so
+    /// ending there costs nothing. Default 0 (the paper).
+    pub collision_value: f32,
     /// Recurrent chunk length. Default 10.
     pub chunk_len: usize,
     /// Minutes between checkpoints. Default 10.
@@ -129,6 +138,10 @@ pub struct PpoConfig {
     /// elsewhere (`--servers` on other machines) or where there are cores to
     /// spare.
     pub overlap: bool,
+    /// Domain-randomization ranges of the training episodes (sent with
+    /// each batch's creation; the evaluation always uses the defaults).
+    /// Default: the server's defaults (docs/world.md).
+    pub randomization: RandomizationParams,
 }
 
 impl Default for PpoConfig {
@@ -152,6 +165,7 @@ impl Default for PpoConfig {
             gamma: 0.99,
             gae_lambda: 0.95,
             goal_value: 0.0,
+            collision_value: 0.0,
             chunk_len: 10,
             checkpoint_minutes: 10.0,
             distill_coef: 1.0,
@@ -159,6 +173,7 @@ impl Default for PpoConfig {
             critic_reset: true,
             learner_threads: 2,
             overlap: false,
+            randomization: RandomizationParams::default(),
         }
     }
 }
@@ -189,6 +204,15 @@ impl PpoConfig {
         }
         if !self.goal_value.is_finite() || self.goal_value < 0.0 {
             return Err(format!("goal_value: {} is not a finite value ≥ 0", self.goal_value));
+        }
+        self.randomization
+            .validate()
+            .map_err(|e| format!("randomization.{e}"))?;
+        if !self.collision_value.is_finite() || self.collision_value > 0.0 {
+            return Err(format!(
+                "collision_value: {} is not a finite value ≤ 0",
+                self.collision_value
+            ));
         }
         if self.learner_threads > 64 {
             return Err(format!("learner_threads: {} is more than 64", self.learner_threads));
@@ -284,7 +308,7 @@ fn advantages(rewards: &[f32], values: &[f32], ends: &[StepEnd], last: f32, c: &
         // (value after the step, whether the next step continues this episode)
         let (next_value, chain) = match ends[t] {
             StepEnd::Goal => (c.goal_value, 0.0),
-            StepEnd::Terminated => (0.0, 0.0),
+            StepEnd::Terminated => (c.collision_value, 0.0),
             StepEnd::Truncated => (v, 0.0),
             StepEnd::Running => (values.get(t + 1).copied().unwrap_or(last), 1.0),
         };
@@ -337,7 +361,14 @@ impl Trainer {
         let critic = Critic::new(config.robots, &mut rng, &dev)?;
         // Training episodes draw seeds below the evaluation range.
         let seed_base = (config.seed << 20) % crate::eval::EVAL_SEED_BASE;
-        let mut env = BatchEnv::new(servers, &config.scenario, config.robots, config.envs, seed_base)?;
+        let mut env = BatchEnv::new(
+            servers,
+            &config.scenario,
+            config.robots,
+            config.envs,
+            seed_base,
+            &config.randomization,
+        )?;
         let seeds = (0..config.envs as u64).map(|i| seed_base + i).collect();
         let batch = env.reset(seeds)?;
         let shape = RolloutShape {
@@ -1029,19 +1060,20 @@ mod tests {
     }
 
     #[test]
-    fn gae_bootstraps_a_goal_with_goal_value_a_timeout_with_its_value_and_a_collision_with_nothing() {
+    fn gae_bootstraps_a_goal_with_goal_value_a_timeout_with_its_value_and_a_collision_with_collision_value() {
         let c = PpoConfig {
             gamma: 0.5,
             gae_lambda: 1.0,
             goal_value: 60.0,
+            collision_value: -8.0,
             ..PpoConfig::default()
         };
         let (rewards, values) = ([1.0, 2.0], [10.0, 20.0]);
         let run = |end| advantages(&rewards, &values, &[StepEnd::Running, end], 99.0, &c);
-        // Step 1: reward 2, then 60 (goal), 0 (collision), its own 20 (timeout), 99 (running on).
+        // Step 1: reward 2, then 60 (goal), −8 (collision), its own 20 (timeout), 99 (running on).
         for (end, after) in [
             (StepEnd::Goal, 60.0),
-            (StepEnd::Terminated, 0.0),
+            (StepEnd::Terminated, -8.0),
             (StepEnd::Truncated, 20.0),
             (StepEnd::Running, 99.0),
         ] {
@@ -1052,9 +1084,10 @@ mod tests {
             // λ = 1: step 0's return is its reward plus the discounted return after.
             assert!(close(ret[0], 1.0 + 0.5 * ret1), "{end:?}");
         }
-        // With goal_value 0 a goal is a plain termination.
+        // With goal_value and collision_value 0 a goal is a plain termination.
         let c0 = PpoConfig {
             goal_value: 0.0,
+            collision_value: 0.0,
             ..c.clone()
         };
         let goal = advantages(&rewards, &values, &[StepEnd::Running, StepEnd::Goal], 99.0, &c0);
@@ -1062,7 +1095,7 @@ mod tests {
         assert_eq!(goal, hit);
         // An episode that ended does not chain into the next one.
         let (adv, _) = advantages(&rewards, &values, &[StepEnd::Terminated, StepEnd::Running], 99.0, &c);
-        assert!(close(adv[0], 1.0 - 10.0));
+        assert!(close(adv[0], 1.0 + 0.5 * -8.0 - 10.0));
         assert_eq!(StepEnd::of(true, true, false), StepEnd::Goal);
         assert_eq!(StepEnd::of(false, false, true), StepEnd::Truncated);
     }
@@ -1076,5 +1109,29 @@ mod tests {
             };
             assert!(c.validate().unwrap_err().starts_with("goal_value:"), "{v}");
         }
+    }
+
+    #[test]
+    fn a_positive_or_infinite_collision_value_is_refused_by_name() {
+        for v in [0.5, f32::NEG_INFINITY, f32::NAN] {
+            let c = PpoConfig {
+                collision_value: v,
+                ..PpoConfig::default()
+            };
+            assert!(c.validate().unwrap_err().starts_with("collision_value:"), "{v}");
+        }
+        let penalised = PpoConfig {
+            collision_value: -3.0,
+            ..PpoConfig::default()
+        };
+        assert_eq!(penalised.validate(), Ok(()));
+    }
+
+    #[test]
+    fn a_bad_randomization_range_is_refused_by_name() {
+        let mut c = PpoConfig::default();
+        c.randomization.load_mass = towline_server::world::params::Range::new(3.0, 1.0);
+        let err = c.validate().unwrap_err();
+        assert!(err.starts_with("randomization.load_mass"), "{err}");
     }
 }

@@ -291,6 +291,7 @@ pub fn randomization_to_pb(p: &RandomizationParams) -> pb::Randomization {
         load_mass: r(p.load_mass),
         cable_length: r(p.cable_length),
         obs_noise: r(p.obs_noise),
+        feasible_force_margin: Some(p.feasible_force_margin),
     }
 }
 
@@ -311,6 +312,9 @@ pub fn randomization(r: Option<&pb::Randomization>) -> Result<RandomizationParam
         set(&mut p.load_mass, &r.load_mass);
         set(&mut p.cable_length, &r.cable_length);
         set(&mut p.obs_noise, &r.obs_noise);
+        if let Some(m) = r.feasible_force_margin {
+            p.feasible_force_margin = m;
+        }
     }
     p.validate()
         .map_err(|e| Status::invalid_argument(super::bounded(format!("randomization.{e}"))))?;

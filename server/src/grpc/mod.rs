@@ -6,6 +6,7 @@
 pub mod auth;
 pub mod control;
 pub mod convert;
+pub mod grid_runs;
 pub mod limiter;
 pub mod seat;
 pub mod training;

@@ -1,14 +1,17 @@
 //! The training plane: batched reset and step of many episodes per call.
-//! Stepping runs on a blocking thread so the server's other streams keep
-//! their latency.
+//! Stepping runs outside the runtime's task queue so the server's other
+//! streams keep their latency.
 
+use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::Arc;
 
+use tokio::runtime::{Handle, RuntimeFlavor};
 use tonic::{Request, Response, Status};
 use towline_proto::v1 as pb;
 use towline_proto::v1::training_server::Training;
 
-use super::convert::{self, PACKED_GRID_BYTES};
+use super::convert;
+use super::grid_runs;
 use super::to_status;
 use crate::host::registry::Host;
 use crate::host::training::{StepResult, TrainingBatch};
@@ -36,7 +39,8 @@ fn batch_id(s: &str) -> Result<BatchId, Status> {
 /// stepped it.
 struct EpisodeRows {
     vectors: Vec<f32>,
-    grids: Vec<u8>,
+    grid_runs: Vec<u8>,
+    grid_run_counts: Vec<u32>,
     privileged: Vec<f32>,
     reward: f32,
     end: Option<EndCause>,
@@ -48,14 +52,16 @@ struct EpisodeRows {
 fn episode_rows(e: &Episode, seed: u64, r: Option<&StepResult>) -> EpisodeRows {
     let observations = e.observations();
     let mut vectors = Vec::with_capacity(observations.len() * VECTOR_DIM);
-    let mut grids = Vec::with_capacity(observations.len() * PACKED_GRID_BYTES);
+    let mut runs = Vec::new();
+    let mut counts = Vec::with_capacity(observations.len());
     for o in observations {
         vectors.extend_from_slice(&o.vector);
-        convert::pack_bits_into(&o.grids, &mut grids);
+        counts.push(grid_runs::encode_into(&o.grids, &mut runs));
     }
     EpisodeRows {
         vectors,
-        grids,
+        grid_runs: runs,
+        grid_run_counts: counts,
         privileged: e.privileged(),
         reward: r.map_or(0.0, |r| r.reward),
         end: r.and_then(|r| r.end),
@@ -70,11 +76,12 @@ fn episode_rows(e: &Episode, seed: u64, r: Option<&StepResult>) -> EpisodeRows {
 fn batch_state(rows: Vec<EpisodeRows>, robots: usize) -> pb::BatchState {
     let n = rows.len();
     let privileged_dim = rows.first().map_or(0, |r| r.privileged.len());
-    let mut grids = Vec::with_capacity(n * robots * PACKED_GRID_BYTES);
+    let mut runs = Vec::with_capacity(rows.iter().map(|r| r.grid_runs.len()).sum());
     let mut out = pb::BatchState {
         episodes: n as u32,
         robots: robots as u32,
         vectors: Vec::with_capacity(n * robots * VECTOR_DIM),
+        grid_run_counts: Vec::with_capacity(n * robots),
         privileged_dim: privileged_dim as u32,
         privileged: Vec::with_capacity(n * privileged_dim),
         rewards: Vec::with_capacity(n),
@@ -86,7 +93,8 @@ fn batch_state(rows: Vec<EpisodeRows>, robots: usize) -> pb::BatchState {
     };
     for (k, r) in rows.into_iter().enumerate() {
         out.vectors.extend_from_slice(&r.vectors);
-        grids.extend_from_slice(&r.grids);
+        runs.extend_from_slice(&r.grid_runs);
+        out.grid_run_counts.extend_from_slice(&r.grid_run_counts);
         out.privileged.extend_from_slice(&r.privileged);
         out.rewards.push(r.reward);
         out.terminated.push(r.end.is_some_and(|c| c != EndCause::Timeout));
@@ -101,7 +109,7 @@ fn batch_state(rows: Vec<EpisodeRows>, robots: usize) -> pb::BatchState {
             });
         }
     }
-    out.grids = grids.into();
+    out.grid_runs = runs.into();
     out
 }
 
@@ -109,6 +117,33 @@ fn batch_state(rows: Vec<EpisodeRows>, robots: usize) -> pb::BatchState {
 /// threads.
 fn state(batch: &TrainingBatch) -> pb::BatchState {
     batch_state(batch.map(|e, seed| episode_rows(e, seed, None)), batch.robots())
+}
+
+/// Runs `f`, a batch's reset or step (milliseconds of CPU), so that the
+/// runtime's other tasks keep their workers: in place on a multi-thread
+/// runtime (this worker hands its queue to another and the call costs no
+/// thread hand-off each way: 78 → 83 % of in-process stepping in a
+/// seven-run A/B, README "Performance"), on a blocking thread on a
+/// current-thread one. A panic in `f` answers INTERNAL and touches nothing
+/// else.
+async fn off_the_runtime<T: Send + 'static>(
+    what: &'static str,
+    f: impl FnOnce() -> Result<T, Status> + Send + 'static,
+) -> Result<T, Status> {
+    let contained = move || {
+        catch_unwind(AssertUnwindSafe(f)).unwrap_or_else(|_| {
+            Err(Status::internal(format!(
+                "{what} failed: the batch's stepping panicked"
+            )))
+        })
+    };
+    if Handle::current().runtime_flavor() == RuntimeFlavor::MultiThread {
+        tokio::task::block_in_place(contained)
+    } else {
+        tokio::task::spawn_blocking(contained)
+            .await
+            .map_err(|e| Status::internal(format!("{what} failed: {e}")))?
+    }
 }
 
 #[tonic::async_trait]
@@ -158,12 +193,11 @@ impl Training for TrainingService {
         let r = req.into_inner();
         let batch = self.host.batch(batch_id(&r.batch_id)?).map_err(to_status)?;
         let mut guard = batch.lock_owned().await;
-        let out = tokio::task::spawn_blocking(move || -> Result<pb::BatchState, Status> {
+        let out = off_the_runtime("reset", move || {
             guard.reset(&r.seeds).map_err(to_status)?;
             Ok(state(&guard))
         })
-        .await
-        .map_err(|e| Status::internal(format!("reset failed: {e}")))??;
+        .await?;
         Ok(Response::new(out))
     }
 
@@ -172,15 +206,14 @@ impl Training for TrainingService {
         let batch = self.host.batch(batch_id(&r.batch_id)?).map_err(to_status)?;
         let actions: Vec<_> = r.actions.iter().map(|a| convert::twist_from(Some(a))).collect();
         let mut guard = batch.lock_owned().await;
-        let out = tokio::task::spawn_blocking(move || -> Result<pb::BatchState, Status> {
+        let out = off_the_runtime("step", move || {
             // Each episode's rows are built by the worker that stepped it.
             let rows = guard
                 .step_map(&actions, |e, seed, r| episode_rows(e, seed, Some(r)))
                 .map_err(to_status)?;
             Ok(batch_state(rows, guard.robots()))
         })
-        .await
-        .map_err(|e| Status::internal(format!("step failed: {e}")))??;
+        .await?;
         Ok(Response::new(out))
     }
 
@@ -192,5 +225,29 @@ impl Training for TrainingService {
             .close_batch(batch_id(&req.get_ref().batch_id)?)
             .map_err(to_status)?;
         Ok(Response::new(pb::CloseBatchResponse {}))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn batch_work_runs_on_either_runtime_and_a_panic_answers_internal() {
+        let multi = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .build()
+            .unwrap();
+        let single = tokio::runtime::Builder::new_current_thread().build().unwrap();
+        for rt in [&multi, &single] {
+            assert_eq!(rt.block_on(off_the_runtime("step", || Ok(7))).unwrap(), 7);
+            let err = rt
+                .block_on(off_the_runtime("step", || -> Result<(), Status> { panic!("boom") }))
+                .unwrap_err();
+            assert_eq!(err.code(), tonic::Code::Internal);
+            assert!(err.message().starts_with("step failed"), "{}", err.message());
+            // The runtime still serves after the panic.
+            assert_eq!(rt.block_on(off_the_runtime("reset", || Ok(8))).unwrap(), 8);
+        }
     }
 }
