@@ -121,18 +121,22 @@ pub fn run(args: TrainArgs) -> Result<()> {
             .context("progress style")?,
     );
     let robots = config.robots;
-    println!(
-        "training {} robot(s) on {} into {}",
-        robots,
-        config.scenario,
-        args.out.display()
-    );
     if let Some(spec) = &args.curriculum {
         let stages = if spec == "paper" {
             towline_trainer::run::PAPER_STAGES.to_vec()
         } else {
             towline_trainer::run::parse_stages(spec).map_err(|e| anyhow::anyhow!(e))?
         };
+        let plan: Vec<String> = stages
+            .iter()
+            .map(|s| format!("{} robot(s) for {} M", s.robots, s.agent_steps as f64 / 1e6))
+            .collect();
+        println!(
+            "training the curriculum {} on {} into {} (a finished stage is skipped)",
+            plan.join(", then "),
+            config.scenario,
+            args.out.display()
+        );
         let total: u64 = stages.iter().map(|s| s.agent_steps).sum();
         bar.set_length(total);
         let offsets: Vec<u64> = stages
@@ -168,6 +172,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
         );
         return Ok(());
     }
+    println!(
+        "training {} robot(s) on {} into {}",
+        robots,
+        config.scenario,
+        args.out.display()
+    );
     let csv = args.out.join("progress.csv");
     let curves = args.out.join("curves.png");
     let start = towline_trainer::run::StageStart::default();
