@@ -141,7 +141,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
                 eval::evaluate(&scenario, n, args.maps, args.threads, make, &|| bar.inc(1))?
             };
             bar.finish_and_clear();
-            csv += &eval::episodes_csv(label, n, &metrics);
+            csv += &eval::episodes_csv(label, n, &metrics, &eval::map_loads(&scenario, n, args.maps)?);
             rows.push(TableRow::from_metrics(n, &metrics));
         }
         Ok((rows, csv))

@@ -130,23 +130,58 @@ pub fn end_label(m: &EpisodeMetrics) -> String {
     }
 }
 
+/// The load an evaluation map draws, for reading results by how hard the
+/// team must pull.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MapLoad {
+    /// Load–ground friction coefficient μ.
+    pub friction: f32,
+    /// Load mass (kg).
+    pub load_mass: f32,
+    /// The load's friction force μ·m·g over the team's summed force limits:
+    /// 0.5 = half the team's strength moves it, 1 = only all of it.
+    pub pull: f32,
+}
+
+/// The load of each of `maps` evaluation maps of `scenario` for `robots`
+/// robots (the episodes are rebuilt from their seeds; nothing is stepped).
+pub fn map_loads(scenario: &Scenario, robots: usize, maps: usize) -> Result<Vec<MapLoad>, EpisodeError> {
+    (0..maps)
+        .map(|k| {
+            let config = EpisodeConfig::new(scenario.clone(), robots, EVAL_SEED_BASE + k as u64);
+            let sim = config.sim.clone();
+            let e = Episode::new(config)?;
+            let (friction, load_mass) = (e.world().friction(), e.world().load_mass());
+            Ok(MapLoad {
+                friction,
+                load_mass,
+                pull: friction * load_mass * sim.gravity / (robots as f32 * sim.robot_max_force),
+            })
+        })
+        .collect()
+}
+
 /// The header line of `episodes.csv`.
-pub const EPISODES_CSV_HEADER: &str = "policy,robots,map,seed,end,steps,duration_s,avg_load_speed,heading_cosine\n";
+pub const EPISODES_CSV_HEADER: &str =
+    "policy,robots,map,seed,end,steps,duration_s,avg_load_speed,heading_cosine,friction,load_mass_kg,pull\n";
 
 /// Every episode of one table, one CSV line each (under
-/// [`EPISODES_CSV_HEADER`]): which maps fail, how, and how soon, for a
-/// reader's own analysis.
-pub fn episodes_csv(policy: &str, robots: usize, metrics: &[EpisodeMetrics]) -> String {
+/// [`EPISODES_CSV_HEADER`]): which maps fail, how, how soon and under how
+/// heavy a load (`loads` from [`map_loads`]), for a reader's own analysis.
+pub fn episodes_csv(policy: &str, robots: usize, metrics: &[EpisodeMetrics], loads: &[MapLoad]) -> String {
     let mut s = String::new();
-    for (k, m) in metrics.iter().enumerate() {
+    for (k, (m, l)) in metrics.iter().zip(loads).enumerate() {
         s += &format!(
-            "{policy},{robots},{k},{},{},{},{:.2},{:.4},{:.4}\n",
+            "{policy},{robots},{k},{},{},{},{:.2},{:.4},{:.4},{:.3},{:.3},{:.3}\n",
             EVAL_SEED_BASE + k as u64,
             end_label(m),
             m.steps,
             m.duration,
             m.avg_load_speed,
-            m.heading_cosine
+            m.heading_cosine,
+            l.friction,
+            l.load_mass,
+            l.pull
         );
     }
     s
@@ -222,14 +257,35 @@ mod tests {
         assert_eq!(row.collisions_by_kind.get("load-wall"), Some(&1));
         assert_eq!(row.collisions_by_kind.len(), 2);
         assert!(markdown(&[row]).contains("| 3 (robot-obstacle 2, load-wall 1) | 1 |"));
-        let csv = EPISODES_CSV_HEADER.to_string() + &episodes_csv("baseline", 2, &metrics);
+        let load = MapLoad {
+            friction: 0.5,
+            load_mass: 2.0,
+            pull: 0.49,
+        };
+        let csv = EPISODES_CSV_HEADER.to_string() + &episodes_csv("baseline", 2, &metrics, &[load; 5]);
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines.len(), 6);
         assert_eq!(
             lines[1],
-            format!("baseline,2,0,{EVAL_SEED_BASE},collision:robot-obstacle,100,10.00,0.3000,1.0000")
+            format!("baseline,2,0,{EVAL_SEED_BASE},collision:robot-obstacle,100,10.00,0.3000,1.0000,0.500,2.000,0.490")
         );
         assert!(lines[3].contains(",collision:load-wall,"), "{}", lines[3]);
         assert!(lines[4].contains(",goal,") && lines[5].contains(",timeout,"));
+    }
+
+    #[test]
+    fn map_loads_stay_within_what_the_team_can_pull() {
+        let scenario = Scenario::named("random").unwrap();
+        let loads = map_loads(&scenario, 2, 16).unwrap();
+        assert_eq!(loads.len(), 16);
+        for l in &loads {
+            // The default mass cap: the team's force is ≥ 1.2 × the friction.
+            assert!(l.pull > 0.0 && l.pull <= 1.0 / 1.2 + 1e-4, "{l:?}");
+            assert!((0.35..=0.65).contains(&l.friction), "{l:?}");
+            let want = l.friction * l.load_mass * 9.81 / 20.0;
+            assert!((l.pull - want).abs() < 1e-5, "{l:?}");
+        }
+        // The same seeds draw the same loads.
+        assert_eq!(loads, map_loads(&scenario, 2, 16).unwrap());
     }
 }
