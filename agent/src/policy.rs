@@ -25,14 +25,21 @@ pub trait Policy: Send {
     fn act(&mut self, observation: &Observation, hidden: &[f32]) -> PolicyOutput;
 }
 
+/// The range of each action dimension (forward, lateral, yaw rate) in
+/// units of the robot's limits; [`action_to_twist`] clips to it.
+pub const ACTION_LOW: [f32; 3] = [-0.5, -1.0, -1.0];
+/// See [`ACTION_LOW`].
+pub const ACTION_HIGH: [f32; 3] = [1.0, 1.0, 1.0];
+
 /// A learned actor's action (units of the robot's limits) as a velocity
 /// command: forward ×0.6 m/s clipped to [−0.5, 1] (so backward tops at
 /// 0.3 m/s), lateral ×0.3 m/s and yaw ×1 rad/s clipped to [−1, 1]. The
 /// trainer and the agent's ONNX policy share this one mapping.
 pub fn action_to_twist(a: &[f32]) -> Twist {
+    let clip = |k: usize| a[k].clamp(ACTION_LOW[k], ACTION_HIGH[k]);
     Twist {
-        forward: a[0].clamp(-0.5, 1.0) * 0.6,
-        lateral: a[1].clamp(-1.0, 1.0) * 0.3,
-        yaw_rate: a[2].clamp(-1.0, 1.0),
+        forward: clip(0) * 0.6,
+        lateral: clip(1) * 0.3,
+        yaw_rate: clip(2),
     }
 }

@@ -23,6 +23,7 @@ use candle_core::{Device, Tensor};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
+use towline_agent::policy::{ACTION_HIGH, ACTION_LOW};
 use towline_server::world::observe::VECTOR_DIM;
 use towline_server::world::params::RandomizationParams;
 
@@ -98,6 +99,17 @@ pub struct PpoConfig {
     /// local-goal progress is ≤ 0 while it swings around the load), so
     /// ending there costs nothing. Default 0 (the paper).
     pub collision_value: f32,
+    /// Weight of the action-bound loss: the mean squared distance of the
+    /// actor's means beyond the action limits (`towline_agent::policy::
+    /// ACTION_LOW`/`ACTION_HIGH`), summed over dimensions. The robot only
+    /// sees actions clipped to the limits, so a mean far outside gives all
+    /// its samples one behaviour and the policy gradient nothing to follow:
+    /// the stage-1 actor's deterministic commands sat at a limit in 90–100 %
+    /// of steps forward and 70–94 % laterally (session 10). With it > 0 the
+    /// distillation targets are the teachers' means clipped to the limits
+    /// (the same behaviour), so the two losses do not pull apart. Default 0
+    /// (the reference MAPPO has none).
+    pub bound_coef: f64,
     /// Recurrent chunk length. Default 10.
     pub chunk_len: usize,
     /// Minutes between checkpoints. Default 10.
@@ -166,6 +178,7 @@ impl Default for PpoConfig {
             gae_lambda: 0.95,
             goal_value: 0.0,
             collision_value: 0.0,
+            bound_coef: 0.0,
             chunk_len: 10,
             checkpoint_minutes: 10.0,
             distill_coef: 1.0,
@@ -208,6 +221,9 @@ impl PpoConfig {
         self.randomization
             .validate()
             .map_err(|e| format!("randomization.{e}"))?;
+        if !self.bound_coef.is_finite() || self.bound_coef < 0.0 {
+            return Err(format!("bound_coef: {} is not a finite value ≥ 0", self.bound_coef));
+        }
         if !self.collision_value.is_finite() || self.collision_value > 0.0 {
             return Err(format!(
                 "collision_value: {} is not a finite value ≤ 0",
@@ -263,6 +279,11 @@ pub struct UpdateLog {
     pub approx_kl: f32,
     /// losses/distill: β·mean KL(teacher ‖ actor) over earlier stages' actors.
     pub distill_loss: f32,
+    /// losses/bound: the action-bound loss (unweighted).
+    pub bound_loss: f32,
+    /// charts/mean_out_of_bounds: the share of the rollout's action means
+    /// (every dimension of every agent-step) outside the action limits.
+    pub mean_out_of_bounds: f32,
     /// charts/sps: agent-steps per second of wall time.
     pub sps: f32,
     /// Seconds the rollout learned on took to collect (with `overlap`, on
@@ -556,6 +577,8 @@ impl Trainer {
         log.entropy = totals.entropy / count;
         log.approx_kl = totals.kl / count;
         log.distill_loss = totals.distill / count;
+        log.bound_loss = totals.bound / count;
+        log.mean_out_of_bounds = r.means_out_of_bounds as f32 / r.means_seen.max(1) as f32;
         Ok(())
     }
 
@@ -856,6 +879,7 @@ struct PartLoss {
     entropy: f32,
     kl: f32,
     distill: f32,
+    bound: f32,
 }
 
 impl PartLoss {
@@ -866,6 +890,7 @@ impl PartLoss {
         self.entropy += weight * p.entropy;
         self.kl += weight * p.kl;
         self.distill += weight * p.distill;
+        self.bound += weight * p.bound;
     }
 }
 
@@ -1005,10 +1030,14 @@ impl LossContext<'_> {
         let pg = surr1.minimum(&surr2)?.neg()?.mean_all()?;
         let entropy = gaussian_entropy(&std_t)?.mean_all()?;
         let approx_kl = ((&ratio - 1.0)? - &log_ratio)?.mean_all()?;
+        let bound = bound_loss(&mean_t)?;
         // Distillation: KL(teacher ‖ student), teachers frozen.
         let mut distills = Vec::with_capacity(teacher_in.len());
         for (means, stds) in teacher_in {
-            let tm = Tensor::from_vec(means, (rows, ACTION), self.dev)?;
+            let mut tm = Tensor::from_vec(means, (rows, ACTION), self.dev)?;
+            if c.bound_coef > 0.0 {
+                tm = clip_to_bounds(&tm)?;
+            }
             let ts = Tensor::from_vec(stds, (rows, ACTION), self.dev)?;
             distills.push(gaussian_kl(&tm, &ts, &mean_t, &std_t)?.mean_all()?);
         }
@@ -1024,6 +1053,9 @@ impl LossContext<'_> {
         let vloss = l1.maximum(&l2)?.mean_all()?;
         let mut distill = 0.0;
         let mut loss = ((&pg - (&entropy * c.entropy_coef)?)? + (&vloss * c.value_coef)?)?;
+        if c.bound_coef > 0.0 {
+            loss = (loss + (&bound * c.bound_coef)?)?;
+        }
         if !distills.is_empty() && c.distill_coef > 0.0 {
             // β/(K)·Σ_j KL, averaged over the chunk's steps.
             let d = (Tensor::stack(&distills, 0)?.mean_all()? * c.distill_coef)?;
@@ -1039,8 +1071,32 @@ impl LossContext<'_> {
             entropy: entropy.to_scalar::<f32>()?,
             kl: approx_kl.to_scalar::<f32>()?,
             distill,
+            bound: bound.to_scalar::<f32>()?,
         })
     }
+}
+
+/// The action limits as `[1, 3]` rows (low, high).
+fn action_limits(dev: &Device) -> candle_core::Result<(Tensor, Tensor)> {
+    Ok((
+        Tensor::new(&ACTION_LOW, dev)?.unsqueeze(0)?,
+        Tensor::new(&ACTION_HIGH, dev)?.unsqueeze(0)?,
+    ))
+}
+
+/// The action-bound loss of means `[rows, 3]`: the squared distance beyond
+/// the limits, summed over dimensions, averaged over rows.
+fn bound_loss(mean: &Tensor) -> candle_core::Result<Tensor> {
+    let (low, high) = action_limits(mean.device())?;
+    let over = mean.broadcast_sub(&high)?.relu()?;
+    let under = low.broadcast_sub(mean)?.relu()?;
+    (over.sqr()? + under.sqr()?)?.sum(1)?.mean_all()
+}
+
+/// Means `[rows, 3]` clipped to the action limits (what the robot does).
+fn clip_to_bounds(mean: &Tensor) -> candle_core::Result<Tensor> {
+    let (low, high) = action_limits(mean.device())?;
+    mean.broadcast_maximum(&low)?.broadcast_minimum(&high)
 }
 
 /// Huber loss, elementwise.
@@ -1125,6 +1181,34 @@ mod tests {
             ..PpoConfig::default()
         };
         assert_eq!(penalised.validate(), Ok(()));
+    }
+
+    #[test]
+    fn the_bound_loss_counts_only_what_lies_beyond_the_action_limits() {
+        let dev = Device::Cpu;
+        // Inside, on the limits, and beyond them (forward's low limit is −0.5).
+        let mean = Tensor::new(
+            &[
+                [0.5f32, -0.9, 0.0],
+                [1.0, -1.0, 1.0],
+                [3.0, 0.0, -1.5],
+                [-1.5, 2.0, 0.0],
+            ],
+            &dev,
+        )
+        .unwrap();
+        let loss = bound_loss(&mean).unwrap().to_scalar::<f32>().unwrap();
+        // Rows: 0, 0, 2² + 0.5², 1² + 1²; averaged over 4 rows.
+        assert!(close(loss, (4.25 + 2.0) / 4.0), "{loss}");
+        let clipped: Vec<Vec<f32>> = clip_to_bounds(&mean).unwrap().to_vec2().unwrap();
+        assert_eq!(clipped[2], vec![1.0, 0.0, -1.0]);
+        assert_eq!(clipped[3], vec![-0.5, 1.0, 0.0]);
+        assert_eq!(clipped[0], vec![0.5, -0.9, 0.0]);
+        let c = PpoConfig {
+            bound_coef: -1.0,
+            ..PpoConfig::default()
+        };
+        assert!(c.validate().unwrap_err().starts_with("bound_coef:"));
     }
 
     #[test]

@@ -8,6 +8,7 @@
 use candle_core::{Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
+use towline_agent::policy::{ACTION_HIGH, ACTION_LOW};
 use towline_proto::v1 as pb;
 use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 
@@ -53,6 +54,9 @@ pub(crate) struct Rollout {
     pub(crate) duration_sum: f32,
     /// Wall time the collection took (s).
     pub(crate) seconds: f32,
+    /// Action-mean components outside the action limits, of all seen.
+    pub(crate) means_out_of_bounds: usize,
+    pub(crate) means_seen: usize,
 }
 
 /// How a rollout step left its episode, for GAE.
@@ -182,6 +186,13 @@ impl Collector {
             let g = Tensor::from_slice(&self.batch.grids, (a, GRID), &self.dev)?;
             let h = Tensor::from_slice(&self.actor_h, (a, ACTOR_H), &self.dev)?;
             let (mean, std, h_next) = actor.step(&v, &g, &h)?;
+            let means: Vec<f32> = mean.flatten_all()?.to_vec1()?;
+            r.means_seen += means.len();
+            r.means_out_of_bounds += means
+                .iter()
+                .enumerate()
+                .filter(|(k, m)| !(ACTION_LOW[k % ACTION]..=ACTION_HIGH[k % ACTION]).contains(m))
+                .count();
             // The teachers follow the same observations to keep their own
             // states; their action distributions are the distillation
             // targets, kept so the update need not run the teachers again.

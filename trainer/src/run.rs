@@ -109,6 +109,8 @@ pub fn run(
             ("losses/entropy", log.entropy),
             ("losses/approx_kl", log.approx_kl),
             ("losses/distill", log.distill_loss),
+            ("losses/bound", log.bound_loss),
+            ("charts/mean_out_of_bounds", log.mean_out_of_bounds),
             ("curriculum/team_size", trainer.config.robots as f32),
         ];
         events.scalars(log.agent_steps as i64, &scalars).map_err(io)?;
