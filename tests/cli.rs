@@ -35,6 +35,33 @@ fn render_writes_svg_and_png_scenes() {
 }
 
 #[test]
+fn a_demo_whose_agents_all_fail_ends_with_their_error_instead_of_waiting() {
+    let dir = fresh_dir("demo-bad-policy");
+    let out = towline(
+        &dir,
+        &[
+            "demo",
+            "--fast",
+            "--robots",
+            "2",
+            "--policy",
+            "missing.onnx",
+            "--out",
+            "demo",
+        ],
+    );
+    let (stdout, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{stdout}\n{stderr}");
+    assert!(stderr.contains("--policy: missing.onnx"), "{stderr}");
+    assert!(
+        stderr.contains(
+            "every agent process exited before the episode ended (robot 0: exit status: 1, robot 1: exit status: 1)"
+        ),
+        "{stderr}"
+    );
+}
+
+#[test]
 fn demo_runs_an_episode_and_writes_its_pictures() {
     let dir = fresh_dir("demo");
     let out = towline(&dir, &["demo", "--fast", "--grids", "--out", "demo"]);

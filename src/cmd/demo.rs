@@ -117,6 +117,20 @@ impl BearerAuth {
 }
 
 /// Runs the demo.
+/// When every agent process has exited, how each did (`robot 0: exit
+/// status 1, ...`); `None` while any still runs.
+fn all_agents_gone(agents: &mut [(u32, Child)]) -> Option<String> {
+    let mut gone = Vec::with_capacity(agents.len());
+    for (robot, child) in agents.iter_mut() {
+        match child.try_wait() {
+            Ok(Some(status)) => gone.push(format!("robot {robot}: {status}")),
+            Ok(None) => return None,
+            Err(e) => gone.push(format!("robot {robot}: {e}")),
+        }
+    }
+    Some(gone.join(", "))
+}
+
 pub fn run(args: DemoArgs) -> Result<()> {
     let schedule = args.events.iter().map(|e| parse_event(e)).collect::<Result<Vec<_>>>()?;
     let config = args.episode.config()?;
@@ -199,7 +213,26 @@ pub fn run(args: DemoArgs) -> Result<()> {
         // 4. Watch to the end, firing scheduled events on time.
         let mut pending = schedule;
         let mut last: Option<pb::WatchFrame> = None;
-        while let Some(frame) = watch.message().await? {
+        loop {
+            // `message` is cancel-safe (a poll of the stream, no state of its
+            // own): a frame that arrives while the agents are looked at
+            // waits in the stream.
+            let frame = tokio::select! {
+                frame = watch.message() => match frame? {
+                    Some(frame) => frame,
+                    None => break,
+                },
+                _ = tokio::time::sleep(Duration::from_millis(250)) => {
+                    // With every agent gone nothing drives a lockstep episode.
+                    if let Some(gone) = all_agents_gone(&mut agents) {
+                        server.stop().await;
+                        bail!(
+                            "every agent process exited before the episode ended ({gone}); their messages are above"
+                        );
+                    }
+                    continue;
+                }
+            };
             let due: Vec<Scheduled> = pending.iter().filter(|s| s.at <= frame.time).cloned().collect();
             pending.retain(|s| s.at > frame.time);
             for s in due {
