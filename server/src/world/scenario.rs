@@ -32,11 +32,12 @@ use super::geometry::{Pose2, Rect, Vec2};
 pub const MAX_TEAM: u32 = 12;
 
 /// Names of the scenarios shipped with towline, in `scenarios/`.
-pub const NAMED: [&str; 4] = ["random", "l-turn", "narrow-gap", "u-turn"];
+pub const NAMED: [&str; 5] = ["random", "open", "l-turn", "narrow-gap", "u-turn"];
 
 fn named_source(name: &str) -> Option<&'static str> {
     Some(match name {
         "random" => include_str!("../../../scenarios/random.json"),
+        "open" => include_str!("../../../scenarios/open.json"),
         "l-turn" => include_str!("../../../scenarios/l-turn.json"),
         "narrow-gap" => include_str!("../../../scenarios/narrow-gap.json"),
         "u-turn" => include_str!("../../../scenarios/u-turn.json"),
