@@ -122,12 +122,18 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         };
     let scenario = Scenario::resolve(&args.scenario)?;
     let exe = std::env::current_exe().context("finding this program")?;
+    // Each map's load, per team size, for both tables' episodes.csv lines.
+    let loads = args
+        .robots
+        .iter()
+        .map(|&n| eval::map_loads(&scenario, n, args.maps))
+        .collect::<Result<Vec<_>, _>>()?;
     // Each table's rows, and its episodes as lines of episodes.csv.
     let table_of = |label: &str,
                     make: &(dyn Fn() -> Box<dyn towline_agent::policy::Policy> + Sync)|
      -> Result<(Vec<TableRow>, String)> {
         let (mut rows, mut csv) = (Vec::new(), String::new());
-        for &n in &args.robots {
+        for (&n, loads) in args.robots.iter().zip(&loads) {
             let bar = ProgressBar::new(args.maps as u64).with_style(
                 ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} maps, eta {eta}")
                     .context("progress style")?,
@@ -141,7 +147,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
                 eval::evaluate(&scenario, n, args.maps, args.threads, make, &|| bar.inc(1))?
             };
             bar.finish_and_clear();
-            csv += &eval::episodes_csv(label, n, &metrics, &eval::map_loads(&scenario, n, args.maps)?);
+            csv += &eval::episodes_csv(label, n, &metrics, loads);
             rows.push(TableRow::from_metrics(n, &metrics));
         }
         Ok((rows, csv))

@@ -279,7 +279,7 @@ pub struct UpdateLog {
     pub approx_kl: f32,
     /// losses/distill: β·mean KL(teacher ‖ actor) over earlier stages' actors.
     pub distill_loss: f32,
-    /// losses/bound: the action-bound loss (unweighted).
+    /// losses/bound: the action-bound loss (unweighted; 0 while `bound_coef` is 0).
     pub bound_loss: f32,
     /// charts/mean_out_of_bounds: the share of the rollout's action means
     /// (every dimension of every agent-step) outside the action limits.
@@ -1030,7 +1030,6 @@ impl LossContext<'_> {
         let pg = surr1.minimum(&surr2)?.neg()?.mean_all()?;
         let entropy = gaussian_entropy(&std_t)?.mean_all()?;
         let approx_kl = ((&ratio - 1.0)? - &log_ratio)?.mean_all()?;
-        let bound = bound_loss(&mean_t)?;
         // Distillation: KL(teacher ‖ student), teachers frozen.
         let mut distills = Vec::with_capacity(teacher_in.len());
         for (means, stds) in teacher_in {
@@ -1053,8 +1052,11 @@ impl LossContext<'_> {
         let vloss = l1.maximum(&l2)?.mean_all()?;
         let mut distill = 0.0;
         let mut loss = ((&pg - (&entropy * c.entropy_coef)?)? + (&vloss * c.value_coef)?)?;
+        let mut bound = 0.0;
         if c.bound_coef > 0.0 {
-            loss = (loss + (&bound * c.bound_coef)?)?;
+            let b = bound_loss(&mean_t)?;
+            bound = b.to_scalar::<f32>()?;
+            loss = (loss + (b * c.bound_coef)?)?;
         }
         if !distills.is_empty() && c.distill_coef > 0.0 {
             // β/(K)·Σ_j KL, averaged over the chunk's steps.
@@ -1071,7 +1073,7 @@ impl LossContext<'_> {
             entropy: entropy.to_scalar::<f32>()?,
             kl: approx_kl.to_scalar::<f32>()?,
             distill,
-            bound: bound.to_scalar::<f32>()?,
+            bound,
         })
     }
 }

@@ -20,14 +20,20 @@ pub fn pack_bits(cells: &[u8]) -> Vec<u8> {
     out
 }
 
+/// The low bits of eight 0/1 cells as one byte, cell k at bit k: a multiply
+/// gathers the low bit of each byte of a word.
+pub(crate) fn pack8(cells: &[u8]) -> u8 {
+    let mut word = [0u8; 8];
+    word.copy_from_slice(cells);
+    let w = u64::from_le_bytes(word) & 0x0101_0101_0101_0101;
+    (w.wrapping_mul(0x0102_0408_1020_4080) >> 56) as u8
+}
+
 /// [`pack_bits`], appended to `out`.
 pub fn pack_bits_into(cells: &[u8], out: &mut Vec<u8>) {
     let mut chunks = cells.chunks_exact(8);
     for c in &mut chunks {
-        let mut word = [0u8; 8];
-        word.copy_from_slice(c);
-        let w = u64::from_le_bytes(word) & 0x0101_0101_0101_0101;
-        out.push((w.wrapping_mul(0x0102_0408_1020_4080) >> 56) as u8);
+        out.push(pack8(c));
     }
     let rest = chunks.remainder();
     if !rest.is_empty() {

@@ -5,6 +5,7 @@
 //! ~42 KB instead of 312 KB as bits, and decoding is a fill per run
 //! (docs/protocol.md, "Training plane").
 
+use super::convert::pack8;
 use crate::world::observe::{GRID_CELLS, GRID_CHANNELS, GRID_SIZE};
 
 /// Bytes of one run on the wire.
@@ -33,16 +34,12 @@ pub fn encode_into(cells: &[u8], out: &mut Vec<u8>) -> u32 {
     count
 }
 
-/// One row's cells as a bit mask, cell k at bit k (eight cells at a time: a
-/// multiply gathers the low bit of each byte of a word).
+/// One row's cells as a bit mask, cell k at bit k (eight cells at a time).
 fn row_mask(line: &[u8]) -> u64 {
     let mut mask = 0u64;
     let mut chunks = line.chunks_exact(8);
     for (k, c) in (&mut chunks).enumerate() {
-        let mut word = [0u8; 8];
-        word.copy_from_slice(c);
-        let w = u64::from_le_bytes(word) & 0x0101_0101_0101_0101;
-        mask |= (w.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * k);
+        mask |= u64::from(pack8(c)) << (8 * k);
     }
     let first = line.len() - chunks.remainder().len();
     for (j, &c) in chunks.remainder().iter().enumerate() {
