@@ -110,6 +110,14 @@ pub struct PpoConfig {
     /// (the same behaviour), so the two losses do not pull apart. Default 0
     /// (the reference MAPPO has none).
     pub bound_coef: f64,
+    /// Distil commands rather than raw means: the teachers' and the actor's
+    /// means are both clipped to the action limits before the KL, so two
+    /// means beyond the same limit (the same command) cost nothing and the
+    /// distillation pulls only where the robot would act differently. The
+    /// stage-1 actor's means lie beyond the limits in most components, so
+    /// without it β holds the student to values no robot ever executes.
+    /// Default false (the paper's KL on the Gaussians).
+    pub distill_clipped: bool,
     /// Recurrent chunk length. Default 10.
     pub chunk_len: usize,
     /// Minutes between checkpoints. Default 10.
@@ -179,6 +187,7 @@ impl Default for PpoConfig {
             goal_value: 0.0,
             collision_value: 0.0,
             bound_coef: 0.0,
+            distill_clipped: false,
             chunk_len: 10,
             checkpoint_minutes: 10.0,
             distill_coef: 1.0,
@@ -1033,12 +1042,9 @@ impl LossContext<'_> {
         // Distillation: KL(teacher ‖ student), teachers frozen.
         let mut distills = Vec::with_capacity(teacher_in.len());
         for (means, stds) in teacher_in {
-            let mut tm = Tensor::from_vec(means, (rows, ACTION), self.dev)?;
-            if c.bound_coef > 0.0 {
-                tm = clip_to_bounds(&tm)?;
-            }
+            let tm = Tensor::from_vec(means, (rows, ACTION), self.dev)?;
             let ts = Tensor::from_vec(stds, (rows, ACTION), self.dev)?;
-            distills.push(gaussian_kl(&tm, &ts, &mean_t, &std_t)?.mean_all()?);
+            distills.push(distillation_kl(c, &tm, &ts, &mean_t, &std_t)?.mean_all()?);
         }
         let gv = Tensor::from_vec(glob_in, (l * b, dc), self.dev)?;
         // The same bytes, a team's robots side by side per row (no copy).
@@ -1099,6 +1105,29 @@ fn bound_loss(mean: &Tensor) -> candle_core::Result<Tensor> {
 fn clip_to_bounds(mean: &Tensor) -> candle_core::Result<Tensor> {
     let (low, high) = action_limits(mean.device())?;
     mean.broadcast_maximum(&low)?.broadcast_minimum(&high)
+}
+
+/// KL(teacher ‖ actor) per row: the teacher's means clipped to the action
+/// limits when `bound_coef` > 0 or `distill_clipped`, the actor's too with
+/// `distill_clipped` (commands rather than raw means).
+fn distillation_kl(
+    c: &PpoConfig,
+    teacher_mean: &Tensor,
+    teacher_std: &Tensor,
+    mean: &Tensor,
+    std: &Tensor,
+) -> candle_core::Result<Tensor> {
+    let teacher_mean = if c.bound_coef > 0.0 || c.distill_clipped {
+        clip_to_bounds(teacher_mean)?
+    } else {
+        teacher_mean.clone()
+    };
+    let mean = if c.distill_clipped {
+        clip_to_bounds(mean)?
+    } else {
+        mean.clone()
+    };
+    gaussian_kl(&teacher_mean, teacher_std, &mean, std)
 }
 
 /// Huber loss, elementwise.
@@ -1183,6 +1212,31 @@ mod tests {
             ..PpoConfig::default()
         };
         assert_eq!(penalised.validate(), Ok(()));
+    }
+
+    #[test]
+    fn clipped_distillation_ignores_means_beyond_the_same_limit_and_keeps_real_differences() {
+        let dev = Device::Cpu;
+        let std = Tensor::new(&[[0.5f32, 0.5, 0.5], [0.5, 0.5, 0.5]], &dev).unwrap();
+        // Row 0: both forward means beyond the limit 1 (the same command);
+        // row 1: the teacher turns at the limit, the actor does not turn.
+        let teacher = Tensor::new(&[[3.0f32, 0.0, 0.0], [0.5, 0.0, 2.0]], &dev).unwrap();
+        let actor = Tensor::new(&[[1.5f32, 0.0, 0.0], [0.5, 0.0, 0.0]], &dev).unwrap();
+        let kl = |c: &PpoConfig| -> Vec<f32> {
+            distillation_kl(c, &teacher, &std, &actor, &std)
+                .unwrap()
+                .to_vec1()
+                .unwrap()
+        };
+        let raw = kl(&PpoConfig::default());
+        // (3 − 1.5)² / (2 · 0.25) and 2² / (2 · 0.25).
+        assert!(close(raw[0], 4.5) && close(raw[1], 8.0), "{raw:?}");
+        let commands = kl(&PpoConfig {
+            distill_clipped: true,
+            ..PpoConfig::default()
+        });
+        // Row 1's teacher turns at its limit 1: 1² / (2 · 0.25).
+        assert!(close(commands[0], 0.0) && close(commands[1], 2.0), "{commands:?}");
     }
 
     #[test]
