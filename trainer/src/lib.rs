@@ -1,6 +1,6 @@
 //! towline-trainer: learning and evaluating decentralized towing policies:
 //! MAPPO ([`mappo`]) over rollouts of the training plane ([`rollout`],
-//! [`env`]), the curriculum ([`run`]), ONNX export ([`onnx`]) and the
+//! [`env`]), the curriculum ([`run`], with [`rehearsal`] of smaller teams), ONNX export ([`onnx`]) and the
 //! evaluation that reproduces the paper's Table I ([`eval`]).
 #![warn(missing_docs)]
 
@@ -12,6 +12,7 @@ pub mod nets;
 pub mod onnx;
 pub mod ops;
 pub mod policy;
+pub mod rehearsal;
 pub mod rollout;
 pub mod run;
 pub mod sparse_conv;

@@ -126,6 +126,15 @@ pub struct PpoConfig {
     /// actors of earlier curriculum stages (ours: the paper gives no value).
     /// Default 1. 0 is the "no distillation" ablation.
     pub distill_coef: f64,
+    /// Rehearsal (ours, not the paper's): episodes of every smaller team
+    /// size stepped beside the stage's, this many of each, each team size
+    /// with its own critic and taking a PPO update in turn on the shared
+    /// actor, at `actor_lr` scaled by its share of the samples (`run`,
+    /// [`crate::rehearsal`]). It keeps what earlier stages learned by
+    /// practice where distillation toward their actors would also pull
+    /// toward their mistakes (at 2 robots the stage-1 actor ignores its
+    /// teammate). Default 0: none.
+    pub rehearsal_envs: usize,
     /// Give the critic the privileged values (randomization, time). Default
     /// true; false is the "critic without privileged state" ablation.
     pub critic_privileged: bool,
@@ -188,6 +197,7 @@ impl Default for PpoConfig {
             collision_value: 0.0,
             bound_coef: 0.0,
             distill_clipped: false,
+            rehearsal_envs: 0,
             chunk_len: 10,
             checkpoint_minutes: 10.0,
             distill_coef: 1.0,

@@ -1,7 +1,9 @@
 //! A training run on disk: its folder holds `config.json` (written first),
 //! `progress.csv` (one row per update), TensorBoard event files (the same
-//! figures), the checkpoint, and the actor exported as `actor.onnx`. Starting a run in
-//! a folder that has a checkpoint resumes it.
+//! figures), the checkpoint, the actor exported as `actor.onnx`, and with
+//! `rehearsal_envs` each smaller team's rehearsal (`rehearsal-{k}robots/`,
+//! [`crate::rehearsal`]). Starting a run in a folder that has a checkpoint
+//! resumes it.
 
 use std::io::Write;
 use std::path::Path;
@@ -12,11 +14,13 @@ use crate::env::ServerSpec;
 use crate::mappo::{PpoConfig, TrainError, Trainer, UpdateLog};
 use crate::nets::Actor;
 use crate::policy::{load_actor, load_checkpoint_tensors};
+use crate::rehearsal::Rehearsal;
 
 /// CSV header of `progress.csv` (the metric names).
 pub const CSV_HEADER: &str = "update,agent_steps,charts/success_rate,episodes,charts/episode_length,charts/reward,losses/policy_loss,losses/value_loss,losses/entropy,losses/approx_kl,charts/sps,time/env_s,time/learn_s";
 
-fn row(l: &UpdateLog) -> String {
+/// One `progress.csv` row.
+pub(crate) fn row(l: &UpdateLog) -> String {
     format!(
         "{},{},{:.4},{},{:.2},{:.5},{:.5},{:.5},{:.5},{:.6},{:.1},{:.3},{:.3}",
         l.update,
@@ -89,6 +93,12 @@ pub fn run(
     if new_file {
         writeln!(csv, "{CSV_HEADER}").map_err(io)?;
     }
+    let mut rehearsal = Rehearsal::start(dir, &trainer.config, servers)?;
+    let rehearsal_tags: Vec<String> = rehearsal
+        .team_sizes()
+        .iter()
+        .map(|k| format!("rehearsal/success_rate_{k}robots"))
+        .collect();
     let mut events = crate::tensorboard::EventWriter::create(dir).map_err(io)?;
     let mut last_save = Instant::now();
     let mut done = 0u64;
@@ -97,6 +107,7 @@ pub fn run(
         && !stop.load(Ordering::SeqCst)
     {
         let log = trainer.iterate()?;
+        let rehearsed = rehearsal.update(&trainer.actor)?;
         writeln!(csv, "{}", row(&log)).map_err(io)?;
         csv.flush().map_err(io)?;
         let scalars = [
@@ -114,14 +125,22 @@ pub fn run(
             ("curriculum/team_size", trainer.config.robots as f32),
         ];
         events.scalars(log.agent_steps as i64, &scalars).map_err(io)?;
+        let rehearsal_scalars: Vec<(&str, f32)> = rehearsal_tags
+            .iter()
+            .zip(&rehearsed)
+            .map(|(tag, l)| (tag.as_str(), l.success_rate))
+            .collect();
+        events.scalars(log.agent_steps as i64, &rehearsal_scalars).map_err(io)?;
         on_update(&trainer, &log);
         done += 1;
         if last_save.elapsed().as_secs_f64() >= trainer.config.checkpoint_minutes * 60.0 {
             trainer.save(dir)?;
+            rehearsal.save()?;
             last_save = Instant::now();
         }
     }
     trainer.save(dir)?;
+    rehearsal.save()?;
     crate::onnx::export_actor(&trainer.actor, &dir.join("actor.onnx")).map_err(|problem| TrainError::Checkpoint {
         path: dir.join("actor.onnx").display().to_string(),
         problem,

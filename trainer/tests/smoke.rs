@@ -297,3 +297,81 @@ fn distillation_targets_are_the_teachers_own_outputs_on_every_sample() {
     let log = t.iterate().expect("iterate");
     assert!(log.distill_loss > 1e-3, "{log:?}");
 }
+
+#[test]
+fn a_stage_with_rehearsal_also_updates_the_shared_actor_on_the_smaller_team_and_resumes_it() {
+    use std::sync::atomic::AtomicBool;
+    use towline_trainer::policy::load_actor;
+    use towline_trainer::rehearsal::rehearsal_dir;
+    use towline_trainer::run::{run, StageStart};
+    let root = std::env::temp_dir().join(format!("towline-rehearsal-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let (with_dir, without_dir) = (root.join("with"), root.join("without"));
+    let stop = AtomicBool::new(false);
+    let rehearsing = PpoConfig {
+        rehearsal_envs: 2,
+        ..tiny(2)
+    };
+    let go = |dir: &std::path::Path, c: &PpoConfig, updates| {
+        run(
+            dir,
+            c.clone(),
+            &[],
+            Some(updates),
+            &stop,
+            StageStart::default(),
+            |_, _| {},
+        )
+        .expect("run")
+    };
+    let with = go(&with_dir, &rehearsing, 2);
+    let without = go(
+        &without_dir,
+        &PpoConfig {
+            rehearsal_envs: 0,
+            ..rehearsing.clone()
+        },
+        2,
+    );
+    assert_eq!(
+        with.progress.agent_steps,
+        2 * 10 * 2 * 2,
+        "rehearsal steps are not the stage's"
+    );
+    assert_ne!(
+        first_actor_param(&with),
+        first_actor_param(&without),
+        "the rehearsal updates move the shared actor"
+    );
+    let one = rehearsal_dir(&with_dir, 1);
+    let rows = |dir: &std::path::Path| {
+        std::fs::read_to_string(dir.join("progress.csv"))
+            .unwrap()
+            .lines()
+            .count()
+            - 1
+    };
+    assert_eq!(rows(&one), 2, "one rehearsal update per stage update");
+    assert!(!rehearsal_dir(&without_dir, 1).exists());
+    // The rehearsal's checkpoint holds the same (shared) actor as the stage's.
+    let saved = load_actor(&one).expect("rehearsal checkpoint");
+    let saved: Vec<f32> = saved.params.vars[0]
+        .1
+        .as_tensor()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    assert_eq!(saved, first_actor_param(&with));
+    let steps = |dir: &std::path::Path| -> u64 {
+        let meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("checkpoint.json")).unwrap()).unwrap();
+        meta["progress"]["agent_steps"].as_u64().unwrap()
+    };
+    assert_eq!(steps(&one), 2 * 10 * 2);
+    // Resuming continues both where they were.
+    let resumed = go(&with_dir, &rehearsing, 1);
+    assert_eq!(resumed.progress.agent_steps, 3 * 10 * 2 * 2);
+    assert_eq!((steps(&one), rows(&one)), (3 * 10 * 2, 3));
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -1,0 +1,147 @@
+//! Rehearsal: a curriculum stage keeps practising the smaller team sizes.
+//!
+//! Beside a stage of n robots, `rehearsal_envs` episodes of each team size
+//! 1..n run as their own MAPPO trainers (their own episodes, critic, value
+//! normalizer and optimizer, in `rehearsal-{k}robots/` under the stage's
+//! folder). After each update of the stage, each of them takes the shared
+//! actor, makes one PPO update on its own rollout, and hands the actor back.
+//! Its actor learning rate is the stage's scaled by its share of the
+//! samples, so a rehearsal sample weighs about what a stage sample does.
+//! With `overlap` their rollouts are collected by weights up to one cycle
+//! old, which the decoupled objective already weights for.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use crate::env::ServerSpec;
+use crate::mappo::{PpoConfig, TrainError, Trainer, UpdateLog};
+use crate::nets::Actor;
+
+/// One smaller team size being rehearsed.
+struct Team {
+    dir: PathBuf,
+    trainer: Trainer,
+    csv: File,
+}
+
+/// The rehearsal trainers of one stage (none when `rehearsal_envs` is 0
+/// or the stage has one robot).
+pub struct Rehearsal {
+    teams: Vec<Team>,
+}
+
+/// The folder of team size `robots`'s rehearsal inside `stage_dir`.
+pub fn rehearsal_dir(stage_dir: &Path, robots: usize) -> PathBuf {
+    stage_dir.join(format!("rehearsal-{robots}robots"))
+}
+
+/// The rehearsal config of team size `robots` for a stage's `config`.
+fn team_config(config: &PpoConfig, robots: usize) -> PpoConfig {
+    let share = (config.rehearsal_envs * robots) as f64 / (config.envs * config.robots) as f64;
+    PpoConfig {
+        robots,
+        envs: config.rehearsal_envs,
+        actor_lr: config.actor_lr * share,
+        seed: config.seed.wrapping_add(7_919 * robots as u64),
+        total_agent_steps: u64::MAX,
+        rehearsal_envs: 0,
+        distill_coef: 0.0,
+        ..config.clone()
+    }
+}
+
+impl Rehearsal {
+    /// Starts (or resumes, from each team's checkpoint in `stage_dir`) the
+    /// rehearsal of every team size below the stage's.
+    pub fn start(stage_dir: &Path, config: &PpoConfig, servers: &[ServerSpec]) -> Result<Self, TrainError> {
+        let sizes = if config.rehearsal_envs == 0 {
+            0
+        } else {
+            config.robots - 1
+        };
+        let mut teams = Vec::with_capacity(sizes);
+        for robots in 1..=sizes {
+            let dir = rehearsal_dir(stage_dir, robots);
+            let io = |e: std::io::Error| TrainError::Checkpoint {
+                path: dir.display().to_string(),
+                problem: e.to_string(),
+            };
+            std::fs::create_dir_all(&dir).map_err(io)?;
+            let trainer = if dir.join("checkpoint.json").exists() {
+                Trainer::resume(&dir, servers)?
+            } else {
+                Trainer::new(team_config(config, robots), servers)?
+            };
+            let csv_path = dir.join("progress.csv");
+            let new_file = !csv_path.exists();
+            let mut csv = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&csv_path)
+                .map_err(io)?;
+            if new_file {
+                writeln!(csv, "{}", crate::run::CSV_HEADER).map_err(io)?;
+            }
+            teams.push(Team { dir, trainer, csv });
+        }
+        Ok(Self { teams })
+    }
+
+    /// One PPO update of each rehearsed team size on `actor`, in turn
+    /// (each appends its row to its `progress.csv`); their logs.
+    pub fn update(&mut self, actor: &Actor) -> Result<Vec<UpdateLog>, TrainError> {
+        let mut logs = Vec::with_capacity(self.teams.len());
+        for team in &mut self.teams {
+            let shared = |e: String| TrainError::Config(format!("rehearsal: {e}"));
+            team.trainer.actor.params.copy_from(&actor.params).map_err(shared)?;
+            let log = team.trainer.iterate()?;
+            actor.params.copy_from(&team.trainer.actor.params).map_err(shared)?;
+            writeln!(team.csv, "{}", crate::run::row(&log))
+                .and_then(|()| team.csv.flush())
+                .map_err(|e| TrainError::Checkpoint {
+                    path: team.dir.join("progress.csv").display().to_string(),
+                    problem: e.to_string(),
+                })?;
+            logs.push(log);
+        }
+        Ok(logs)
+    }
+
+    /// Team sizes rehearsed, in the order of [`Rehearsal::update`]'s logs.
+    pub fn team_sizes(&self) -> Vec<usize> {
+        self.teams.iter().map(|t| t.trainer.config.robots).collect()
+    }
+
+    /// Checkpoints every team (atomically, as [`Trainer::save`]).
+    pub fn save(&self) -> Result<(), TrainError> {
+        for team in &self.teams {
+            team.trainer.save(&team.dir)?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_rehearsal_team_gets_the_stage_config_with_its_size_and_its_share_of_the_learning_rate() {
+        let stage = PpoConfig {
+            robots: 2,
+            envs: 64,
+            rehearsal_envs: 32,
+            actor_lr: 1e-3,
+            distill_coef: 1.0,
+            ..PpoConfig::default()
+        };
+        let one = team_config(&stage, 1);
+        assert_eq!((one.robots, one.envs, one.rehearsal_envs), (1, 32, 0));
+        // 32 one-robot episodes against 64 two-robot ones: a quarter of the samples.
+        assert!((one.actor_lr - 2.5e-4).abs() < 1e-12, "{}", one.actor_lr);
+        assert_eq!(one.distill_coef, 0.0);
+        assert_eq!(one.critic_lr, stage.critic_lr);
+        assert_ne!(one.seed, stage.seed);
+    }
+}
