@@ -126,6 +126,12 @@ pub struct PpoConfig {
     /// actors of earlier curriculum stages (ours: the paper gives no value).
     /// Default 1. 0 is the "no distillation" ablation.
     pub distill_coef: f64,
+    /// Updates at the start of a run (a fresh stage) in which only the
+    /// critic learns and the actor is left as it came. A fresh critic's
+    /// first advantages are noise: from the stage-2 actor, stage 3's first
+    /// update moved the actor by an approx-KL of 1.2–1.6 (session 11)
+    /// against 0.03–0.06 once the critic had learned. Default 0 (the paper).
+    pub critic_warmup: u64,
     /// Rehearsal (ours, not the paper's): episodes of every smaller team
     /// size stepped beside the stage's, this many of each, each team size
     /// with its own critic and taking a PPO update in turn on the shared
@@ -198,6 +204,7 @@ impl Default for PpoConfig {
             bound_coef: 0.0,
             distill_clipped: false,
             rehearsal_envs: 0,
+            critic_warmup: 0,
             chunk_len: 10,
             checkpoint_minutes: 10.0,
             distill_coef: 1.0,
@@ -581,7 +588,9 @@ impl Trainer {
                     &mut parts,
                     self.actor.params.vars.iter().chain(&self.critic.params.vars),
                 )?;
-                self.actor_opt.step(&self.actor.params.vars, &grads, c.max_grad_norm)?;
+                if self.progress.updates >= c.critic_warmup {
+                    self.actor_opt.step(&self.actor.params.vars, &grads, c.max_grad_norm)?;
+                }
                 self.critic_opt
                     .step(&self.critic.params.vars, &grads, c.max_grad_norm)?;
                 let rows: usize = parts.iter().map(|p| p.chunks).sum();

@@ -375,3 +375,26 @@ fn a_stage_with_rehearsal_also_updates_the_shared_actor_on_the_smaller_team_and_
     assert_eq!((steps(&one), rows(&one)), (3 * 10 * 2, 3));
     let _ = std::fs::remove_dir_all(&root);
 }
+
+#[test]
+fn during_the_critic_warmup_only_the_critic_learns() {
+    let mut t = Trainer::new(
+        PpoConfig {
+            critic_warmup: 2,
+            ..tiny(1)
+        },
+        &[],
+    )
+    .expect("trainer");
+    let critic = |t: &Trainer| -> Vec<f32> {
+        let values = t.critic.params.vars[0].1.as_tensor().flatten_all();
+        values.and_then(|v| v.to_vec1()).unwrap_or_default()
+    };
+    let (actor0, critic0) = (first_actor_param(&t), critic(&t));
+    t.iterate().expect("iterate");
+    t.iterate().expect("iterate");
+    assert_eq!(first_actor_param(&t), actor0, "the actor waits for the critic");
+    assert_ne!(critic(&t), critic0, "the critic learns from the first update");
+    t.iterate().expect("iterate");
+    assert_ne!(first_actor_param(&t), actor0, "after the warm-up the actor learns");
+}
