@@ -73,16 +73,7 @@ impl Rehearsal {
             } else {
                 Trainer::new(team_config(config, robots), servers)?
             };
-            let csv_path = dir.join("progress.csv");
-            let new_file = !csv_path.exists();
-            let mut csv = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(&csv_path)
-                .map_err(io)?;
-            if new_file {
-                writeln!(csv, "{}", crate::run::CSV_HEADER).map_err(io)?;
-            }
+            let csv = crate::run::open_progress(&dir).map_err(io)?;
             teams.push(Team { dir, trainer, csv });
         }
         Ok(Self { teams })

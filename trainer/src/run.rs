@@ -19,6 +19,17 @@ use crate::rehearsal::Rehearsal;
 /// CSV header of `progress.csv` (the metric names).
 pub const CSV_HEADER: &str = "update,agent_steps,charts/success_rate,episodes,charts/episode_length,charts/reward,losses/policy_loss,losses/value_loss,losses/entropy,losses/approx_kl,charts/sps,time/env_s,time/learn_s";
 
+/// `dir/progress.csv` opened for appending, with its header when new.
+pub(crate) fn open_progress(dir: &Path) -> std::io::Result<std::fs::File> {
+    let path = dir.join("progress.csv");
+    let new_file = !path.exists();
+    let mut csv = std::fs::OpenOptions::new().create(true).append(true).open(&path)?;
+    if new_file {
+        writeln!(csv, "{CSV_HEADER}")?;
+    }
+    Ok(csv)
+}
+
 /// One `progress.csv` row.
 pub(crate) fn row(l: &UpdateLog) -> String {
     format!(
@@ -83,16 +94,7 @@ pub fn run(
         }
         t
     };
-    let csv_path = dir.join("progress.csv");
-    let new_file = !csv_path.exists();
-    let mut csv = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&csv_path)
-        .map_err(io)?;
-    if new_file {
-        writeln!(csv, "{CSV_HEADER}").map_err(io)?;
-    }
+    let mut csv = open_progress(dir).map_err(io)?;
     let mut rehearsal = Rehearsal::start(dir, &trainer.config, servers)?;
     let rehearsal_tags: Vec<String> = rehearsal
         .team_sizes()
