@@ -132,6 +132,15 @@ pub struct PpoConfig {
     /// update moved the actor by an approx-KL of 1.2–1.6 (session 11)
     /// against 0.03–0.06 once the critic had learned. Default 0 (the paper).
     pub critic_warmup: u64,
+    /// Updates after `critic_warmup` over which the actor's learning rate
+    /// ramps up linearly, from `actor_lr`/N on the first actor update to
+    /// `actor_lr` on the N-th. A stage's actor meets a fresh Adam, whose
+    /// first steps move every weight by about the full learning rate
+    /// whatever its gradient's size; with `overlap` each such move also
+    /// makes the next rollout stale by as much. From the stage-2 actor with
+    /// `critic_warmup` 5 and `actor_lr` 1e-3, stage 3's first actor updates
+    /// read approx-KL 0.59, 11.6, 84.9 (session 11). Default 0: none.
+    pub actor_lr_warmup: u64,
     /// Rehearsal (ours, not the paper's): episodes of every smaller team
     /// size stepped beside the stage's, this many of each, each team size
     /// with its own critic and taking a PPO update in turn on the shared
@@ -205,6 +214,7 @@ impl Default for PpoConfig {
             distill_clipped: false,
             rehearsal_envs: 0,
             critic_warmup: 0,
+            actor_lr_warmup: 0,
             chunk_len: 10,
             checkpoint_minutes: 10.0,
             distill_coef: 1.0,
@@ -218,6 +228,19 @@ impl Default for PpoConfig {
 }
 
 impl PpoConfig {
+    /// The actor's learning rate in a stage's update number `update` (0
+    /// first): none during `critic_warmup`, then `actor_lr` ramped over
+    /// `actor_lr_warmup` updates.
+    pub fn actor_lr_at(&self, update: u64) -> Option<f64> {
+        let k = update.checked_sub(self.critic_warmup)?;
+        let ramp = if k < self.actor_lr_warmup {
+            (k + 1) as f64 / self.actor_lr_warmup as f64
+        } else {
+            1.0
+        };
+        Some(self.actor_lr * ramp)
+    }
+
     /// Checks ranges; the error names the field.
     pub fn validate(&self) -> Result<(), String> {
         if self.robots == 0 || self.robots > 12 {
@@ -588,7 +611,8 @@ impl Trainer {
                     &mut parts,
                     self.actor.params.vars.iter().chain(&self.critic.params.vars),
                 )?;
-                if self.progress.updates >= c.critic_warmup {
+                if let Some(lr) = c.actor_lr_at(self.progress.updates) {
+                    self.actor_opt.lr = lr;
                     self.actor_opt.step(&self.actor.params.vars, &grads, c.max_grad_norm)?;
                 }
                 self.critic_opt
@@ -1215,6 +1239,37 @@ mod tests {
             };
             assert!(c.validate().unwrap_err().starts_with("goal_value:"), "{v}");
         }
+    }
+
+    #[test]
+    fn the_actor_learning_rate_waits_out_the_critic_warmup_then_ramps_to_actor_lr() {
+        let c = PpoConfig {
+            actor_lr: 1e-3,
+            critic_warmup: 2,
+            actor_lr_warmup: 4,
+            ..PpoConfig::default()
+        };
+        let lrs: Vec<Option<f64>> = (0..8).map(|u| c.actor_lr_at(u)).collect();
+        let want = [
+            None,
+            None,
+            Some(2.5e-4),
+            Some(5e-4),
+            Some(7.5e-4),
+            Some(1e-3),
+            Some(1e-3),
+            Some(1e-3),
+        ];
+        for (u, (got, want)) in lrs.iter().zip(want).enumerate() {
+            match (got, want) {
+                (None, None) => {}
+                (Some(g), Some(w)) => assert!((g - w).abs() < 1e-15, "update {u}: {g} vs {w}"),
+                _ => panic!("update {u}: {got:?} vs {want:?}"),
+            }
+        }
+        // Without either warm-up every update steps the actor at actor_lr.
+        let plain = PpoConfig::default();
+        assert_eq!(plain.actor_lr_at(0), Some(plain.actor_lr));
     }
 
     #[test]
