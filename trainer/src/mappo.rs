@@ -141,6 +141,15 @@ pub struct PpoConfig {
     /// `critic_warmup` 5 and `actor_lr` 1e-3, stage 3's first actor updates
     /// read approx-KL 0.59, 11.6, 84.9 (session 11). Default 0: none.
     pub actor_lr_warmup: u64,
+    /// KL early stop for the actor (Schulman's OpenAI baselines and
+    /// Stable-Baselines3's `target_kl`): before each minibatch step the
+    /// minibatch's approx-KL from the update's start is measured, and once
+    /// it exceeds 1.5 × `target_kl` the actor takes no more steps in this
+    /// update (the critic finishes its epochs). Stage 3 with rehearsal
+    /// (session 12) ran away without it: approx-KL per update 0.05, 0.10,
+    /// … 0.46 at `actor_lr` 5e-4 while the entropy fell 2.8 → 1.7, and at
+    /// 1e-3 up to 10⁴. Default 0: off (the reference MAPPO has none).
+    pub target_kl: f64,
     /// Rehearsal (ours, not the paper's): episodes of every smaller team
     /// size stepped beside the stage's, this many of each, each team size
     /// with its own critic and taking a PPO update in turn on the shared
@@ -215,6 +224,7 @@ impl Default for PpoConfig {
             rehearsal_envs: 0,
             critic_warmup: 0,
             actor_lr_warmup: 0,
+            target_kl: 0.0,
             chunk_len: 10,
             checkpoint_minutes: 10.0,
             distill_coef: 1.0,
@@ -273,6 +283,9 @@ impl PpoConfig {
         if !self.bound_coef.is_finite() || self.bound_coef < 0.0 {
             return Err(format!("bound_coef: {} is not a finite value ≥ 0", self.bound_coef));
         }
+        if !self.target_kl.is_finite() || self.target_kl < 0.0 {
+            return Err(format!("target_kl: {} is not a finite value ≥ 0", self.target_kl));
+        }
         if !self.collision_value.is_finite() || self.collision_value > 0.0 {
             return Err(format!(
                 "collision_value: {} is not a finite value ≤ 0",
@@ -326,6 +339,10 @@ pub struct UpdateLog {
     pub entropy: f32,
     /// losses/approx_kl.
     pub approx_kl: f32,
+    /// losses/actor_steps: the actor's optimizer steps in this update
+    /// (epochs × minibatches, fewer after a `target_kl` stop or during
+    /// `critic_warmup`).
+    pub actor_steps: u32,
     /// losses/distill: β·mean KL(teacher ‖ actor) over earlier stages' actors.
     pub distill_loss: f32,
     /// losses/bound: the action-bound loss (unweighted; 0 while `bound_coef` is 0).
@@ -602,6 +619,7 @@ impl Trainer {
         ctx.proximal = proximal.as_deref();
         let mut totals = PartLoss::default();
         let mut count = 0.0;
+        let mut actor_lr = c.actor_lr_at(self.progress.updates);
         for _ in 0..c.ppo_epochs {
             let mut order = chunks.clone();
             order.shuffle(&mut self.rng);
@@ -611,13 +629,18 @@ impl Trainer {
                     &mut parts,
                     self.actor.params.vars.iter().chain(&self.critic.params.vars),
                 )?;
-                if let Some(lr) = c.actor_lr_at(self.progress.updates) {
+                let rows: usize = parts.iter().map(|p| p.chunks).sum();
+                let kl: f32 = parts.iter().map(|p| p.kl * p.chunks as f32 / rows as f32).sum();
+                if c.target_kl > 0.0 && f64::from(kl) > 1.5 * c.target_kl {
+                    actor_lr = None;
+                }
+                if let Some(lr) = actor_lr {
                     self.actor_opt.lr = lr;
                     self.actor_opt.step(&self.actor.params.vars, &grads, c.max_grad_norm)?;
+                    log.actor_steps += 1;
                 }
                 self.critic_opt
                     .step(&self.critic.params.vars, &grads, c.max_grad_norm)?;
-                let rows: usize = parts.iter().map(|p| p.chunks).sum();
                 for p in &parts {
                     totals.add(p, p.chunks as f32 / rows as f32);
                 }

@@ -121,6 +121,7 @@ pub fn run(
             ("losses/value_loss", log.value_loss),
             ("losses/entropy", log.entropy),
             ("losses/approx_kl", log.approx_kl),
+            ("losses/actor_steps", log.actor_steps as f32),
             ("losses/distill", log.distill_loss),
             ("losses/bound", log.bound_loss),
             ("charts/mean_out_of_bounds", log.mean_out_of_bounds),

@@ -398,3 +398,32 @@ fn during_the_critic_warmup_only_the_critic_learns() {
     t.iterate().expect("iterate");
     assert_ne!(first_actor_param(&t), actor0, "after the warm-up the actor learns");
 }
+
+#[test]
+fn a_kl_early_stop_ends_the_actors_steps_once_a_minibatch_passes_the_target() {
+    // tiny: 2 epochs × 2 minibatches = 4 steps per update.
+    let mut free = Trainer::new(tiny(1), &[]).expect("trainer");
+    assert_eq!(free.iterate().expect("iterate").actor_steps, 4);
+    // The first minibatch meets the weights the update started from (KL 0)
+    // and steps; the next one has moved past any positive target.
+    let mut stopped = Trainer::new(
+        PpoConfig {
+            target_kl: 1e-12,
+            ..tiny(1)
+        },
+        &[],
+    )
+    .expect("trainer");
+    let log = stopped.iterate().expect("iterate");
+    assert_eq!(log.actor_steps, 1, "approx_kl {}", log.approx_kl);
+    // During the critic warm-up the actor takes no step at all.
+    let mut warming = Trainer::new(
+        PpoConfig {
+            critic_warmup: 1,
+            ..tiny(1)
+        },
+        &[],
+    )
+    .expect("trainer");
+    assert_eq!(warming.iterate().expect("iterate").actor_steps, 0);
+}
