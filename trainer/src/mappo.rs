@@ -29,8 +29,10 @@ use towline_server::world::params::RandomizationParams;
 
 use crate::adam::Adam;
 use crate::env::{BatchEnv, EnvError, ServerSpec};
-use crate::nets::{gaussian_entropy, gaussian_kl, gaussian_log_prob, Actor, Critic};
-use crate::rollout::{Collector, PerStep, Rollout, RolloutShape, StepEnd, ACTION, ACTOR_H, CRITIC_H, GRID};
+use crate::nets::{gaussian_entropy, gaussian_kl, Actor, Critic};
+use crate::rollout::{
+    action_log_prob, Collector, PerStep, Rollout, RolloutShape, StepEnd, ACTION, ACTOR_H, CRITIC_H, GRID,
+};
 use crate::value_norm::ValueNorm;
 
 // ------------------------------------------------------------------ config
@@ -150,6 +152,16 @@ pub struct PpoConfig {
     /// … 0.46 at `actor_lr` 5e-4 while the entropy fell 2.8 → 1.7, and at
     /// 1e-3 up to 10⁴. Default 0: off (the reference MAPPO has none).
     pub target_kl: f64,
+    /// Learn from the probabilities of the commands the robots were sent
+    /// (Clipped Action Policy Gradient, Fujita & Maeda 2018): a sample
+    /// beyond an action limit counts with its tail's whole mass
+    /// ([`crate::nets::clipped_gaussian_log_prob`]), in the ratio, the
+    /// approx-KL and the rollout's log-probabilities alike. The actor's
+    /// means lie beyond a limit in ~75 % of components (stage 3, session
+    /// 12): under the plain density those components' samples, all the
+    /// same command, still move the ratio and the gradient. Default false
+    /// (the reference MAPPO's plain density).
+    pub clipped_log_prob: bool,
     /// Rehearsal (ours, not the paper's): episodes of every smaller team
     /// size stepped beside the stage's, this many of each, each team size
     /// with its own critic and taking a PPO update in turn on the shared
@@ -225,6 +237,7 @@ impl Default for PpoConfig {
             critic_warmup: 0,
             actor_lr_warmup: 0,
             target_kl: 0.0,
+            clipped_log_prob: false,
             chunk_len: 10,
             checkpoint_minutes: 10.0,
             distill_coef: 1.0,
@@ -464,6 +477,7 @@ impl Trainer {
             steps: config.rollout_steps,
             critic_vector: critic.body.shape.vector,
             critic_privileged: config.critic_privileged,
+            clipped_log_prob: config.clipped_log_prob,
         };
         let collector = Collector::new(env, batch, shape, rng.random());
         let learner_pool = rayon::ThreadPoolBuilder::new()
@@ -1043,7 +1057,7 @@ impl LossContext<'_> {
     fn log_probs(&self, group: &[(usize, usize)]) -> Result<Vec<f32>, TrainError> {
         let x = self.rows(group)?;
         let (mean, std) = self.actor.sequence(&x.vectors, &x.grids, &x.actor_h, &x.keeps_agent)?;
-        Ok(gaussian_log_prob(&x.actions, &mean.detach(), &std.detach())?.to_vec1()?)
+        Ok(action_log_prob(self.config.clipped_log_prob, &x.actions, &mean.detach(), &std.detach())?.to_vec1()?)
     }
 
     /// The loss of the chunks `group` (each `chunk_len` steps from its
@@ -1087,7 +1101,7 @@ impl LossContext<'_> {
         }
         let rows = l * b * n;
         let (mean_t, std_t) = self.actor.sequence(&x.vectors, &x.grids, &x.actor_h, &x.keeps_agent)?;
-        let lp = gaussian_log_prob(&x.actions, &mean_t, &std_t)?;
+        let lp = action_log_prob(c.clipped_log_prob, &x.actions, &mean_t, &std_t)?;
         let old_lp = Tensor::from_vec(old_lp, rows, self.dev)?;
         let a_t = Tensor::from_vec(a_k, rows, self.dev)?;
         // The ratio's anchor, and the samples' weights (1 when in turn).

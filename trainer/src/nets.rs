@@ -567,6 +567,60 @@ pub fn gaussian_log_prob(x: &Tensor, mean: &Tensor, std: &Tensor) -> Result<Tens
         .sum(D::Minus1)
 }
 
+/// Log-probability of the command `x` really sent under a diagonal Gaussian
+/// whose samples are clipped to `[low, high]` per dimension (Fujita & Maeda
+/// 2018, "Clipped Action Policy Gradient"): a sample at or beyond a limit
+/// counts with the probability mass of its whole tail, log Φ((low − μ)/σ) or
+/// log(1 − Φ((high − μ)/σ)), a sample inside with its density. A dimension
+/// whose mean lies far beyond a limit then has a log-probability near 0
+/// whatever its sample, so it adds neither noise to the policy gradient
+/// nor to the ratio, where the plain density moves with every sample the
+/// robot never sees. Summed over the last dim; tail masses are floored at
+/// 1e-30 (log −69) to stay finite.
+pub fn clipped_gaussian_log_prob(x: &Tensor, mean: &Tensor, std: &Tensor, low: &[f32], high: &[f32]) -> Result<Tensor> {
+    let shape = x.shape().clone();
+    let dims = shape.dims().len();
+    let limit = |v: &[f32]| {
+        Tensor::new(v, x.device())?
+            .reshape(bounds_shape(dims, v.len()))?
+            .broadcast_as(&shape)
+    };
+    let (low, high) = (limit(low)?, limit(high)?);
+    let z = ((x - mean)? / std)?;
+    let log2pi = (2.0 * std::f64::consts::PI).ln();
+    let density = ((z.sqr()? * -0.5)? - std.log()?)?.affine(1.0, -0.5 * log2pi)?;
+    let tail_floor = 1e-30;
+    let inv_sqrt2 = std::f64::consts::FRAC_1_SQRT_2;
+    // Φ(u) = ½(1 + erf(u/√2)).
+    let below = ((&low - mean)? / std)?
+        .affine(inv_sqrt2, 0.0)?
+        .erf()?
+        .affine(0.5, 0.5)?
+        .clamp(tail_floor, 1.0)?
+        .log()?;
+    let above = ((&high - mean)? / std)?
+        .affine(inv_sqrt2, 0.0)?
+        .erf()?
+        .affine(-0.5, 0.5)?
+        .clamp(tail_floor, 1.0)?
+        .log()?;
+    let at_low = x.le(&low)?;
+    let at_high = x.ge(&high)?;
+    at_low
+        .where_cond(&below, &at_high.where_cond(&above, &density)?)?
+        .sum(D::Minus1)
+}
+
+/// The shape `[1, …, 1, n]` of `dims` dims that broadcasts per-dimension
+/// limits over a batch.
+fn bounds_shape(dims: usize, n: usize) -> Vec<usize> {
+    let mut s = vec![1; dims];
+    if let Some(last) = s.last_mut() {
+        *last = n;
+    }
+    s
+}
+
 /// KL(p ‖ q) of diagonal Gaussians p = (mp, sp), q = (mq, sq), summed over
 /// the last dim: Σ log(sq/sp) + (sp² + (mp − mq)²) / (2 sq²) − ½.
 pub fn gaussian_kl(mp: &Tensor, sp: &Tensor, mq: &Tensor, sq: &Tensor) -> Result<Tensor> {
@@ -684,6 +738,57 @@ mod tests {
         let expect = 2f32.ln() + 1.25 / 2.0 - 0.5;
         let kl = gaussian_kl(&m, &s, &m2, &s2)?.to_vec1::<f32>()?[0];
         assert!((kl - expect).abs() < 1e-5, "{kl} vs {expect}");
+        Ok(())
+    }
+
+    #[test]
+    fn clipped_log_prob_is_the_density_inside_the_tail_mass_outside_and_flat_far_beyond() -> Result<()> {
+        let dev = Device::Cpu;
+        let (low, high) = ([-0.5f32, -1.0], [1.0f32, 1.0]);
+        let lp = |x: [f32; 2], m: [f32; 2], s: [f32; 2]| -> Result<f32> {
+            let t = |v: [f32; 2]| Tensor::new(&[v], &dev);
+            clipped_gaussian_log_prob(&t(x)?, &t(m)?, &t(s)?, &low, &high)?
+                .to_vec1::<f32>()
+                .map(|v| v[0])
+        };
+        // Inside both limits: the Gaussian density.
+        let plain = gaussian_log_prob(
+            &Tensor::new(&[[0.3f32, -0.2]], &dev)?,
+            &Tensor::new(&[[0.0f32, 0.1]], &dev)?,
+            &Tensor::new(&[[0.5f32, 0.4]], &dev)?,
+        )?
+        .to_vec1::<f32>()?[0];
+        assert!((lp([0.3, -0.2], [0.0, 0.1], [0.5, 0.4])? - plain).abs() < 1e-5);
+        // At the upper limit with the mean on it: half the mass, log ½, plus
+        // the other dimension's density at its mean.
+        let other = -(0.4f32).ln() - 0.5 * (2.0 * std::f32::consts::PI).ln();
+        let half = lp([1.0, 0.1], [1.0, 0.1], [0.5, 0.4])? - other;
+        assert!((half - 0.5f32.ln()).abs() < 1e-5, "{half}");
+        // Below the lower limit, mean one std above it: log Φ(−1) = log 0.158655.
+        let tail = lp([-3.0, 0.1], [0.0, 0.1], [0.5, 0.4])? - other;
+        assert!((tail - 0.158_655_f32.ln()).abs() < 1e-4, "{tail}");
+        // A mean 6 std beyond the limit: every sample beyond it has log-prob ≈ 0.
+        let far = lp([2.5, 0.1], [4.0, 0.1], [0.5, 0.4])? - other;
+        assert!(far.abs() < 1e-6 && far <= 0.0, "{far}");
+        // The gradient through the tail is finite and pushes the mean up
+        // (more mass beyond the limit) for a sample at the limit.
+        let mean = Var::new(&[[0.5f32, 0.1]], &dev)?;
+        let out = clipped_gaussian_log_prob(
+            &Tensor::new(&[[1.0f32, 0.1]], &dev)?,
+            mean.as_tensor(),
+            &Tensor::new(&[[0.5f32, 0.4]], &dev)?,
+            &low,
+            &high,
+        )?;
+        let grads = out.sum_all()?.backward()?;
+        let g = grads
+            .get(&mean)
+            .map(|g| g.flatten_all())
+            .transpose()?
+            .map(|g| g.to_vec1::<f32>())
+            .transpose()?;
+        let g = g.unwrap_or_default();
+        assert!(g[0].is_finite() && g[0] > 0.0, "{g:?}");
         Ok(())
     }
 

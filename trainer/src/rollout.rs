@@ -14,7 +14,7 @@ use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 
 use crate::env::{Batch, BatchEnv, EnvError};
 use crate::mappo::{action_to_twist, TrainError};
-use crate::nets::{gaussian_log_prob, Actor, Critic};
+use crate::nets::{clipped_gaussian_log_prob, gaussian_log_prob, Actor, Critic};
 
 /// Actor GRU width.
 pub(crate) const ACTOR_H: usize = 128;
@@ -97,6 +97,20 @@ pub(crate) struct RolloutShape {
     pub(crate) critic_vector: usize,
     /// Whether the critic sees the privileged values (else they are zeroed).
     pub(crate) critic_privileged: bool,
+    /// Log-probabilities of the commands as clipped ([`action_log_prob`]).
+    pub(crate) clipped_log_prob: bool,
+}
+
+/// Log-probability of actions `x` (rows of [`ACTION`]) under the actor's
+/// Gaussian: with `clipped`, of the commands the robots were sent (the tail
+/// mass beyond a limit, [`clipped_gaussian_log_prob`]), else the plain
+/// density of the samples.
+pub(crate) fn action_log_prob(clipped: bool, x: &Tensor, mean: &Tensor, std: &Tensor) -> candle_core::Result<Tensor> {
+    if clipped {
+        clipped_gaussian_log_prob(x, mean, std, &ACTION_LOW, &ACTION_HIGH)
+    } else {
+        gaussian_log_prob(x, mean, std)
+    }
 }
 
 /// The training episodes and everything about them that outlives one
@@ -205,7 +219,7 @@ impl Collector {
             }
             let noise: Vec<f32> = (0..a * ACTION).map(|_| self.rng.sample(StandardNormal)).collect();
             let action = (&mean + (&std * Tensor::from_vec(noise, (a, ACTION), &self.dev)?)?)?;
-            let log_prob = gaussian_log_prob(&action, &mean, &std)?;
+            let log_prob = action_log_prob(self.shape.clipped_log_prob, &action, &mean, &std)?;
             let (value, ch_next) = self.critic_value(critic)?;
 
             let actions: Vec<f32> = action.flatten_all()?.to_vec1()?;

@@ -427,3 +427,31 @@ fn a_kl_early_stop_ends_the_actors_steps_once_a_minibatch_passes_the_target() {
     .expect("trainer");
     assert_eq!(warming.iterate().expect("iterate").actor_steps, 0);
 }
+
+#[test]
+fn with_clipped_log_probs_the_actor_learns_with_finite_losses_and_a_small_first_kl() {
+    let mut t = Trainer::new(
+        PpoConfig {
+            clipped_log_prob: true,
+            ..tiny(2)
+        },
+        &[],
+    )
+    .expect("trainer");
+    let before = first_actor_param(&t);
+    let log = t.iterate().expect("iterate");
+    for (name, v) in [
+        ("policy", log.policy_loss),
+        ("value", log.value_loss),
+        ("kl", log.approx_kl),
+    ] {
+        assert!(v.is_finite(), "{name} loss {v}");
+    }
+    assert!(
+        log.approx_kl >= -1e-6 && log.approx_kl < 1.0,
+        "approx_kl {}",
+        log.approx_kl
+    );
+    assert_eq!(log.actor_steps, 4);
+    assert_ne!(first_actor_param(&t), before, "the actor must learn something");
+}
