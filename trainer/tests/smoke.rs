@@ -2,7 +2,7 @@
 //! the losses are finite, progress counts agent-steps, and a checkpoint
 //! resumes with the same weights, optimizer step and progress.
 
-use towline_trainer::mappo::{PpoConfig, Trainer};
+use towline_trainer::mappo::{PpoConfig, Trainer, UpdateLog};
 
 fn tiny(robots: usize) -> PpoConfig {
     PpoConfig {
@@ -31,6 +31,23 @@ fn frozen_layout_config() -> PpoConfig {
     }
 }
 
+/// Every loss of an update is finite and its approx-KL in [0, 1).
+fn assert_sane_losses(log: &UpdateLog) {
+    for (name, v) in [
+        ("policy", log.policy_loss),
+        ("value", log.value_loss),
+        ("entropy", log.entropy),
+        ("kl", log.approx_kl),
+    ] {
+        assert!(v.is_finite(), "{name} loss {v}");
+    }
+    assert!(
+        log.approx_kl >= -1e-6 && log.approx_kl < 1.0,
+        "approx_kl {}",
+        log.approx_kl
+    );
+}
+
 #[test]
 fn tiny_run_trains_and_resumes_exactly() {
     let mut t = Trainer::new(tiny(2), &[]).expect("trainer");
@@ -40,19 +57,7 @@ fn tiny_run_trains_and_resumes_exactly() {
         let log = t.iterate().expect("iterate");
         assert_eq!(log.update, k);
         assert_eq!(log.agent_steps, k * 10 * 2 * 2);
-        for (name, v) in [
-            ("policy", log.policy_loss),
-            ("value", log.value_loss),
-            ("entropy", log.entropy),
-            ("kl", log.approx_kl),
-        ] {
-            assert!(v.is_finite(), "{name} loss {v}");
-        }
-        assert!(
-            log.approx_kl >= -1e-6 && log.approx_kl < 1.0,
-            "approx_kl {}",
-            log.approx_kl
-        );
+        assert_sane_losses(&log);
     }
     let after = first_actor_param(&t);
     assert_ne!(before, after, "the actor must learn something");
@@ -440,18 +445,7 @@ fn with_clipped_log_probs_the_actor_learns_with_finite_losses_and_a_small_first_
     .expect("trainer");
     let before = first_actor_param(&t);
     let log = t.iterate().expect("iterate");
-    for (name, v) in [
-        ("policy", log.policy_loss),
-        ("value", log.value_loss),
-        ("kl", log.approx_kl),
-    ] {
-        assert!(v.is_finite(), "{name} loss {v}");
-    }
-    assert!(
-        log.approx_kl >= -1e-6 && log.approx_kl < 1.0,
-        "approx_kl {}",
-        log.approx_kl
-    );
+    assert_sane_losses(&log);
     assert_eq!(log.actor_steps, 4);
     assert_ne!(first_actor_param(&t), before, "the actor must learn something");
 }
