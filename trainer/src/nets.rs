@@ -560,11 +560,14 @@ impl Critic {
 
 /// Log-density of `x` under a diagonal Gaussian, summed over the last dim.
 pub fn gaussian_log_prob(x: &Tensor, mean: &Tensor, std: &Tensor) -> Result<Tensor> {
+    gaussian_log_density(x, mean, std)?.sum(D::Minus1)
+}
+
+/// Log-density of `x` under a diagonal Gaussian, per dimension.
+fn gaussian_log_density(x: &Tensor, mean: &Tensor, std: &Tensor) -> Result<Tensor> {
     let z = ((x - mean)? / std)?;
     let log2pi = (2.0 * std::f64::consts::PI).ln();
-    ((z.sqr()? * -0.5)? - std.log()?)?
-        .affine(1.0, -0.5 * log2pi)?
-        .sum(D::Minus1)
+    ((z.sqr()? * -0.5)? - std.log()?)?.affine(1.0, -0.5 * log2pi)
 }
 
 /// Log-probability of the command `x` really sent under a diagonal Gaussian
@@ -586,9 +589,7 @@ pub fn clipped_gaussian_log_prob(x: &Tensor, mean: &Tensor, std: &Tensor, low: &
             .broadcast_as(&shape)
     };
     let (low, high) = (limit(low)?, limit(high)?);
-    let z = ((x - mean)? / std)?;
-    let log2pi = (2.0 * std::f64::consts::PI).ln();
-    let density = ((z.sqr()? * -0.5)? - std.log()?)?.affine(1.0, -0.5 * log2pi)?;
+    let density = gaussian_log_density(x, mean, std)?;
     let tail_floor = 1e-30;
     let inv_sqrt2 = std::f64::consts::FRAC_1_SQRT_2;
     // Φ(u) = ½(1 + erf(u/√2)).
