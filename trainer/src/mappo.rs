@@ -644,7 +644,8 @@ impl Trainer {
                     self.actor.params.vars.iter().chain(&self.critic.params.vars),
                 )?;
                 let rows: usize = parts.iter().map(|p| p.chunks).sum();
-                let kl: f32 = parts.iter().map(|p| p.kl * p.chunks as f32 / rows as f32).sum();
+                let share = |p: &PartLoss| p.chunks as f32 / rows as f32;
+                let kl: f32 = parts.iter().map(|p| p.kl * share(p)).sum();
                 if c.target_kl > 0.0 && f64::from(kl) > 1.5 * c.target_kl {
                     actor_lr = None;
                 }
@@ -656,7 +657,7 @@ impl Trainer {
                 self.critic_opt
                     .step(&self.critic.params.vars, &grads, c.max_grad_norm)?;
                 for p in &parts {
-                    totals.add(p, p.chunks as f32 / rows as f32);
+                    totals.add(p, share(p));
                 }
                 count += 1.0;
             }

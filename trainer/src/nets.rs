@@ -581,13 +581,8 @@ fn gaussian_log_density(x: &Tensor, mean: &Tensor, std: &Tensor) -> Result<Tenso
 /// robot never sees. Summed over the last dim; tail masses are floored at
 /// 1e-30 (log −69) to stay finite.
 pub fn clipped_gaussian_log_prob(x: &Tensor, mean: &Tensor, std: &Tensor, low: &[f32], high: &[f32]) -> Result<Tensor> {
-    let shape = x.shape().clone();
-    let dims = shape.dims().len();
-    let limit = |v: &[f32]| {
-        Tensor::new(v, x.device())?
-            .reshape(bounds_shape(dims, v.len()))?
-            .broadcast_as(&shape)
-    };
+    // [n] broadcasts over the leading (batch) dims.
+    let limit = |v: &[f32]| Tensor::new(v, x.device())?.broadcast_as(x.shape());
     let (low, high) = (limit(low)?, limit(high)?);
     let density = gaussian_log_density(x, mean, std)?;
     let tail_floor = 1e-30;
@@ -610,16 +605,6 @@ pub fn clipped_gaussian_log_prob(x: &Tensor, mean: &Tensor, std: &Tensor, low: &
     at_low
         .where_cond(&below, &at_high.where_cond(&above, &density)?)?
         .sum(D::Minus1)
-}
-
-/// The shape `[1, …, 1, n]` of `dims` dims that broadcasts per-dimension
-/// limits over a batch.
-fn bounds_shape(dims: usize, n: usize) -> Vec<usize> {
-    let mut s = vec![1; dims];
-    if let Some(last) = s.last_mut() {
-        *last = n;
-    }
-    s
 }
 
 /// KL(p ‖ q) of diagonal Gaussians p = (mp, sp), q = (mq, sq), summed over
