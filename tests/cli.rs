@@ -360,6 +360,33 @@ fn decentralized_eval_gives_the_in_process_table() {
     assert!(std::fs::read_to_string(dir.join("deployed/table.md"))
         .expect("md")
         .contains("one agent process per robot over gRPC"));
+    // Commands sampled from the Gaussian (the paper's execution): agents
+    // given their robots' seeds repeat the in-process episodes too, and
+    // the episodes are not the mean's.
+    let sampled = table(&["--sample", "--no-baseline"], "sampled");
+    let sampled_deployed = table(&["--sample", "--no-baseline", "--decentralized"], "sampled-deployed");
+    assert_eq!(sampled["rows"], sampled_deployed["rows"]);
+    assert_eq!(sampled["sampled"], true);
+    let episodes = |out: &str| -> Vec<String> {
+        std::fs::read_to_string(dir.join(out).join("episodes.csv"))
+            .expect("csv")
+            .lines()
+            .skip(1)
+            .filter(|l| !l.starts_with("baseline,"))
+            .map(|l| l.split(',').skip(1).take(6).collect::<Vec<_>>().join(","))
+            .collect()
+    };
+    assert_eq!(episodes("sampled"), episodes("sampled-deployed"));
+    assert_eq!(episodes("sampled").len(), 6);
+    assert_ne!(
+        episodes("sampled"),
+        episodes("local"),
+        "sampling changes what the robots do"
+    );
+    // The baseline has no Gaussian to sample.
+    let run = towline(&dir, &["eval", "--policy", "baseline", "--sample", "--maps", "1"]);
+    assert_eq!(run.status.code(), Some(1));
+    assert!(text(&run).1.contains("--sample"), "{:?}", text(&run));
     // A run folder is not something an agent process can load.
     let run = towline(&dir, &["eval", "--decentralized", "--policy", ".", "--maps", "1"]);
     assert_eq!(run.status.code(), Some(1));

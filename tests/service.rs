@@ -92,7 +92,7 @@ fn four_agent_processes_finish_an_episode_and_lockstep_matches_in_process() {
         let config = EpisodeConfig::new(Scenario::named("narrow-gap").expect("scenario"), 4, 8);
         let mut local = Episode::new(config).expect("episode");
         let mut states = Vec::new();
-        run_episode(&mut local, &|| Box::new(Baseline::default()), |e| {
+        run_episode(&mut local, &|_| Box::new(Baseline::default()), |e| {
             states.push(e.snapshot())
         })
         .expect("run");
@@ -708,6 +708,16 @@ fn agent_errors_exit_non_zero_with_a_clear_message() {
     assert_eq!(out.status.code(), Some(1));
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("no connection to http://127.0.0.1:9"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The baseline is deterministic: a sample seed for it is a mistake.
+    let out = spawn_agent("http://127.0.0.1:9", "x", &["--sample-seed", "3"])
+        .wait_with_output()
+        .expect("agent");
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--sample-seed"),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );

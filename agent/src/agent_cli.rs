@@ -5,7 +5,7 @@ use std::time::Duration;
 use clap::Args;
 
 use crate::baseline::Baseline;
-use crate::policy::Policy;
+use crate::policy::{ActionSampler, Policy};
 use crate::seat_client::{run_seat, SeatConfig};
 
 /// Arguments of `towline agent`.
@@ -30,14 +30,24 @@ pub struct AgentArgs {
     /// PEM certificate authority to trust for an https:// server.
     #[arg(long)]
     pub tls_ca: Option<std::path::PathBuf>,
+    /// Draw each command from the ONNX policy's Gaussian, as the paper
+    /// executes its policy, with this seed (`towline eval --sample` passes
+    /// each robot's); without it the command is the Gaussian's mean.
+    #[arg(long)]
+    pub sample_seed: Option<u64>,
 }
 
 /// Runs one agent until its episode ends. Prints how it ended.
 pub fn run(args: AgentArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let mut policy: Box<dyn Policy> = match args.policy.as_str() {
+        "baseline" if args.sample_seed.is_some() => {
+            return Err("--sample-seed: the baseline controller is deterministic; it takes no seed".into())
+        }
         "baseline" => Box::new(Baseline::default()),
         file if file.ends_with(".onnx") => Box::new(
-            crate::onnx_policy::OnnxPolicy::load(std::path::Path::new(file)).map_err(|e| format!("--policy: {e}"))?,
+            crate::onnx_policy::OnnxPolicy::load(std::path::Path::new(file))
+                .map_err(|e| format!("--policy: {e}"))?
+                .sampled(args.sample_seed.map(ActionSampler::new)),
         ),
         other => return Err(format!("--policy: unknown policy {other:?}; use baseline or FILE.onnx").into()),
     };

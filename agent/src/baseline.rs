@@ -182,7 +182,7 @@ impl Policy for Baseline {
 
     fn act(&mut self, observation: &Observation, _hidden: &[f32]) -> PolicyOutput {
         PolicyOutput {
-            mean: self.command(observation),
+            command: self.command(observation),
             std: [0.0; 3],
             hidden: Vec::new(),
         }

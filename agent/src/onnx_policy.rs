@@ -15,7 +15,7 @@ use ort::value::Tensor;
 use towline_server::world::observe::{Observation, GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 use towline_server::world::physics::Twist;
 
-use crate::policy::{action_to_twist, Policy, PolicyOutput};
+use crate::policy::{choose_command, ActionSampler, Policy, PolicyOutput};
 
 /// The ONNX Runtime release fetched.
 pub const ORT_VERSION: &str = "1.31.1";
@@ -125,9 +125,11 @@ fn environment() -> Result<&'static ort::environment::Environment, String> {
         .map_err(|e| e.clone())
 }
 
-/// The exported actor, run by ONNX Runtime.
+/// The exported actor, run by ONNX Runtime: its Gaussian's mean as the
+/// command, or samples of it with [`OnnxPolicy::sampled`].
 pub struct OnnxPolicy {
     session: Session,
+    sampler: Option<ActionSampler>,
 }
 
 impl OnnxPolicy {
@@ -149,7 +151,14 @@ impl OnnxPolicy {
             .map_err(|e| err(e.into()))?
             .commit_from_file(model)
             .map_err(err)?;
-        Ok(Self { session })
+        Ok(Self { session, sampler: None })
+    }
+
+    /// The same policy drawing its commands from its Gaussian with
+    /// `sampler` (as the paper executes it) instead of sending the mean.
+    pub fn sampled(mut self, sampler: Option<ActionSampler>) -> Self {
+        self.sampler = sampler;
+        self
     }
 
     /// Runs the model: (mean, std, hidden_out), each flattened.
@@ -189,13 +198,13 @@ impl Policy for OnnxPolicy {
         };
         match self.run(&o.vector, &grids, &h, 1) {
             Ok([mean, std, next]) => PolicyOutput {
-                mean: action_to_twist(&mean),
+                command: choose_command(self.sampler.as_mut(), &mean, &std),
                 std: [std[0], std[1], std[2]],
                 hidden: next,
             },
             // A failed inference stops the robot (a zero command) and keeps the state.
             Err(_) => PolicyOutput {
-                mean: Twist::default(),
+                command: Twist::default(),
                 std: [0.0; 3],
                 hidden: h,
             },

@@ -1,16 +1,24 @@
 //! The policy interface, shaped for a recurrent network: observation plus
-//! hidden state in, action distribution plus next hidden state out.
+//! hidden state in, command (from an action distribution) plus next hidden
+//! state out; and how a learned policy's Gaussian becomes a command.
 
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use towline_server::world::ids::RobotId;
 use towline_server::world::observe::Observation;
 use towline_server::world::physics::Twist;
+use towline_server::world::randomize::WorldRng;
 
-/// A diagonal Gaussian over (forward, lateral, yaw-rate) commands, and the
-/// hidden state to carry to the next step.
+/// One decision: the command sent (from a diagonal Gaussian over forward,
+/// lateral and yaw-rate actions), the Gaussian's spread, and the hidden state
+/// to carry to the next step.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolicyOutput {
-    /// Mean command (m/s, m/s, rad/s), robot frame.
-    pub mean: Twist,
-    /// Standard deviation of each component (0 for deterministic policies).
+    /// The command (m/s, m/s, rad/s), robot frame: the Gaussian's mean, or
+    /// a sample of it for a policy built with an [`ActionSampler`].
+    pub command: Twist,
+    /// Standard deviation of each action component, in units of the
+    /// robot's limits (0 for deterministic policies).
     pub std: [f32; 3],
     /// The recurrent state after this step (empty for stateless policies).
     pub hidden: Vec<f32>,
@@ -41,5 +49,103 @@ pub fn action_to_twist(a: &[f32]) -> Twist {
         forward: clip(0) * 0.6,
         lateral: clip(1) * 0.3,
         yaw_rate: clip(2),
+    }
+}
+
+/// Draws a learned policy's commands from its Gaussian, as the paper
+/// executes its policy: each action component from N(mean, std²), then the
+/// limits of [`action_to_twist`]. Seeded, so that an evaluation repeats.
+#[derive(Clone, Debug)]
+pub struct ActionSampler {
+    rng: WorldRng,
+}
+
+impl ActionSampler {
+    /// A sampler whose draws follow from `seed` alone.
+    pub fn new(seed: u64) -> Self {
+        Self {
+            rng: WorldRng::seed_from_u64(seed),
+        }
+    }
+
+    /// The seed of `robot`'s samples in the episode of `episode_seed`: what
+    /// in-process evaluation uses and passes to agent processes
+    /// (`towline agent --sample-seed`), so that both send the same commands.
+    pub fn seed_for(episode_seed: u64, robot: RobotId) -> u64 {
+        // SplitMix64 finaliser over the pair: nearby seeds and robots give
+        // unrelated streams.
+        let mut z = episode_seed ^ (u64::from(robot.0) + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// A sample of N(`mean`, `std`²) per component, as a command.
+    pub fn command(&mut self, mean: &[f32], std: &[f32]) -> Twist {
+        let mut a = [0.0f32; 3];
+        for (k, x) in a.iter_mut().enumerate() {
+            let e: f32 = StandardNormal.sample(&mut self.rng);
+            *x = mean[k] + std[k] * e;
+        }
+        action_to_twist(&a)
+    }
+}
+
+/// The command of a learned policy whose Gaussian is (`mean`, `std`): a
+/// draw of `sampler` when there is one, else the mean.
+pub fn choose_command(sampler: Option<&mut ActionSampler>, mean: &[f32], std: &[f32]) -> Twist {
+    match sampler {
+        Some(s) => s.command(mean, std),
+        None => action_to_twist(mean),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn samples_repeat_per_seed_and_spread_around_the_mean() {
+        let (mean, std) = ([0.2f32, 0.0, -0.3], [0.1f32, 0.2, 0.3]);
+        let draw = |seed| {
+            let mut s = ActionSampler::new(seed);
+            (0..2000).map(|_| s.command(&mean, &std)).collect::<Vec<_>>()
+        };
+        let a = draw(7);
+        assert_eq!(a, draw(7), "the same seed gives the same commands");
+        assert_ne!(a, draw(8));
+        // Forward: 0.6 m/s per unit, mean 0.12 m/s, sd 0.06 m/s.
+        let f: Vec<f32> = a.iter().map(|t| t.forward).collect();
+        let m = f.iter().sum::<f32>() / f.len() as f32;
+        let sd = (f.iter().map(|x| (x - m).powi(2)).sum::<f32>() / f.len() as f32).sqrt();
+        assert!((m - 0.12).abs() < 0.005, "mean {m}");
+        assert!((sd - 0.06).abs() < 0.005, "sd {sd}");
+        // Without a sampler the command is the mean.
+        assert_eq!(choose_command(None, &mean, &std), action_to_twist(&mean));
+    }
+
+    #[test]
+    fn samples_stay_within_the_limits() {
+        let mut s = ActionSampler::new(1);
+        for _ in 0..500 {
+            let t = s.command(&[0.9, -0.9, 0.0], &[1.0, 1.0, 1.0]);
+            assert!((-0.3..=0.6).contains(&t.forward), "{t:?}");
+            assert!((-0.3..=0.3).contains(&t.lateral), "{t:?}");
+            assert!((-1.0..=1.0).contains(&t.yaw_rate), "{t:?}");
+        }
+    }
+
+    #[test]
+    fn robots_of_one_episode_draw_unrelated_streams() {
+        let seeds: Vec<u64> = (0..4).map(|r| ActionSampler::seed_for(42, RobotId(r))).collect();
+        for i in 0..4 {
+            for j in 0..i {
+                assert_ne!(seeds[i], seeds[j]);
+            }
+        }
+        assert_ne!(
+            ActionSampler::seed_for(42, RobotId(0)),
+            ActionSampler::seed_for(43, RobotId(0))
+        );
     }
 }

@@ -4,7 +4,7 @@
 use towline_server::world::metrics::EpisodeMetrics;
 use towline_server::world::{Command, Episode, EpisodeError, RobotId};
 
-use crate::policy::Policy;
+use crate::policy::{ActionSampler, Policy};
 
 /// One robot's policy and its recurrent state.
 pub struct Seat {
@@ -17,10 +17,12 @@ pub struct Seat {
 }
 
 /// Runs `episode` to its end, each robot acting on its own observation with
-/// a policy made by `make_policy`; `on_step` sees the episode after every step.
+/// a policy made by `make_policy`, which gets the robot's sample seed
+/// ([`ActionSampler::seed_for`] of the episode's seed; policies that do not
+/// sample ignore it); `on_step` sees the episode after every step.
 pub fn run_episode(
     episode: &mut Episode,
-    make_policy: &dyn Fn() -> Box<dyn Policy>,
+    make_policy: &dyn Fn(u64) -> Box<dyn Policy>,
     mut on_step: impl FnMut(&Episode),
 ) -> Result<EpisodeMetrics, EpisodeError> {
     let mut seats: Vec<Seat> = Vec::new();
@@ -31,7 +33,7 @@ pub fn run_episode(
         let mut commands = Vec::with_capacity(episode.observations().len());
         for o in episode.observations() {
             if !seats.iter().any(|s| s.robot == o.robot) {
-                let policy = make_policy();
+                let policy = make_policy(ActionSampler::seed_for(episode.config().seed, o.robot));
                 let hidden = policy.initial_hidden();
                 seats.push(Seat {
                     robot: o.robot,
@@ -44,7 +46,7 @@ pub fn run_episode(
                 seat.hidden = out.hidden;
                 commands.push(Command {
                     robot: o.robot,
-                    twist: out.mean,
+                    twist: out.command,
                 });
             }
         }

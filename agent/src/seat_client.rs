@@ -158,7 +158,7 @@ async fn drive(
                 *steps += 1;
                 let cmd = pb::SeatCommand {
                     tick: o.tick,
-                    twist: Some(convert::twist(&out.mean)),
+                    twist: Some(convert::twist(&out.command)),
                 };
                 // A closed outbound side means the server is ending the
                 // call: keep reading, its end (if any) is still on the way.

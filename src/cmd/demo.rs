@@ -201,7 +201,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         for seat in &created.seats {
             agents.push((
                 seat.robot_id,
-                super::spawn_agent(&exe, &url, &seat.token, &args.policy, false)?,
+                super::spawn_agent(&exe, &url, &seat.token, &args.policy, None, false)?,
             ));
         }
         println!(
@@ -246,7 +246,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                         if let Some(seat) = r.into_inner().added_seat {
                             agents.push((
                                 seat.robot_id,
-                                super::spawn_agent(&exe, &url, &seat.token, &args.policy, false)?,
+                                super::spawn_agent(&exe, &url, &seat.token, &args.policy, None, false)?,
                             ));
                         }
                     }

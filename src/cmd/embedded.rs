@@ -8,6 +8,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use towline_agent::policy::ActionSampler;
 use towline_server::grpc;
 use towline_server::host::hosted::EpisodeInfo;
 use towline_server::host::registry::{CreatedEpisode, Host, Limits, ServerTokens};
@@ -54,17 +55,21 @@ impl Embedded {
 /// Runs the created episode with one agent process per seat, seat i
 /// connecting to `urls[i]` and running `policy`, until it ends (or its time
 /// limit plus a minute of wall time passes); closes it and waits for its
-/// agents. Its final info.
+/// agents. With `sample_episode_seed` (the episode's seed) every agent
+/// samples its commands, robot r with [`ActionSampler::seed_for`] of it, as
+/// in-process evaluation does. Its final info.
 pub async fn run_with_agents(
     host: &Arc<Host>,
     created: &CreatedEpisode,
     urls: &[String],
     exe: &Path,
     policy: &str,
+    sample_episode_seed: Option<u64>,
 ) -> Result<EpisodeInfo> {
     let mut agents = Vec::with_capacity(created.seats.len());
-    for ((_, token), url) in created.seats.iter().zip(urls) {
-        agents.push(super::spawn_agent(exe, url, token, policy, true)?);
+    for ((robot, token), url) in created.seats.iter().zip(urls) {
+        let sample_seed = sample_episode_seed.map(|s| ActionSampler::seed_for(s, *robot));
+        agents.push(super::spawn_agent(exe, url, token, policy, sample_seed, true)?);
     }
     let hosted = host.episode(created.id)?;
     let limit = Duration::from_secs_f32(hosted.time_limit() + 60.0);

@@ -8,6 +8,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use towline_agent::baseline::Baseline;
+use towline_agent::policy::ActionSampler;
 use towline_server::host::hosted::{ClockMode, EpisodeOptions};
 use towline_server::world::metrics::EpisodeMetrics;
 use towline_server::world::scenario::Scenario;
@@ -49,6 +50,12 @@ pub struct EvalArgs {
     /// `--threads` episodes run at once.
     #[arg(long)]
     pub decentralized: bool,
+    /// Draw each command of the learned policy from its Gaussian, as the
+    /// paper executes its policy, instead of sending the mean; seeded per
+    /// map and robot, so a table repeats (and `--decentralized` gives the
+    /// same one).
+    #[arg(long)]
+    pub sample: bool,
 }
 
 /// What an evaluation found.
@@ -85,6 +92,9 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         // Fail early, naming the file, rather than once per robot.
         towline_agent::onnx_policy::OnnxPolicy::load(path).map_err(|e| anyhow::anyhow!("--policy: {e}"))?;
     }
+    if args.sample && args.policy == "baseline" {
+        bail!("--sample: the baseline controller is deterministic; --sample is for a learned policy");
+    }
     if args.decentralized && args.policy != "baseline" && onnx.is_none() {
         bail!(
             "--decentralized runs `towline agent` processes, which take `baseline` or an ONNX file; for a run folder pass its actor.onnx"
@@ -102,24 +112,29 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         }
         Some(std::sync::Arc::new(towline_trainer::policy::load_actor(dir)?))
     };
-    let make =
-        |learned: &Option<std::sync::Arc<towline_trainer::nets::Actor>>| -> Box<dyn towline_agent::policy::Policy> {
-            if let Some(path) = &onnx {
-                return match towline_agent::onnx_policy::OnnxPolicy::load(path) {
-                    Ok(p) => Box::new(p),
-                    // Loaded once already above; a robot whose session cannot be
-                    // made stands still rather than silently running another policy.
-                    Err(e) => {
-                        eprintln!("towline: warning: {e}: this robot stands still");
-                        Box::new(Idle)
-                    }
-                };
-            }
-            match learned {
-                Some(a) => Box::new(towline_trainer::policy::ActorPolicy::new(std::sync::Arc::clone(a))),
-                None => Box::new(Baseline::default()),
-            }
-        };
+    let make = |learned: &Option<std::sync::Arc<towline_trainer::nets::Actor>>,
+                sample_seed: u64|
+     -> Box<dyn towline_agent::policy::Policy> {
+        let sampler = args.sample.then(|| ActionSampler::new(sample_seed));
+        if let Some(path) = &onnx {
+            return match towline_agent::onnx_policy::OnnxPolicy::load(path) {
+                Ok(p) => Box::new(p.sampled(sampler)),
+                // Loaded once already above; a robot whose session cannot be
+                // made stands still rather than silently running another policy.
+                Err(e) => {
+                    eprintln!("towline: warning: {e}: this robot stands still");
+                    Box::new(Idle)
+                }
+            };
+        }
+        match learned {
+            Some(a) => Box::new(towline_trainer::policy::ActorPolicy::new(
+                std::sync::Arc::clone(a),
+                sampler,
+            )),
+            None => Box::new(Baseline::default()),
+        }
+    };
     let scenario = Scenario::resolve(&args.scenario)?;
     let exe = std::env::current_exe().context("finding this program")?;
     // Each map's load, per team size, for both tables' episodes.csv lines.
@@ -130,7 +145,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         .collect::<Result<Vec<_>, _>>()?;
     // Each table's rows, and its episodes as lines of episodes.csv.
     let table_of = |label: &str,
-                    make: &(dyn Fn() -> Box<dyn towline_agent::policy::Policy> + Sync)|
+                    make: &(dyn Fn(u64) -> Box<dyn towline_agent::policy::Policy> + Sync)|
      -> Result<(Vec<TableRow>, String)> {
         let (mut rows, mut csv) = (Vec::new(), String::new());
         for (&n, loads) in args.robots.iter().zip(&loads) {
@@ -141,8 +156,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
             bar.set_message(format!("{label}, {n} robot(s)"));
             let metrics = if args.decentralized {
                 // The agents run the policy named on the command line.
-                let policy = if label == "baseline" { "baseline" } else { &args.policy };
-                decentralized(&scenario, n, args.maps, args.threads, &exe, policy, &|| bar.inc(1))?
+                decentralized(args, label == "baseline", &scenario, n, &exe, &|| bar.inc(1))?
             } else {
                 eval::evaluate(&scenario, n, args.maps, args.threads, make, &|| bar.inc(1))?
             };
@@ -152,19 +166,24 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         }
         Ok((rows, csv))
     };
-    let (rows, policy_csv) = table_of(&args.policy, &|| make(&learned))?;
+    let (rows, policy_csv) = table_of(&args.policy, &|seed| make(&learned, seed))?;
     let mut episodes_csv = eval::EPISODES_CSV_HEADER.to_string() + &policy_csv;
     // The baseline on the same maps, side by side (unless it is the policy).
     let baseline = if args.policy == "baseline" || args.no_baseline {
         None
     } else {
-        let (rows, csv) = table_of("baseline", &|| Box::new(Baseline::default()))?;
+        let (rows, csv) = table_of("baseline", &|_| Box::new(Baseline::default()))?;
         episodes_csv += &csv;
         Some(rows)
     };
     let mut table = format!(
-        "`{}` on {} unseen `{}` maps per team size{}\n\n",
+        "`{}`{} on {} unseen `{}` maps per team size{}\n\n",
         args.policy,
+        if args.sample {
+            " (commands sampled from its Gaussian)"
+        } else {
+            ""
+        },
         args.maps,
         args.scenario,
         if args.decentralized {
@@ -192,8 +211,13 @@ pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     write_atomic(&args.out.join("table.md"), e.markdown.as_bytes())?;
     write_atomic(&args.out.join("episodes.csv"), e.episodes_csv.as_bytes())?;
-    let json =
-        serde_json::json!({ "policy": args.policy, "scenario": args.scenario, "rows": rows, "baseline": baseline });
+    let json = serde_json::json!({
+        "policy": args.policy,
+        "scenario": args.scenario,
+        "sampled": args.sample,
+        "rows": rows,
+        "baseline": baseline
+    });
     write_atomic(
         &args.out.join("table.json"),
         serde_json::to_string_pretty(&json)?.as_bytes(),
@@ -222,24 +246,29 @@ pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
 }
 
 /// The evaluation maps run as deployed: an embedded server, lockstep, one
-/// agent process per robot running `policy`; `parallel` episodes at once.
+/// agent process per robot running the baseline or `args.policy` (sampling
+/// its commands with `args.sample`); `args.threads` episodes at once.
 /// Metrics in map order, as [`eval::evaluate`] gives them.
 fn decentralized(
+    args: &EvalArgs,
+    baseline: bool,
     scenario: &Scenario,
     robots: usize,
-    maps: usize,
-    parallel: usize,
     exe: &std::path::Path,
-    policy: &str,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<EpisodeMetrics>> {
+    let (policy, sample) = if baseline {
+        ("baseline", false)
+    } else {
+        (args.policy.as_str(), args.sample)
+    };
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async {
         let server = Embedded::start(None).await?;
         let url = format!("http://{}", server.addr);
-        let gate = Arc::new(tokio::sync::Semaphore::new(parallel.max(1)));
+        let gate = Arc::new(tokio::sync::Semaphore::new(args.threads.max(1)));
         let mut jobs = tokio::task::JoinSet::new();
-        for k in 0..maps {
+        for k in 0..args.maps {
             let seed = eval::EVAL_SEED_BASE + k as u64;
             let config = EpisodeConfig::new(scenario.clone(), robots, seed);
             let (host, gate, exe, policy, url) = (
@@ -259,14 +288,22 @@ fn decentralized(
                 };
                 let h = host.clone();
                 let created = tokio::task::spawn_blocking(move || h.create_episode(config, options, false)).await??;
-                let info = run_with_agents(&host, &created, &vec![url; robots], &exe, &policy).await?;
+                let info = run_with_agents(
+                    &host,
+                    &created,
+                    &vec![url; robots],
+                    &exe,
+                    &policy,
+                    sample.then_some(seed),
+                )
+                .await?;
                 if info.metrics.end.is_none() {
                     bail!("map seed {seed}: the agents did not finish the episode");
                 }
                 anyhow::Ok((k, info.metrics))
             });
         }
-        let mut metrics: Vec<Option<EpisodeMetrics>> = vec![None; maps];
+        let mut metrics: Vec<Option<EpisodeMetrics>> = vec![None; args.maps];
         while let Some(done) = jobs.join_next().await {
             let (k, m) = done.context("an episode task failed")??;
             metrics[k] = Some(m);
@@ -291,7 +328,7 @@ impl towline_agent::policy::Policy for Idle {
         _: &[f32],
     ) -> towline_agent::policy::PolicyOutput {
         towline_agent::policy::PolicyOutput {
-            mean: Default::default(),
+            command: Default::default(),
             std: [0.0; 3],
             hidden: Vec::new(),
         }

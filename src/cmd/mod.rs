@@ -54,10 +54,22 @@ impl EpisodeArgs {
 }
 
 /// Spawns `towline agent` (this same binary) for one seat, its token in the
-/// environment rather than on the command line; `quiet` drops its stderr.
-pub fn spawn_agent(exe: &std::path::Path, url: &str, token: &str, policy: &str, quiet: bool) -> Result<Child> {
-    std::process::Command::new(exe)
-        .args(["agent", "--server", url, "--policy", policy])
+/// environment rather than on the command line; with `sample_seed` it draws
+/// its commands from the policy's Gaussian; `quiet` drops its stderr.
+pub fn spawn_agent(
+    exe: &std::path::Path,
+    url: &str,
+    token: &str,
+    policy: &str,
+    sample_seed: Option<u64>,
+    quiet: bool,
+) -> Result<Child> {
+    let mut command = std::process::Command::new(exe);
+    command.args(["agent", "--server", url, "--policy", policy]);
+    if let Some(seed) = sample_seed {
+        command.args(["--sample-seed", &seed.to_string()]);
+    }
+    command
         .env("TOWLINE_SEAT_TOKEN", token)
         .stdout(Stdio::null())
         .stderr(if quiet { Stdio::null() } else { Stdio::inherit() })

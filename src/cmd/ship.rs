@@ -102,6 +102,7 @@ pub fn run(args: ShipArgs) -> Result<()> {
         out: args.out.clone(),
         no_baseline: false,
         decentralized: false,
+        sample: false,
     };
     let e = evaluate(&eval_args)?;
     print!("{}", e.markdown);

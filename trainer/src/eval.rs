@@ -96,7 +96,7 @@ pub fn evaluate(
     robots: usize,
     maps: usize,
     threads: usize,
-    make_policy: &(dyn Fn() -> Box<dyn Policy> + Sync),
+    make_policy: &(dyn Fn(u64) -> Box<dyn Policy> + Sync),
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<EpisodeMetrics>, EpisodeError> {
     let threads = threads.max(1);

@@ -1,6 +1,7 @@
 //! The trained actor as a decentralized policy (in-process, candle): the
 //! checkpoint's weights, one robot's observation in, the Gaussian's mean as
-//! the command (deterministic evaluation), the GRU state carried along.
+//! the command (or a sample of it, with an [`ActionSampler`]), the GRU state
+//! carried along.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -8,10 +9,10 @@ use std::sync::Arc;
 
 use candle_core::{DType, Device, Tensor};
 use rand::SeedableRng;
-use towline_agent::policy::{Policy, PolicyOutput};
+use towline_agent::policy::{choose_command, ActionSampler, Policy, PolicyOutput};
 use towline_server::world::observe::{Observation, GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 
-use crate::mappo::{action_to_twist, TrainError};
+use crate::mappo::TrainError;
 use crate::nets::Actor;
 
 /// Every tensor of the checkpoint in `dir` (`checkpoint.safetensors`), by name.
@@ -41,15 +42,17 @@ pub fn load_actor(dir: &Path) -> Result<Actor, TrainError> {
 /// One robot's instance of the trained actor.
 pub struct ActorPolicy {
     actor: Arc<Actor>,
+    sampler: Option<ActionSampler>,
 }
 
 impl ActorPolicy {
-    /// A policy sharing `actor`'s weights.
-    pub fn new(actor: Arc<Actor>) -> Self {
-        Self { actor }
+    /// A policy sharing `actor`'s weights; it samples its commands with
+    /// `sampler` when given, else sends the Gaussian's mean.
+    pub fn new(actor: Arc<Actor>, sampler: Option<ActionSampler>) -> Self {
+        Self { actor, sampler }
     }
 
-    fn forward(&self, o: &Observation, hidden: &[f32]) -> candle_core::Result<PolicyOutput> {
+    fn forward(&mut self, o: &Observation, hidden: &[f32]) -> candle_core::Result<PolicyOutput> {
         let dev = Device::Cpu;
         let v = Tensor::from_slice(&o.vector, (1, VECTOR_DIM), &dev)?;
         let g = Tensor::from_slice(&o.grids, (1, GRID_CHANNELS * GRID_CELLS), &dev)?;
@@ -62,7 +65,7 @@ impl ActorPolicy {
         let mean: Vec<f32> = mean.flatten_all()?.to_vec1()?;
         let std: Vec<f32> = std.flatten_all()?.to_vec1()?;
         Ok(PolicyOutput {
-            mean: action_to_twist(&mean),
+            command: choose_command(self.sampler.as_mut(), &mean, &std),
             std: [std[0], std[1], std[2]],
             hidden: next.flatten_all()?.to_vec1()?,
         })
@@ -78,7 +81,7 @@ impl Policy for ActorPolicy {
         // A tensor error here is a bug in shapes fixed at compile time; stop
         // the robot rather than panic.
         self.forward(observation, hidden).unwrap_or(PolicyOutput {
-            mean: Default::default(),
+            command: Default::default(),
             std: [0.0; 3],
             hidden: hidden.to_vec(),
         })
