@@ -691,36 +691,24 @@ fn tls_only_server_refuses_plaintext_and_serves_tls_agents() {
 
 #[test]
 fn agent_errors_exit_non_zero_with_a_clear_message() {
+    // The agent's stderr, once it has exited with status 1.
+    let failure = |url: &str, token: &str, extra: &[&str]| -> String {
+        let out = spawn_agent(url, token, extra).wait_with_output().expect("agent");
+        assert_eq!(out.status.code(), Some(1));
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
     let server = ServerProcess::start("agent-errors");
-    let out = spawn_agent(&server.url, "0123456789abcdef0123456789abcdef", &[])
-        .wait_with_output()
-        .expect("agent");
-    assert_eq!(out.status.code(), Some(1));
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = failure(&server.url, "0123456789abcdef0123456789abcdef", &[]);
     assert!(
         err.contains("the server refused the seat") && err.contains("unknown or expired credential"),
         "{err}"
     );
     drop(server);
-    let out = spawn_agent("http://127.0.0.1:9", "x", &["--give-up-after", "0.3"])
-        .wait_with_output()
-        .expect("agent");
-    assert_eq!(out.status.code(), Some(1));
-    assert!(
-        String::from_utf8_lossy(&out.stderr).contains("no connection to http://127.0.0.1:9"),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let err = failure("http://127.0.0.1:9", "x", &["--give-up-after", "0.3"]);
+    assert!(err.contains("no connection to http://127.0.0.1:9"), "{err}");
     // The baseline is deterministic: a sample seed for it is a mistake.
-    let out = spawn_agent("http://127.0.0.1:9", "x", &["--sample-seed", "3"])
-        .wait_with_output()
-        .expect("agent");
-    assert_eq!(out.status.code(), Some(1));
-    assert!(
-        String::from_utf8_lossy(&out.stderr).contains("--sample-seed"),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let err = failure("http://127.0.0.1:9", "x", &["--sample-seed", "3"]);
+    assert!(err.contains("--sample-seed"), "{err}");
 }
 
 #[test]
