@@ -82,11 +82,10 @@ impl ActionSampler {
 
     /// A sample of N(`mean`, `std`²) per component, as a command.
     pub fn command(&mut self, mean: &[f32], std: &[f32]) -> Twist {
-        let mut a = [0.0f32; 3];
-        for (k, x) in a.iter_mut().enumerate() {
+        let a: [f32; 3] = std::array::from_fn(|k| {
             let e: f32 = StandardNormal.sample(&mut self.rng);
-            *x = mean[k] + std[k] * e;
-        }
+            mean[k] + std[k] * e
+        });
         action_to_twist(&a)
     }
 }
