@@ -214,12 +214,20 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
     assert_eq!(table["rows"][0]["maps"], 3);
     let rate = table["rows"][0]["success_rate"].as_f64().expect("rate");
     assert!((0.0..=1.0).contains(&rate));
+    // Success by pull puts each of the 3 maps in one of the 4 bins.
+    let bins = table["rows"][0]["success_by_pull"].as_array().expect("bins");
+    assert_eq!(bins.len(), 4);
+    let binned: u64 = bins.iter().map(|b| b["maps"].as_u64().expect("maps")).sum();
+    assert_eq!(binned, 3);
     // The baseline ran on the same maps, side by side, and the chart is drawn.
     assert_eq!(table["baseline"][0]["maps"], 3);
     assert!(dir.join("ev/table.png").exists());
     assert!(std::fs::read_to_string(dir.join("ev/table.md"))
         .expect("md")
         .contains("the baseline controller"));
+    assert!(std::fs::read_to_string(dir.join("ev/table.md"))
+        .expect("md")
+        .contains("| robots | pull 0.0–0.4 |"));
     // The exported model runs through ONNX Runtime, as the agents run it.
     // (Its outputs equal candle's within 1e-5, but episodes are chaotic:
     // the tables need not be identical.)

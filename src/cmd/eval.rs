@@ -162,7 +162,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
             };
             bar.finish_and_clear();
             csv += &eval::episodes_csv(label, n, &metrics, loads);
-            rows.push(TableRow::from_metrics(n, &metrics));
+            rows.push(TableRow::from_metrics(n, &metrics, loads));
         }
         Ok((rows, csv))
     };
@@ -193,8 +193,10 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         }
     );
     table += &eval::markdown(&rows);
+    table += &format!("\n{PULL_NOTE}\n\n{}", eval::pull_markdown(&rows));
     if let Some(b) = &baseline {
         table += &format!("\nthe baseline controller on the same maps\n\n{}", eval::markdown(b));
+        table += &format!("\n{PULL_NOTE}\n\n{}", eval::pull_markdown(b));
     }
     Ok(Evaluation {
         rows,
@@ -203,6 +205,9 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         episodes_csv,
     })
 }
+
+/// The caption of the success-by-pull tables.
+const PULL_NOTE: &str = "success by pull (the load's friction μ·m·g over the team's summed force limits)";
 
 /// Writes table.md, table.json, table.png and episodes.csv into
 /// `args.out`, atomically.

@@ -156,6 +156,7 @@ mod tests {
             collisions: 0,
             timeouts: 0,
             collisions_by_kind: Default::default(),
+            success_by_pull: Vec::new(),
         }
     }
 

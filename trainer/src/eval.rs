@@ -59,11 +59,62 @@ pub struct TableRow {
     /// `robot-obstacle`, `load-wall`).
     #[serde(default)]
     pub collisions_by_kind: BTreeMap<String, usize>,
+    /// Success by how hard the load is to pull ([`MapLoad::pull`]), one bin
+    /// per [`PULL_BIN_EDGES`] interval.
+    #[serde(default)]
+    pub success_by_pull: Vec<PullBin>,
+}
+
+/// Edges of the pull bins success is broken down by: [0, 0.4), [0.4, 0.6),
+/// [0.6, 0.8), [0.8, ∞). Below 0.4 one robot in three can move the load on
+/// its own share; from 0.8 the team must pull almost in line.
+pub const PULL_BIN_EDGES: [f32; 3] = [0.4, 0.6, 0.8];
+
+/// The pull bins `[from, to)` of [`PULL_BIN_EDGES`], the last one open.
+fn pull_bins() -> impl Iterator<Item = (f32, Option<f32>)> {
+    let lower = std::iter::once(0.0).chain(PULL_BIN_EDGES);
+    let upper = PULL_BIN_EDGES.map(Some).into_iter().chain([None]);
+    lower.zip(upper)
+}
+
+/// Success among the maps whose load's pull falls in `[from, to)`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PullBin {
+    /// Lower edge (inclusive).
+    pub from: f32,
+    /// Upper edge (exclusive); `None` for the open last bin.
+    pub to: Option<f32>,
+    /// Maps in the bin.
+    pub maps: usize,
+    /// Fraction of them that reached the goal (0 for an empty bin).
+    pub success_rate: f64,
+}
+
+/// Success per pull bin of episodes `metrics` run on maps with `loads` (in
+/// the same order).
+fn success_by_pull(metrics: &[EpisodeMetrics], loads: &[MapLoad]) -> Vec<PullBin> {
+    pull_bins()
+        .map(|(from, to)| {
+            let inside = |l: &MapLoad| l.pull >= from && to.is_none_or(|t| l.pull < t);
+            let (maps, goals) = metrics
+                .iter()
+                .zip(loads)
+                .filter(|(_, l)| inside(l))
+                .fold((0, 0), |(n, g), (m, _)| (n + 1, g + usize::from(m.success)));
+            PullBin {
+                from,
+                to,
+                maps,
+                success_rate: goals as f64 / maps.max(1) as f64,
+            }
+        })
+        .collect()
 }
 
 impl TableRow {
-    /// Aggregates per-episode metrics.
-    pub fn from_metrics(robots: usize, metrics: &[EpisodeMetrics]) -> Self {
+    /// Aggregates per-episode metrics of maps with `loads` (from
+    /// [`map_loads`], in the same order).
+    pub fn from_metrics(robots: usize, metrics: &[EpisodeMetrics], loads: &[MapLoad]) -> Self {
         let ok: Vec<&EpisodeMetrics> = metrics.iter().filter(|m| m.success).collect();
         let count = |name: &str| metrics.iter().filter(|m| m.end.map(|e| e.name()) == Some(name)).count();
         Self {
@@ -84,6 +135,7 @@ impl TableRow {
                     *kinds.entry(k).or_insert(0) += 1;
                     kinds
                 }),
+            success_by_pull: success_by_pull(metrics, loads),
         }
     }
 }
@@ -219,6 +271,30 @@ pub fn markdown(rows: &[TableRow]) -> String {
     s
 }
 
+/// Success by pull per team size as markdown: which loads the team fails on.
+pub fn pull_markdown(rows: &[TableRow]) -> String {
+    let heads: Vec<String> = pull_bins()
+        .map(|(from, to)| match to {
+            Some(to) => format!("pull {from:.1}–{to:.1}"),
+            None => format!("pull ≥ {from:.1}"),
+        })
+        .collect();
+    let mut s = format!(
+        "| robots | {} |\n|---|{}\n",
+        heads.join(" | "),
+        "---|".repeat(heads.len())
+    );
+    for r in rows {
+        let cells: Vec<String> = r
+            .success_by_pull
+            .iter()
+            .map(|b| format!("{:.1} % of {}", 100.0 * b.success_rate, b.maps))
+            .collect();
+        s += &format!("| {} | {} |\n", r.robots, cells.join(" | "));
+    }
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -251,17 +327,17 @@ mod tests {
             ended(EndCause::Goal),
             ended(EndCause::Timeout),
         ];
-        let row = TableRow::from_metrics(2, &metrics);
-        assert_eq!((row.collisions, row.timeouts), (3, 1));
-        assert_eq!(row.collisions_by_kind.get("robot-obstacle"), Some(&2));
-        assert_eq!(row.collisions_by_kind.get("load-wall"), Some(&1));
-        assert_eq!(row.collisions_by_kind.len(), 2);
-        assert!(markdown(&[row]).contains("| 3 (robot-obstacle 2, load-wall 1) | 1 |"));
         let load = MapLoad {
             friction: 0.5,
             load_mass: 2.0,
             pull: 0.49,
         };
+        let row = TableRow::from_metrics(2, &metrics, &[load; 5]);
+        assert_eq!((row.collisions, row.timeouts), (3, 1));
+        assert_eq!(row.collisions_by_kind.get("robot-obstacle"), Some(&2));
+        assert_eq!(row.collisions_by_kind.get("load-wall"), Some(&1));
+        assert_eq!(row.collisions_by_kind.len(), 2);
+        assert!(markdown(&[row]).contains("| 3 (robot-obstacle 2, load-wall 1) | 1 |"));
         let csv = EPISODES_CSV_HEADER.to_string() + &episodes_csv("baseline", 2, &metrics, &[load; 5]);
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines.len(), 6);
@@ -271,6 +347,52 @@ mod tests {
         );
         assert!(lines[3].contains(",collision:load-wall,"), "{}", lines[3]);
         assert!(lines[4].contains(",goal,") && lines[5].contains(",timeout,"));
+    }
+
+    #[test]
+    fn success_is_binned_by_pull() {
+        let ended = |success| EpisodeMetrics {
+            success,
+            end: Some(if success { EndCause::Goal } else { EndCause::Timeout }),
+            duration: 10.0,
+            steps: 100,
+            avg_load_speed: 0.3,
+            heading_cosine: 1.0,
+        };
+        let load = |pull| MapLoad {
+            friction: 0.5,
+            load_mass: 1.0,
+            pull,
+        };
+        // Bin edges are inclusive below: 0.4 is in the second bin, 0.8 in the last.
+        let metrics = [ended(true), ended(false), ended(true), ended(true), ended(false)];
+        let loads = [load(0.1), load(0.4), load(0.59), load(0.8), load(0.95)];
+        let row = TableRow::from_metrics(3, &metrics, &loads);
+        let got: Vec<(f32, Option<f32>, usize, f64)> = row
+            .success_by_pull
+            .iter()
+            .map(|b| (b.from, b.to, b.maps, b.success_rate))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                (0.0, Some(0.4), 1, 1.0),
+                (0.4, Some(0.6), 2, 0.5),
+                (0.6, Some(0.8), 0, 0.0),
+                (0.8, None, 2, 0.5)
+            ]
+        );
+        let md = pull_markdown(&[row]);
+        assert!(
+            md.starts_with(
+                "| robots | pull 0.0–0.4 | pull 0.4–0.6 | pull 0.6–0.8 | pull ≥ 0.8 |\n|---|---|---|---|---|\n"
+            ),
+            "{md}"
+        );
+        assert!(
+            md.ends_with("| 3 | 100.0 % of 1 | 50.0 % of 2 | 0.0 % of 0 | 50.0 % of 2 |\n"),
+            "{md}"
+        );
     }
 
     #[test]
