@@ -341,6 +341,38 @@ fn onnx_runtime_fetched_by_several_processes_at_once_works_for_all() {
 }
 
 #[test]
+fn a_sampled_demo_repeats_and_is_not_the_mean() {
+    let dir = fresh_dir("demo-sampled");
+    let demo = |extra: &[&str], out: &str| -> String {
+        let mut args = vec![
+            "demo",
+            "--fast",
+            "--robots",
+            "2",
+            "--seed",
+            "7",
+            "--policy",
+            STAGE1_ACTOR,
+            "--out",
+            out,
+        ];
+        args.extend_from_slice(extra);
+        let run = towline(&dir, &args);
+        assert!(run.status.success(), "{:?}", text(&run));
+        std::fs::read_to_string(dir.join(out).join("ep-1.jsonl")).expect("replay")
+    };
+    // The replay records every command: the same seed draws the same ones.
+    let sampled = demo(&["--sample"], "a");
+    assert!(sampled.lines().count() > 2, "the episode ran some ticks");
+    assert_eq!(sampled, demo(&["--sample"], "b"), "a sampled demo repeats");
+    assert_ne!(sampled, demo(&[], "mean"), "sampled commands are not the mean's");
+    // The baseline has no Gaussian to sample.
+    let run = towline(&dir, &["demo", "--fast", "--sample", "--out", "baseline"]);
+    assert_eq!(run.status.code(), Some(1));
+    assert!(text(&run).1.contains("--sample: the baseline"), "{:?}", text(&run));
+}
+
+#[test]
 fn decentralized_eval_gives_the_in_process_table() {
     let dir = fresh_dir("eval-decentralized");
     let policy = STAGE1_ACTOR;

@@ -10,11 +10,12 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use tonic::transport::Channel;
+use towline_agent::policy::ActionSampler;
 use towline_proto::v1 as pb;
 use towline_proto::v1::control_client::ControlClient;
 use towline_server::grpc::convert;
 use towline_server::host::replay;
-use towline_server::world::Episode;
+use towline_server::world::{Episode, RobotId};
 
 use crate::picture;
 
@@ -23,9 +24,15 @@ use crate::picture;
 pub struct DemoArgs {
     #[command(flatten)]
     pub episode: super::EpisodeArgs,
-    /// Policy every agent runs: `baseline`.
+    /// Policy every agent runs: `baseline` or an exported actor (`.onnx`).
     #[arg(long, default_value = "baseline")]
     pub policy: String,
+    /// Each agent sends a draw from the policy's Gaussian, as the paper
+    /// executes its policy, instead of its mean; robot r's draws are seeded
+    /// from the episode seed (as `towline eval --sample` seeds them), so a
+    /// demo repeats.
+    #[arg(long)]
+    pub sample: bool,
     /// Lockstep instead of real time at 10 Hz: as fast as the agents answer.
     #[arg(long)]
     pub fast: bool,
@@ -134,6 +141,10 @@ fn all_agents_gone(agents: &mut [(u32, Child)]) -> Option<String> {
 pub fn run(args: DemoArgs) -> Result<()> {
     let schedule = args.events.iter().map(|e| parse_event(e)).collect::<Result<Vec<_>>>()?;
     let config = args.episode.config()?;
+    super::check_sample(args.sample, &args.policy)?;
+    // Robot r's `--sample-seed`, when commands are sampled.
+    let (sample, episode_seed) = (args.sample, config.seed);
+    let sample_seed = move |robot: u32| sample.then(|| ActionSampler::seed_for(episode_seed, RobotId(robot)));
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
         // 1. A server on a free loopback port, recording into the output folder.
@@ -179,6 +190,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
             if args.fast { "lockstep" } else { "real-time 10 Hz" },
             args.policy
         );
+        if args.sample {
+            println!("commands sampled from the policy's Gaussian, seeded from the episode seed");
+        }
         if args.grids {
             let local = Episode::new(config.clone())?;
             let path = args.out.join("grids.png");
@@ -201,7 +215,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         for seat in &created.seats {
             agents.push((
                 seat.robot_id,
-                super::spawn_agent(&exe, &url, &seat.token, &args.policy, None, false)?,
+                super::spawn_agent(&exe, &url, &seat.token, &args.policy, sample_seed(seat.robot_id), false)?,
             ));
         }
         println!(
@@ -246,7 +260,14 @@ pub fn run(args: DemoArgs) -> Result<()> {
                         if let Some(seat) = r.into_inner().added_seat {
                             agents.push((
                                 seat.robot_id,
-                                super::spawn_agent(&exe, &url, &seat.token, &args.policy, None, false)?,
+                                super::spawn_agent(
+                                    &exe,
+                                    &url,
+                                    &seat.token,
+                                    &args.policy,
+                                    sample_seed(seat.robot_id),
+                                    false,
+                                )?,
                             ));
                         }
                     }

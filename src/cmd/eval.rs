@@ -92,9 +92,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         // Fail early, naming the file, rather than once per robot.
         towline_agent::onnx_policy::OnnxPolicy::load(path).map_err(|e| anyhow::anyhow!("--policy: {e}"))?;
     }
-    if args.sample && args.policy == "baseline" {
-        bail!("--sample: the baseline controller is deterministic; --sample is for a learned policy");
-    }
+    super::check_sample(args.sample, &args.policy)?;
     if args.decentralized && args.policy != "baseline" && onnx.is_none() {
         bail!(
             "--decentralized runs `towline agent` processes, which take `baseline` or an ONNX file; for a run folder pass its actor.onnx"

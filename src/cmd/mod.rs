@@ -53,6 +53,15 @@ impl EpisodeArgs {
     }
 }
 
+/// `--sample` with the baseline controller is a CLI error naming the flag:
+/// the baseline is deterministic, there is no Gaussian to draw from.
+pub fn check_sample(sample: bool, policy: &str) -> anyhow::Result<()> {
+    if sample && policy == "baseline" {
+        anyhow::bail!("--sample: the baseline controller is deterministic; --sample is for a learned policy");
+    }
+    Ok(())
+}
+
 /// Spawns `towline agent` (this same binary) for one seat, its token in the
 /// environment rather than on the command line; with `sample_seed` it draws
 /// its commands from the policy's Gaussian; `quiet` drops its stderr.
