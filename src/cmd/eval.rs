@@ -191,10 +191,10 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         }
     );
     table += &eval::markdown(&rows);
-    table += &format!("\n{PULL_NOTE}\n\n{}", eval::pull_markdown(&rows));
+    table += &format!("\n{}", eval::pull_markdown(&rows));
     if let Some(b) = &baseline {
         table += &format!("\nthe baseline controller on the same maps\n\n{}", eval::markdown(b));
-        table += &format!("\n{PULL_NOTE}\n\n{}", eval::pull_markdown(b));
+        table += &format!("\n{}", eval::pull_markdown(b));
     }
     Ok(Evaluation {
         rows,
@@ -203,9 +203,6 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         episodes_csv,
     })
 }
-
-/// The caption of the success-by-pull tables.
-const PULL_NOTE: &str = "success by pull (the load's friction μ·m·g over the team's summed force limits)";
 
 /// Writes table.md, table.json, table.png and episodes.csv into
 /// `args.out`, atomically.

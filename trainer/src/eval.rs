@@ -66,8 +66,8 @@ pub struct TableRow {
 }
 
 /// Edges of the pull bins success is broken down by: [0, 0.4), [0.4, 0.6),
-/// [0.6, 0.8), [0.8, ∞). Below 0.4 one robot in three can move the load on
-/// its own share; from 0.8 the team must pull almost in line.
+/// [0.6, 0.8), [0.8, ∞). Below 0.4 the team has over twice the force the
+/// load needs; from 0.8 its robots must pull almost in line.
 pub const PULL_BIN_EDGES: [f32; 3] = [0.4, 0.6, 0.8];
 
 /// The pull bins `[from, to)` of [`PULL_BIN_EDGES`], the last one open.
@@ -271,7 +271,8 @@ pub fn markdown(rows: &[TableRow]) -> String {
     s
 }
 
-/// Success by pull per team size as markdown: which loads the team fails on.
+/// Success by pull per team size as markdown, under its caption: which
+/// loads the team fails on.
 pub fn pull_markdown(rows: &[TableRow]) -> String {
     let heads: Vec<String> = pull_bins()
         .map(|(from, to)| match to {
@@ -280,7 +281,7 @@ pub fn pull_markdown(rows: &[TableRow]) -> String {
         })
         .collect();
     let mut s = format!(
-        "| robots | {} |\n|---|{}\n",
+        "success by pull (the load's friction μ·m·g over the team's summed force limits)\n\n| robots | {} |\n|---|{}\n",
         heads.join(" | "),
         "---|".repeat(heads.len())
     );
@@ -385,7 +386,7 @@ mod tests {
         let md = pull_markdown(&[row]);
         assert!(
             md.starts_with(
-                "| robots | pull 0.0–0.4 | pull 0.4–0.6 | pull 0.6–0.8 | pull ≥ 0.8 |\n|---|---|---|---|---|\n"
+                "success by pull (the load's friction μ·m·g over the team's summed force limits)\n\n| robots | pull 0.0–0.4 | pull 0.4–0.6 | pull 0.6–0.8 | pull ≥ 0.8 |\n|---|---|---|---|---|\n"
             ),
             "{md}"
         );
