@@ -228,6 +228,7 @@ fn random_nan_huge_and_garbage_requests_never_break_the_server() {
                         lockstep_deadline_s: f32_value(&mut rng),
                         randomization: randomization(&mut rng),
                         record: false,
+                        min_robot_gap: rng.random_bool(0.5).then(|| f32_value(&mut rng)),
                     };
                     let r = control.create_episode(req).await;
                     if let Ok(c) = &r {
@@ -287,6 +288,7 @@ fn random_nan_huge_and_garbage_requests_never_break_the_server() {
                         seed_base: u64_value(&mut rng),
                         threads: u32_value(&mut rng),
                         randomization: randomization(&mut rng),
+                        min_robot_gap: rng.random_bool(0.5).then(|| f32_value(&mut rng)),
                     };
                     let r = training.create_batch(req).await;
                     if let Ok(b) = &r {

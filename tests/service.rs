@@ -535,6 +535,18 @@ fn training_plane_steps_batches_and_rejects_bad_actions() {
             t.create_batch(too_big).await.err().expect("limit").code(),
             Code::ResourceExhausted
         );
+        let far_apart = pb::CreateBatchRequest {
+            robots: 2,
+            episodes: 2,
+            scenario: Some(pb::create_batch_request::Scenario::ScenarioName("random".into())),
+            min_robot_gap: Some(1.5),
+            ..Default::default()
+        };
+        let err = t.create_batch(far_apart).await.err().expect("gap");
+        assert_eq!(
+            (err.code(), err.message()),
+            (Code::InvalidArgument, "min_robot_gap: 1.5 m is not a number in [0, 1)")
+        );
     });
 }
 
@@ -738,6 +750,13 @@ fn over_limit_episode_creation_is_resource_exhausted() {
         bad.watchdog_s = f32::NAN;
         let err = c.create_episode(bad).await.expect_err("nan");
         assert!(err.message().starts_with("watchdog_s: NaN"), "{}", err.message());
+        let mut bad = create("random", 2, 1, pb::ClockMode::Lockstep);
+        bad.min_robot_gap = Some(-0.1);
+        let err = c.create_episode(bad).await.expect_err("negative gap");
+        assert_eq!(
+            (err.code(), err.message()),
+            (Code::InvalidArgument, "min_robot_gap: -0.1 m is not a number in [0, 1)")
+        );
         let bad = pb::CreateEpisodeRequest {
             scenario: Some(pb::create_episode_request::Scenario::ScenarioJson(
                 "{\"name\": 1}".into(),

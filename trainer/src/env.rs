@@ -113,6 +113,8 @@ pub struct BatchEnv {
     scenario: String,
     /// Domain randomization of every batch created.
     randomization: pb::Randomization,
+    /// Safety buffer between robots of every batch created (m).
+    min_robot_gap: f32,
     /// Episodes.
     pub envs: usize,
     /// Robots per episode.
@@ -160,7 +162,8 @@ fn split(total: usize, parts: usize) -> Vec<usize> {
 impl BatchEnv {
     /// Connects to `servers` (an embedded loopback server when empty) and
     /// creates the batches: `envs` episodes of `robots` robots, seeds from
-    /// `seed_base`, drawn from `randomization`.
+    /// `seed_base`, drawn from `randomization`, robots colliding within
+    /// `min_robot_gap` (m) of each other.
     pub fn new(
         servers: &[ServerSpec],
         scenario: &str,
@@ -168,6 +171,7 @@ impl BatchEnv {
         envs: usize,
         seed_base: u64,
         randomization: &RandomizationParams,
+        min_robot_gap: f32,
     ) -> Result<Self, EnvError> {
         let rt = tokio::runtime::Runtime::new().map_err(|e| EnvError::Other(e.to_string()))?;
         let (specs, embedded) = if servers.is_empty() {
@@ -226,6 +230,7 @@ impl BatchEnv {
             shards,
             scenario: scenario.to_string(),
             randomization: convert::randomization_to_pb(randomization),
+            min_robot_gap,
             envs,
             robots,
             next_seed: seed_base,
@@ -260,6 +265,7 @@ impl BatchEnv {
                 episodes: n as u32,
                 seed_base: base,
                 randomization: Some(self.randomization),
+                min_robot_gap: Some(self.min_robot_gap),
                 ..Default::default()
             };
             base += n as u64;
@@ -584,7 +590,7 @@ mod tests {
             ..RandomizationParams::default()
         };
         let (e, n) = (3, 2);
-        let mut env = BatchEnv::new(&[], "random", n, e, 5, &randomization).expect("embedded server");
+        let mut env = BatchEnv::new(&[], "random", n, e, 5, &randomization, 0.0).expect("embedded server");
         let b = env.reset(vec![5, 6, 7]).expect("reset");
         // Each critic row: the robots' vectors, then [μ, load mass, ...].
         let row = b.global_vectors.len() / e;
@@ -598,9 +604,34 @@ mod tests {
             feasible_force_margin: 1.2,
             ..randomization
         };
-        let mut env = BatchEnv::new(&[], "random", n, e, 5, &capped).expect("embedded server");
+        let mut env = BatchEnv::new(&[], "random", n, e, 5, &capped, 0.0).expect("embedded server");
         let b = env.reset(vec![5, 6, 7]).expect("reset");
         let mass = b.global_vectors[n * VECTOR_DIM + 1];
         assert!((mass - 2.832).abs() < 0.01, "{mass}");
+    }
+
+    #[test]
+    fn a_safety_buffer_ends_teams_sooner() {
+        // The same 8 four-robot episodes, every robot circling (full speed
+        // forward, turning), for 60 steps: robots bump into one another, and
+        // with a 0.5 m buffer they "collide" before they touch.
+        let ended_within = |gap: f32| {
+            let mut env =
+                BatchEnv::new(&[], "random", 4, 8, 11, &RandomizationParams::default(), gap).expect("embedded server");
+            env.reset((11..19).collect()).expect("reset");
+            let circle = pb::Twist {
+                forward: 0.6,
+                lateral: 0.0,
+                yaw_rate: 0.8,
+            };
+            (0..60)
+                .map(|_| env.step(vec![circle; 32]).expect("step").finished.len())
+                .sum::<usize>()
+        };
+        let (touching, buffered) = (ended_within(0.0), ended_within(0.5));
+        assert!(
+            buffered > touching,
+            "episodes ended: {buffered} with the buffer, {touching} without"
+        );
     }
 }

@@ -207,6 +207,11 @@ pub struct PpoConfig {
     /// each batch's creation; the evaluation always uses the defaults).
     /// Default: the server's defaults (docs/world.md).
     pub randomization: RandomizationParams,
+    /// Safety buffer between robots in the training episodes (m, [0, 1)):
+    /// two robots closer than this end the episode as a robot–robot
+    /// collision (`SimParams::min_robot_gap`), so the policy learns to keep
+    /// that margin; the evaluation always uses 0 (contact). Default 0.
+    pub min_robot_gap: f32,
 }
 
 impl Default for PpoConfig {
@@ -246,6 +251,7 @@ impl Default for PpoConfig {
             learner_threads: 2,
             overlap: false,
             randomization: RandomizationParams::default(),
+            min_robot_gap: 0.0,
         }
     }
 }
@@ -293,6 +299,12 @@ impl PpoConfig {
         self.randomization
             .validate()
             .map_err(|e| format!("randomization.{e}"))?;
+        if !(0.0..1.0).contains(&self.min_robot_gap) {
+            return Err(format!(
+                "min_robot_gap: {} m is not a number in [0, 1)",
+                self.min_robot_gap
+            ));
+        }
         if !self.bound_coef.is_finite() || self.bound_coef < 0.0 {
             return Err(format!("bound_coef: {} is not a finite value ≥ 0", self.bound_coef));
         }
@@ -468,6 +480,7 @@ impl Trainer {
             config.envs,
             seed_base,
             &config.randomization,
+            config.min_robot_gap,
         )?;
         let seeds = (0..config.envs as u64).map(|i| seed_base + i).collect();
         let batch = env.reset(seeds)?;
@@ -1385,5 +1398,17 @@ mod tests {
         c.randomization.load_mass = towline_server::world::params::Range::new(3.0, 1.0);
         let err = c.validate().unwrap_err();
         assert!(err.starts_with("randomization.load_mass"), "{err}");
+    }
+
+    #[test]
+    fn a_negative_robot_gap_is_refused_by_name() {
+        let c = PpoConfig {
+            min_robot_gap: -0.2,
+            ..PpoConfig::default()
+        };
+        assert_eq!(
+            c.validate().unwrap_err(),
+            "min_robot_gap: -0.2 m is not a number in [0, 1)"
+        );
     }
 }

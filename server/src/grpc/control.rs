@@ -57,7 +57,14 @@ impl Control for ControlService {
             Some(pb::create_episode_request::Scenario::ScenarioJson(j)) => (None, Some(j.as_str())),
             None => (None, None),
         };
-        let config = convert::episode_config(name, json, r.robots, r.seed, r.randomization.as_ref())?;
+        let config = convert::episode_config(convert::EpisodeRequest {
+            name,
+            json,
+            robots: r.robots,
+            seed: r.seed,
+            randomization: r.randomization.as_ref(),
+            min_robot_gap: r.min_robot_gap,
+        })?;
         let clock = match pb::ClockMode::try_from(r.clock) {
             Ok(pb::ClockMode::RealTime) => ClockMode::RealTime,
             Ok(_) => ClockMode::Lockstep,

@@ -264,15 +264,34 @@ pub fn scenario(name: Option<&str>, json: Option<&str>) -> Result<Scenario, Stat
     }
 }
 
+/// What a create request (an episode's or a batch's) sets of its episodes.
+pub struct EpisodeRequest<'a> {
+    /// Scenario by name.
+    pub name: Option<&'a str>,
+    /// Scenario as inline JSON.
+    pub json: Option<&'a str>,
+    /// Team size (1..=12).
+    pub robots: u32,
+    /// Episode seed.
+    pub seed: u64,
+    /// Randomization overrides.
+    pub randomization: Option<&'a pb::Randomization>,
+    /// Safety buffer between robots (m); unset = 0.
+    pub min_robot_gap: Option<f32>,
+}
+
 /// The episode configuration a create request names: scenario by name or
-/// inline JSON, team size (1..=12), seed and randomization overrides.
-pub fn episode_config(
-    name: Option<&str>,
-    json: Option<&str>,
-    robots: u32,
-    seed: u64,
-    randomization: Option<&pb::Randomization>,
-) -> Result<crate::world::EpisodeConfig, Status> {
+/// inline JSON, team size (1..=12), seed, randomization overrides and the
+/// robots' safety buffer.
+pub fn episode_config(r: EpisodeRequest) -> Result<crate::world::EpisodeConfig, Status> {
+    let EpisodeRequest {
+        name,
+        json,
+        robots,
+        seed,
+        randomization,
+        min_robot_gap,
+    } = r;
     let scenario = self::scenario(name, json)?;
     let max = crate::world::scenario::MAX_TEAM;
     if robots == 0 || robots > max {
@@ -282,6 +301,10 @@ pub fn episode_config(
     }
     let mut config = crate::world::EpisodeConfig::new(scenario, robots as usize, seed);
     config.randomization = self::randomization(randomization)?;
+    config.sim.min_robot_gap = min_robot_gap.unwrap_or(0.0);
+    config.sim.validate().map_err(|(field, problem)| {
+        Status::invalid_argument(format!("{}: {problem}", field.trim_start_matches("sim.")))
+    })?;
     Ok(config)
 }
 

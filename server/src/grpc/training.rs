@@ -158,7 +158,14 @@ impl Training for TrainingService {
             Some(pb::create_batch_request::Scenario::ScenarioJson(j)) => (None, Some(j.as_str())),
             None => (None, None),
         };
-        let template = convert::episode_config(name, json, r.robots, 0, r.randomization.as_ref())?;
+        let template = convert::episode_config(convert::EpisodeRequest {
+            name,
+            json,
+            robots: r.robots,
+            seed: 0,
+            randomization: r.randomization.as_ref(),
+            min_robot_gap: r.min_robot_gap,
+        })?;
         let max = self.host.limits().max_batch_episodes;
         if r.episodes == 0 {
             return Err(Status::invalid_argument("episodes: must be at least 1"));

@@ -55,6 +55,10 @@ pub struct RealLimits {
     /// Mocap silent this long ends the episode `mocap_lost`, every robot
     /// zeroed (s).
     pub mocap_timeout_s: f32,
+    /// Safety buffer (m): two tracked robots closer than this end the
+    /// episode as a robot–robot collision, every robot zeroed, before they
+    /// touch (`SimParams::min_robot_gap`). Default 0: at contact.
+    pub min_robot_gap: f32,
 }
 
 impl Default for RealLimits {
@@ -66,6 +70,7 @@ impl Default for RealLimits {
             max_yaw_rate: 1.0,
             watchdog_s: 0.3,
             mocap_timeout_s: 0.5,
+            min_robot_gap: 0.0,
         }
     }
 }
@@ -242,6 +247,12 @@ impl RealConfig {
         if l.mocap_timeout_s <= 0.0 || l.watchdog_s <= 0.0 {
             return bad("limits", "watchdog_s and mocap_timeout_s must be > 0".into());
         }
+        if !(0.0..1.0).contains(&l.min_robot_gap) {
+            return bad(
+                "limits.min_robot_gap",
+                format!("{} m is not a number in [0, 1)", l.min_robot_gap),
+            );
+        }
         let f = &self.fake;
         if !(f.mocap_rate_hz.is_finite() && (1.0..=1000.0).contains(&f.mocap_rate_hz)) {
             return bad(
@@ -289,7 +300,26 @@ impl RealConfig {
             max_backward_speed: l.max_backward_speed,
             max_lateral_speed: l.max_lateral_speed,
             max_yaw_rate: l.max_yaw_rate,
+            min_robot_gap: l.min_robot_gap,
             ..Default::default()
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const ONE_ROBOT: &str = r#"{"scenario": "narrow-gap", "robots": [{"namespace": "go1", "body": "go1"}], "load_body": "box", "limits": {"min_robot_gap": GAP}}"#;
+
+    #[test]
+    fn the_safety_buffer_reaches_the_world_and_is_checked_by_name() {
+        let c = RealConfig::parse(&ONE_ROBOT.replace("GAP", "0.2"), "real.json").expect("valid");
+        assert_eq!(c.sim().min_robot_gap, 0.2);
+        let err = RealConfig::parse(&ONE_ROBOT.replace("GAP", "-0.1"), "real.json").unwrap_err();
+        assert_eq!(
+            (err.field.as_str(), err.problem.as_str()),
+            ("limits.min_robot_gap", "-0.1 m is not a number in [0, 1)")
+        );
     }
 }

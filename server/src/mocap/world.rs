@@ -230,7 +230,13 @@ impl World for MocapWorld {
         } else {
             std::borrow::Cow::Owned([self.obstacles.as_slice(), &tracked].concat())
         };
-        Ok(first_contact(&robots, &load, &obstacles, &self.walls))
+        Ok(first_contact(
+            &robots,
+            &load,
+            &obstacles,
+            &self.walls,
+            self.sim.min_robot_gap,
+        ))
     }
 
     fn halt(&mut self) {

@@ -292,7 +292,9 @@ pub fn place_robot(
                 .iter()
                 .chain(walls)
                 .any(|o| body.inflated(START_CLEARANCE_FIXED).overlaps(o))
-            && !placed.iter().any(|r| body.inflated(START_CLEARANCE_ROBOTS).overlaps(r));
+            && !placed
+                .iter()
+                .any(|r| body.inflated(START_CLEARANCE_ROBOTS + sim.min_robot_gap).overlaps(r));
         if clear {
             return Some(body);
         }
@@ -336,5 +338,33 @@ mod tests {
         // Robots 0 and 4 share the front edge at ±1/6 of its length.
         assert!((eight[0].local - Vec2::new(0.25, -0.5 / 6.0)).length() < 1e-6);
         assert!((eight[4].local - Vec2::new(0.25, 0.5 / 6.0)).length() < 1e-6);
+    }
+
+    #[test]
+    fn starts_keep_the_safety_buffer_between_robots() {
+        use rand::SeedableRng;
+        let scenario = Scenario::named("random").expect("built in");
+        let sim = SimParams {
+            min_robot_gap: 0.3,
+            ..SimParams::default()
+        };
+        for seed in 0..20 {
+            let mut rng = WorldRng::seed_from_u64(seed);
+            let map = generate(&scenario, &[1.0; 4], &sim, &mut rng).expect("a start");
+            let bodies: Vec<Rect> = map
+                .robots
+                .iter()
+                .map(|p| Rect::new(*p, sim.robot_length, sim.robot_width))
+                .collect();
+            for (i, a) in bodies.iter().enumerate() {
+                for b in &bodies[i + 1..] {
+                    // Each grown by 0.15 m: apart by at least the 0.3 m buffer.
+                    assert!(
+                        !a.inflated(0.15).overlaps(&b.inflated(0.15)),
+                        "seed {seed}: robots within 0.3 m"
+                    );
+                }
+            }
+        }
     }
 }

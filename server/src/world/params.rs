@@ -45,6 +45,13 @@ pub struct SimParams {
     pub timeout_per_metre: f32,
     /// Timeout offset (s). Default 20.
     pub timeout_offset: f32,
+    /// Safety buffer between robots (m): two robots closer than this collide
+    /// (robot–robot), as if each body were `min_robot_gap / 2` larger.
+    /// Default 0: they collide when they touch (the paper). The paper's
+    /// remedy for the collisions it reports ("adding buffers around
+    /// obstacles, robots, and the load"); trained with, a policy keeps the
+    /// buffer and evaluated without it, the margin is its safety.
+    pub min_robot_gap: f32,
 }
 
 impl Default for SimParams {
@@ -67,6 +74,7 @@ impl Default for SimParams {
             lookahead: 1.8,
             timeout_per_metre: 8.0,
             timeout_offset: 20.0,
+            min_robot_gap: 0.0,
         }
     }
 }
@@ -105,6 +113,12 @@ impl SimParams {
             if !(v.is_finite() && (0.0..1e6).contains(&v)) {
                 return bad(name, format!("{v} is not a number in [0, 1e6)"));
             }
+        }
+        if !(self.min_robot_gap.is_finite() && (0.0..1.0).contains(&self.min_robot_gap)) {
+            return bad(
+                "min_robot_gap",
+                format!("{} m is not a number in [0, 1)", self.min_robot_gap),
+            );
         }
         if !(1..=1000).contains(&self.substeps) {
             return bad("substeps", format!("{} is outside 1..=1000", self.substeps));

@@ -392,7 +392,7 @@ impl Physics {
             .collect();
         let s = self.sim.load_size;
         let load = Rect::new(self.pose_of(self.load), s, s);
-        super::worlds::first_contact(&robots, &load, &self.obstacles, &self.walls)
+        super::worlds::first_contact(&robots, &load, &self.obstacles, &self.walls, self.sim.min_robot_gap)
     }
 
     /// The robots, in id order.

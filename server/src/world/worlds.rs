@@ -89,12 +89,20 @@ pub const CONTACT_DISTANCE: f32 = 1e-3;
 
 /// The first pair of bodies touching, by exact geometry of the boxes
 /// (separating axes, [`CONTACT_DISTANCE`] of slack), in a fixed order:
-/// robots against robots, the load, obstacles, walls; then the load.
-pub fn first_contact(robots: &[(RobotId, Rect)], load: &Rect, obstacles: &[Rect], walls: &[Rect]) -> Option<Contact> {
-    let robots: Vec<(RobotId, Rect)> = robots
-        .iter()
-        .map(|(id, r)| (*id, r.inflated(CONTACT_DISTANCE)))
-        .collect();
+/// robots against robots, the load, obstacles, walls; then the load. Two
+/// robots also collide within `min_robot_gap` (m) of each other
+/// (`SimParams::min_robot_gap`: each box grown by half of it).
+pub fn first_contact(
+    robots: &[(RobotId, Rect)],
+    load: &Rect,
+    obstacles: &[Rect],
+    walls: &[Rect],
+    min_robot_gap: f32,
+) -> Option<Contact> {
+    let grown =
+        |margin: f32| -> Vec<(RobotId, Rect)> { robots.iter().map(|(id, r)| (*id, r.inflated(margin))).collect() };
+    let spaced = grown(CONTACT_DISTANCE + 0.5 * min_robot_gap);
+    let robots = grown(CONTACT_DISTANCE);
     let load = load.inflated(CONTACT_DISTANCE);
     let fixed = obstacles
         .iter()
@@ -102,7 +110,8 @@ pub fn first_contact(robots: &[(RobotId, Rect)], load: &Rect, obstacles: &[Rect]
         .map(|(i, o)| (BodyRef::Obstacle(i as u32), o))
         .chain(walls.iter().enumerate().map(|(i, w)| (BodyRef::Wall(i as u32), w)));
     for (k, (id, body)) in robots.iter().enumerate() {
-        if let Some((other, _)) = robots[k + 1..].iter().find(|(_, o)| body.overlaps(o)) {
+        let (_, own) = &spaced[k];
+        if let Some((other, _)) = spaced[k + 1..].iter().find(|(_, o)| own.overlaps(o)) {
             return Some(Contact::new(BodyRef::Robot(*id), BodyRef::Robot(*other)));
         }
         if body.overlaps(&load) {
@@ -116,4 +125,32 @@ pub fn first_contact(robots: &[(RobotId, Rect)], load: &Rect, obstacles: &[Rect]
         .clone()
         .find(|(_, o)| load.overlaps(o))
         .map(|(tag, _)| Contact::new(BodyRef::Load, tag))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn robot(x: f32, y: f32) -> Rect {
+        Rect::new(Pose2::new(x, y, 0.0), 0.6, 0.3)
+    }
+
+    #[test]
+    fn robots_within_the_safety_buffer_collide_and_nothing_else_does() {
+        // Two robots side by side with 4 cm between them; an obstacle 4 cm
+        // beyond robot 1's far side; the load far away.
+        let robots = [(RobotId(0), robot(5.0, 5.0)), (RobotId(1), robot(5.0, 5.34))];
+        let load = Rect::new(Pose2::new(2.0, 2.0, 0.0), 0.5, 0.5);
+        let obstacles = [Rect::new(Pose2::new(5.0, 6.03, 0.0), 1.0, 1.0)];
+        let contact = |gap: f32| first_contact(&robots, &load, &obstacles, &[], gap);
+        assert_eq!(contact(0.0), None, "4 cm apart do not touch");
+        assert_eq!(contact(0.03), None, "a 3 cm buffer is kept");
+        assert_eq!(
+            contact(0.05),
+            Some(Contact::new(BodyRef::Robot(RobotId(0)), BodyRef::Robot(RobotId(1)))),
+            "a 5 cm buffer is broken"
+        );
+        // The buffer is between robots only: robot 1 alone, 4 cm from the obstacle.
+        assert_eq!(first_contact(&robots[1..], &load, &obstacles, &[], 0.5), None);
+    }
 }
