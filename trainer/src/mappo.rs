@@ -25,7 +25,7 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use towline_agent::policy::{ACTION_HIGH, ACTION_LOW};
 use towline_server::world::observe::VECTOR_DIM;
-use towline_server::world::params::RandomizationParams;
+use towline_server::world::params::{check_min_robot_gap, RandomizationParams};
 
 use crate::adam::Adam;
 use crate::env::{BatchEnv, EnvError, ServerSpec};
@@ -299,12 +299,7 @@ impl PpoConfig {
         self.randomization
             .validate()
             .map_err(|e| format!("randomization.{e}"))?;
-        if !(0.0..1.0).contains(&self.min_robot_gap) {
-            return Err(format!(
-                "min_robot_gap: {} m is not a number in [0, 1)",
-                self.min_robot_gap
-            ));
-        }
+        check_min_robot_gap(self.min_robot_gap).map_err(|problem| format!("min_robot_gap: {problem}"))?;
         if !self.bound_coef.is_finite() || self.bound_coef < 0.0 {
             return Err(format!("bound_coef: {} is not a finite value ≥ 0", self.bound_coef));
         }

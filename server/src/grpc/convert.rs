@@ -301,10 +301,10 @@ pub fn episode_config(r: EpisodeRequest) -> Result<crate::world::EpisodeConfig, 
     }
     let mut config = crate::world::EpisodeConfig::new(scenario, robots as usize, seed);
     config.randomization = self::randomization(randomization)?;
-    config.sim.min_robot_gap = min_robot_gap.unwrap_or(0.0);
-    config.sim.validate().map_err(|(field, problem)| {
-        Status::invalid_argument(format!("{}: {problem}", field.trim_start_matches("sim.")))
-    })?;
+    let gap = min_robot_gap.unwrap_or(0.0);
+    crate::world::params::check_min_robot_gap(gap)
+        .map_err(|problem| Status::invalid_argument(format!("min_robot_gap: {problem}")))?;
+    config.sim.min_robot_gap = gap;
     Ok(config)
 }
 

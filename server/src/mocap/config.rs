@@ -247,11 +247,8 @@ impl RealConfig {
         if l.mocap_timeout_s <= 0.0 || l.watchdog_s <= 0.0 {
             return bad("limits", "watchdog_s and mocap_timeout_s must be > 0".into());
         }
-        if !(0.0..1.0).contains(&l.min_robot_gap) {
-            return bad(
-                "limits.min_robot_gap",
-                format!("{} m is not a number in [0, 1)", l.min_robot_gap),
-            );
+        if let Err(problem) = crate::world::params::check_min_robot_gap(l.min_robot_gap) {
+            return bad("limits.min_robot_gap", problem);
         }
         let f = &self.fake;
         if !(f.mocap_rate_hz.is_finite() && (1.0..=1000.0).contains(&f.mocap_rate_hz)) {

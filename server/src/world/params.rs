@@ -79,6 +79,17 @@ impl Default for SimParams {
     }
 }
 
+/// Checks a safety buffer between robots (`SimParams::min_robot_gap`):
+/// a number of metres in [0, 1). The error says what is wrong; callers
+/// name the field.
+pub fn check_min_robot_gap(gap: f32) -> Result<(), String> {
+    if (0.0..1.0).contains(&gap) {
+        Ok(())
+    } else {
+        Err(format!("{gap} m is not a number in [0, 1)"))
+    }
+}
+
 impl SimParams {
     /// Checks that every value is finite and physically meaningful; the
     /// error names the field.
@@ -114,11 +125,8 @@ impl SimParams {
                 return bad(name, format!("{v} is not a number in [0, 1e6)"));
             }
         }
-        if !(self.min_robot_gap.is_finite() && (0.0..1.0).contains(&self.min_robot_gap)) {
-            return bad(
-                "min_robot_gap",
-                format!("{} m is not a number in [0, 1)", self.min_robot_gap),
-            );
+        if let Err(problem) = check_min_robot_gap(self.min_robot_gap) {
+            return bad("min_robot_gap", problem);
         }
         if !(1..=1000).contains(&self.substeps) {
             return bad("substeps", format!("{} is outside 1..=1000", self.substeps));

@@ -99,19 +99,23 @@ pub fn first_contact(
     walls: &[Rect],
     min_robot_gap: f32,
 ) -> Option<Contact> {
-    let grown =
-        |margin: f32| -> Vec<(RobotId, Rect)> { robots.iter().map(|(id, r)| (*id, r.inflated(margin))).collect() };
-    let spaced = grown(CONTACT_DISTANCE + 0.5 * min_robot_gap);
-    let robots = grown(CONTACT_DISTANCE);
+    // Each robot's box as tested against everything, and as tested against
+    // the other robots (grown by half the buffer as well).
+    let robots: Vec<(RobotId, Rect, Rect)> = robots
+        .iter()
+        .map(|(id, r)| {
+            let body = r.inflated(CONTACT_DISTANCE);
+            (*id, body, body.inflated(0.5 * min_robot_gap))
+        })
+        .collect();
     let load = load.inflated(CONTACT_DISTANCE);
     let fixed = obstacles
         .iter()
         .enumerate()
         .map(|(i, o)| (BodyRef::Obstacle(i as u32), o))
         .chain(walls.iter().enumerate().map(|(i, w)| (BodyRef::Wall(i as u32), w)));
-    for (k, (id, body)) in robots.iter().enumerate() {
-        let (_, own) = &spaced[k];
-        if let Some((other, _)) = spaced[k + 1..].iter().find(|(_, o)| own.overlaps(o)) {
+    for (k, (id, body, spaced)) in robots.iter().enumerate() {
+        if let Some((other, _, _)) = robots[k + 1..].iter().find(|(_, _, o)| spaced.overlaps(o)) {
             return Some(Contact::new(BodyRef::Robot(*id), BodyRef::Robot(*other)));
         }
         if body.overlaps(&load) {
