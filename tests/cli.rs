@@ -423,6 +423,29 @@ fn decentralized_eval_gives_the_in_process_table() {
         episodes("local"),
         "sampling changes what the robots do"
     );
+    // The former physics (the force's norm limited) through both paths:
+    // the same table again, named in it, and other episodes.
+    let norm = table(&["--force-limit", "norm", "--no-baseline"], "norm");
+    let norm_deployed = table(
+        &["--force-limit", "norm", "--no-baseline", "--decentralized"],
+        "norm-deployed",
+    );
+    assert_eq!(norm["rows"], norm_deployed["rows"]);
+    assert_eq!(
+        (local["force_limit"].as_str(), norm["force_limit"].as_str()),
+        (Some("body-axes"), Some("norm"))
+    );
+    assert!(std::fs::read_to_string(dir.join("norm/table.md"))
+        .expect("md")
+        .contains("force limit: `norm`"));
+    assert_ne!(
+        episodes("norm"),
+        episodes("local"),
+        "the force limit changes what happens"
+    );
+    let run = towline(&dir, &["eval", "--force-limit", "sideways", "--maps", "1"]);
+    assert_eq!(run.status.code(), Some(2));
+    assert!(text(&run).1.contains("--force-limit"), "{:?}", text(&run));
     // The baseline has no Gaussian to sample.
     let run = towline(&dir, &["eval", "--policy", "baseline", "--sample", "--maps", "1"]);
     assert_eq!(run.status.code(), Some(1));

@@ -229,6 +229,7 @@ fn random_nan_huge_and_garbage_requests_never_break_the_server() {
                         randomization: randomization(&mut rng),
                         record: false,
                         min_robot_gap: rng.random_bool(0.5).then(|| f32_value(&mut rng)),
+                        force_limit: rng.random_range(-1..4),
                     };
                     let r = control.create_episode(req).await;
                     if let Ok(c) = &r {
@@ -289,6 +290,7 @@ fn random_nan_huge_and_garbage_requests_never_break_the_server() {
                         threads: u32_value(&mut rng),
                         randomization: randomization(&mut rng),
                         min_robot_gap: rng.random_bool(0.5).then(|| f32_value(&mut rng)),
+                        force_limit: rng.random_range(-1..4),
                     };
                     let r = training.create_batch(req).await;
                     if let Ok(b) = &r {

@@ -547,6 +547,21 @@ fn training_plane_steps_batches_and_rejects_bad_actions() {
             (err.code(), err.message()),
             (Code::InvalidArgument, "min_robot_gap: 1.5 m is not a number in [0, 1)")
         );
+        let unknown_limit = pb::CreateBatchRequest {
+            robots: 2,
+            episodes: 2,
+            scenario: Some(pb::create_batch_request::Scenario::ScenarioName("random".into())),
+            force_limit: 7,
+            ..Default::default()
+        };
+        let err = t.create_batch(unknown_limit).await.err().expect("force limit");
+        assert_eq!(
+            (err.code(), err.message()),
+            (
+                Code::InvalidArgument,
+                "force_limit: 7 is not a ForceLimit (0 unspecified, 1 body axes, 2 norm)"
+            )
+        );
     });
 }
 
@@ -756,6 +771,16 @@ fn over_limit_episode_creation_is_resource_exhausted() {
         assert_eq!(
             (err.code(), err.message()),
             (Code::InvalidArgument, "min_robot_gap: -0.1 m is not a number in [0, 1)")
+        );
+        let mut bad = create("random", 2, 1, pb::ClockMode::Lockstep);
+        bad.force_limit = -3;
+        let err = c.create_episode(bad).await.expect_err("unknown force limit");
+        assert_eq!(
+            (err.code(), err.message()),
+            (
+                Code::InvalidArgument,
+                "force_limit: -3 is not a ForceLimit (0 unspecified, 1 body axes, 2 norm)"
+            )
         );
         let bad = pb::CreateEpisodeRequest {
             scenario: Some(pb::create_episode_request::Scenario::ScenarioJson(

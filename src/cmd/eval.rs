@@ -11,8 +11,8 @@ use towline_agent::baseline::Baseline;
 use towline_agent::policy::ActionSampler;
 use towline_server::host::hosted::{ClockMode, EpisodeOptions};
 use towline_server::world::metrics::EpisodeMetrics;
+use towline_server::world::params::ForceLimit;
 use towline_server::world::scenario::Scenario;
-use towline_server::world::EpisodeConfig;
 use towline_trainer::eval::{self, TableRow};
 
 use super::embedded::{run_with_agents, Embedded};
@@ -56,6 +56,11 @@ pub struct EvalArgs {
     /// same one).
     #[arg(long)]
     pub sample: bool,
+    /// How the robots' force limit applies: `body-axes` (forward and lateral
+    /// each limited, the default physics) or `norm` (the force's norm
+    /// limited, the physics of the tables before session 23).
+    #[arg(long, default_value = "body-axes")]
+    pub force_limit: ForceLimit,
 }
 
 /// What an evaluation found.
@@ -156,7 +161,9 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
                 // The agents run the policy named on the command line.
                 decentralized(args, label == "baseline", &scenario, n, &exe, &|| bar.inc(1))?
             } else {
-                eval::evaluate(&scenario, n, args.maps, args.threads, make, &|| bar.inc(1))?
+                eval::evaluate(&scenario, n, args.maps, args.force_limit, args.threads, make, &|| {
+                    bar.inc(1)
+                })?
             };
             bar.finish_and_clear();
             csv += &eval::episodes_csv(label, n, &metrics, loads);
@@ -190,6 +197,13 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
             ""
         }
     );
+    if args.force_limit != ForceLimit::default() {
+        table += &format!(
+            "the robots' force limit: `{}` (not the default `{}`)\n\n",
+            args.force_limit.name(),
+            ForceLimit::default().name()
+        );
+    }
     table += &eval::markdown(&rows);
     table += &format!("\n{}", eval::pull_markdown(&rows));
     if let Some(b) = &baseline {
@@ -215,6 +229,7 @@ pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
         "policy": args.policy,
         "scenario": args.scenario,
         "sampled": args.sample,
+        "force_limit": args.force_limit.name(),
         "rows": rows,
         "baseline": baseline
     });
@@ -270,7 +285,7 @@ fn decentralized(
         let mut jobs = tokio::task::JoinSet::new();
         for k in 0..args.maps {
             let seed = eval::EVAL_SEED_BASE + k as u64;
-            let config = EpisodeConfig::new(scenario.clone(), robots, seed);
+            let config = eval::map_config(scenario, robots, k, args.force_limit);
             let (host, gate, exe, policy, url) = (
                 server.host.clone(),
                 gate.clone(),

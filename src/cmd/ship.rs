@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use serde::Serialize;
+use towline_server::world::params::ForceLimit;
 use towline_trainer::eval::{TableRow, EVAL_SEED_BASE};
 
 use super::eval::{evaluate, write, write_atomic, EvalArgs};
@@ -62,6 +63,8 @@ pub struct Evaluated {
     pub scenario: String,
     /// Seeds of the maps (never used in training).
     pub seeds: String,
+    /// How the robots' force limit applied (`SimParams::force_limit`).
+    pub force_limit: &'static str,
     /// The policy, per team size.
     pub rows: Vec<TableRow>,
     /// The baseline controller on the same maps.
@@ -103,6 +106,7 @@ pub fn run(args: ShipArgs) -> Result<()> {
         no_baseline: false,
         decentralized: false,
         sample: false,
+        force_limit: ForceLimit::default(),
     };
     let e = evaluate(&eval_args)?;
     print!("{}", e.markdown);
@@ -119,6 +123,7 @@ pub fn run(args: ShipArgs) -> Result<()> {
         evaluation: Evaluated {
             scenario: "random".into(),
             seeds: format!("{EVAL_SEED_BASE} + i for map i (training seeds are below {EVAL_SEED_BASE})"),
+            force_limit: eval_args.force_limit.name(),
             rows: e.rows,
             baseline: e.baseline.unwrap_or_default(),
             paper_success: PAPER_SUCCESS,

@@ -19,7 +19,7 @@ use towline_server::grpc;
 use towline_server::grpc::{convert, grid_runs};
 use towline_server::host::registry::{Host, Limits, ServerTokens};
 use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
-use towline_server::world::params::RandomizationParams;
+use towline_server::world::params::{ForceLimit, RandomizationParams};
 
 type Client = TrainingClient<InterceptedService<Channel, Bearer>>;
 
@@ -106,6 +106,17 @@ struct Shard {
     envs: usize,
 }
 
+/// The rules every episode of a batch is created with, beyond its
+/// randomization.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EpisodeRules {
+    /// Safety buffer between robots (m): closer is a robot–robot collision
+    /// (`SimParams::min_robot_gap`).
+    pub min_robot_gap: f32,
+    /// How the robots' force limit applies (`SimParams::force_limit`).
+    pub force_limit: ForceLimit,
+}
+
 /// Batches of training episodes on one or more servers, seen as one.
 pub struct BatchEnv {
     rt: tokio::runtime::Runtime,
@@ -113,8 +124,8 @@ pub struct BatchEnv {
     scenario: String,
     /// Domain randomization of every batch created.
     randomization: pb::Randomization,
-    /// Safety buffer between robots of every batch created (m).
-    min_robot_gap: f32,
+    /// The rules of every batch created.
+    rules: EpisodeRules,
     /// Episodes.
     pub envs: usize,
     /// Robots per episode.
@@ -162,8 +173,7 @@ fn split(total: usize, parts: usize) -> Vec<usize> {
 impl BatchEnv {
     /// Connects to `servers` (an embedded loopback server when empty) and
     /// creates the batches: `envs` episodes of `robots` robots, seeds from
-    /// `seed_base`, drawn from `randomization`, robots colliding within
-    /// `min_robot_gap` (m) of each other.
+    /// `seed_base`, drawn from `randomization`, under `rules`.
     pub fn new(
         servers: &[ServerSpec],
         scenario: &str,
@@ -171,7 +181,7 @@ impl BatchEnv {
         envs: usize,
         seed_base: u64,
         randomization: &RandomizationParams,
-        min_robot_gap: f32,
+        rules: EpisodeRules,
     ) -> Result<Self, EnvError> {
         let rt = tokio::runtime::Runtime::new().map_err(|e| EnvError::Other(e.to_string()))?;
         let (specs, embedded) = if servers.is_empty() {
@@ -230,7 +240,7 @@ impl BatchEnv {
             shards,
             scenario: scenario.to_string(),
             randomization: convert::randomization_to_pb(randomization),
-            min_robot_gap,
+            rules,
             envs,
             robots,
             next_seed: seed_base,
@@ -265,7 +275,8 @@ impl BatchEnv {
                 episodes: n as u32,
                 seed_base: base,
                 randomization: Some(self.randomization),
-                min_robot_gap: Some(self.min_robot_gap),
+                min_robot_gap: Some(self.rules.min_robot_gap),
+                force_limit: convert::force_limit_to_pb(self.rules.force_limit).into(),
                 ..Default::default()
             };
             base += n as u64;
@@ -590,7 +601,8 @@ mod tests {
             ..RandomizationParams::default()
         };
         let (e, n) = (3, 2);
-        let mut env = BatchEnv::new(&[], "random", n, e, 5, &randomization, 0.0).expect("embedded server");
+        let mut env =
+            BatchEnv::new(&[], "random", n, e, 5, &randomization, EpisodeRules::default()).expect("embedded server");
         let b = env.reset(vec![5, 6, 7]).expect("reset");
         // Each critic row: the robots' vectors, then [μ, load mass, ...].
         let row = b.global_vectors.len() / e;
@@ -604,7 +616,7 @@ mod tests {
             feasible_force_margin: 1.2,
             ..randomization
         };
-        let mut env = BatchEnv::new(&[], "random", n, e, 5, &capped, 0.0).expect("embedded server");
+        let mut env = BatchEnv::new(&[], "random", n, e, 5, &capped, EpisodeRules::default()).expect("embedded server");
         let b = env.reset(vec![5, 6, 7]).expect("reset");
         let mass = b.global_vectors[n * VECTOR_DIM + 1];
         assert!((mass - 2.832).abs() < 0.01, "{mass}");
@@ -616,8 +628,12 @@ mod tests {
         // forward, turning), for 60 steps: robots bump into one another, and
         // with a 0.5 m buffer they "collide" before they touch.
         let ended_within = |gap: f32| {
-            let mut env =
-                BatchEnv::new(&[], "random", 4, 8, 11, &RandomizationParams::default(), gap).expect("embedded server");
+            let rules = EpisodeRules {
+                min_robot_gap: gap,
+                ..EpisodeRules::default()
+            };
+            let mut env = BatchEnv::new(&[], "random", 4, 8, 11, &RandomizationParams::default(), rules)
+                .expect("embedded server");
             env.reset((11..19).collect()).expect("reset");
             let circle = pb::Twist {
                 forward: 0.6,
@@ -633,5 +649,41 @@ mod tests {
             buffered > touching,
             "episodes ended: {buffered} with the buffer, {touching} without"
         );
+    }
+
+    #[test]
+    fn the_force_limit_reaches_the_batch_physics() {
+        // The same 4 lone-robot episodes, every robot stepping forward and
+        // sideways at full command for 3 s, under each force limit: the norm
+        // limit spends force on the sideways step that the per-axis limit
+        // does not, so the robots end up elsewhere; the same limit twice
+        // gives the same positions.
+        let positions = |force_limit: ForceLimit| {
+            let rules = EpisodeRules {
+                force_limit,
+                ..EpisodeRules::default()
+            };
+            let mut env = BatchEnv::new(&[], "random", 1, 4, 21, &RandomizationParams::default(), rules)
+                .expect("embedded server");
+            env.reset((21..25).collect()).expect("reset");
+            let diagonal = pb::Twist {
+                forward: 0.6,
+                lateral: 0.3,
+                yaw_rate: 0.0,
+            };
+            let mut last = Vec::new();
+            for _ in 0..30 {
+                last = env.step(vec![diagonal; 4]).expect("step").vectors;
+            }
+            last
+        };
+        let (body, again, norm) = (
+            positions(ForceLimit::BodyAxes),
+            positions(ForceLimit::BodyAxes),
+            positions(ForceLimit::Norm),
+        );
+        assert_eq!(body, again);
+        let apart = body.iter().zip(&norm).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(apart > 0.05, "the observations differ by at most {apart}");
     }
 }

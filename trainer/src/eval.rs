@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use towline_agent::policy::Policy;
 use towline_agent::rollout::run_episode;
 use towline_server::world::metrics::EpisodeMetrics;
+use towline_server::world::params::ForceLimit;
 use towline_server::world::scenario::Scenario;
 use towline_server::world::{EndCause, Episode, EpisodeConfig, EpisodeError};
 
@@ -140,13 +141,22 @@ impl TableRow {
     }
 }
 
-/// Runs `maps` evaluation maps of `scenario` for a team of `robots`, one
-/// policy instance per robot, on `threads` threads. Results are in map order
-/// and independent of the thread count.
+/// Evaluation map `k` of `scenario` for a team of `robots` (seed
+/// `EVAL_SEED_BASE + k`), its robots' force limit applied as `force_limit`.
+pub fn map_config(scenario: &Scenario, robots: usize, k: usize, force_limit: ForceLimit) -> EpisodeConfig {
+    let mut config = EpisodeConfig::new(scenario.clone(), robots, EVAL_SEED_BASE + k as u64);
+    config.sim.force_limit = force_limit;
+    config
+}
+
+/// Runs `maps` evaluation maps of `scenario` for a team of `robots` under
+/// `force_limit`, one policy instance per robot, on `threads` threads.
+/// Results are in map order and independent of the thread count.
 pub fn evaluate(
     scenario: &Scenario,
     robots: usize,
     maps: usize,
+    force_limit: ForceLimit,
     threads: usize,
     make_policy: &(dyn Fn(u64) -> Box<dyn Policy> + Sync),
     progress: &(dyn Fn() + Sync),
@@ -158,8 +168,7 @@ pub fn evaluate(
         for (c, out) in results.chunks_mut(chunk).enumerate() {
             s.spawn(move || {
                 for (k, slot) in out.iter_mut().enumerate() {
-                    let seed = EVAL_SEED_BASE + (c * chunk + k) as u64;
-                    let config = EpisodeConfig::new(scenario.clone(), robots, seed);
+                    let config = map_config(scenario, robots, c * chunk + k, force_limit);
                     *slot = Some(Episode::new(config).and_then(|mut e| run_episode(&mut e, make_policy, |_| {})));
                     progress();
                 }
@@ -200,7 +209,7 @@ pub struct MapLoad {
 pub fn map_loads(scenario: &Scenario, robots: usize, maps: usize) -> Result<Vec<MapLoad>, EpisodeError> {
     (0..maps)
         .map(|k| {
-            let config = EpisodeConfig::new(scenario.clone(), robots, EVAL_SEED_BASE + k as u64);
+            let config = map_config(scenario, robots, k, ForceLimit::default());
             let sim = config.sim.clone();
             let e = Episode::new(config)?;
             let (friction, load_mass) = (e.world().friction(), e.world().load_mass());

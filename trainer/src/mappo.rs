@@ -25,10 +25,10 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use towline_agent::policy::{ACTION_HIGH, ACTION_LOW};
 use towline_server::world::observe::VECTOR_DIM;
-use towline_server::world::params::{check_min_robot_gap, RandomizationParams};
+use towline_server::world::params::{check_min_robot_gap, ForceLimit, RandomizationParams};
 
 use crate::adam::Adam;
-use crate::env::{BatchEnv, EnvError, ServerSpec};
+use crate::env::{BatchEnv, EnvError, EpisodeRules, ServerSpec};
 use crate::nets::{gaussian_entropy, gaussian_kl, Actor, Critic};
 use crate::rollout::{
     action_log_prob, Collector, PerStep, Rollout, RolloutShape, StepEnd, ACTION, ACTOR_H, CRITIC_H, GRID,
@@ -212,6 +212,10 @@ pub struct PpoConfig {
     /// collision (`SimParams::min_robot_gap`), so the policy learns to keep
     /// that margin; the evaluation always uses 0 (contact). Default 0.
     pub min_robot_gap: f32,
+    /// How the robots' force limit applies in the training episodes
+    /// (`SimParams::force_limit`: `body-axes` or `norm`). Default
+    /// `body-axes`, the server's default.
+    pub force_limit: ForceLimit,
 }
 
 impl Default for PpoConfig {
@@ -252,6 +256,7 @@ impl Default for PpoConfig {
             overlap: false,
             randomization: RandomizationParams::default(),
             min_robot_gap: 0.0,
+            force_limit: ForceLimit::default(),
         }
     }
 }
@@ -475,7 +480,10 @@ impl Trainer {
             config.envs,
             seed_base,
             &config.randomization,
-            config.min_robot_gap,
+            EpisodeRules {
+                min_robot_gap: config.min_robot_gap,
+                force_limit: config.force_limit,
+            },
         )?;
         let seeds = (0..config.envs as u64).map(|i| seed_base + i).collect();
         let batch = env.reset(seeds)?;
@@ -1405,5 +1413,17 @@ mod tests {
             c.validate().unwrap_err(),
             "min_robot_gap: -0.2 m is not a number in [0, 1)"
         );
+    }
+
+    #[test]
+    fn the_force_limit_is_read_by_name_and_an_unknown_one_is_refused_by_name() {
+        use towline_server::world::params::parse_json;
+        let c: PpoConfig = parse_json(r#"{"force_limit": "norm"}"#, "config.json").expect("norm");
+        assert_eq!(c.force_limit, ForceLimit::Norm);
+        let c: PpoConfig = parse_json("{}", "config.json").expect("empty");
+        assert_eq!(c.force_limit, ForceLimit::BodyAxes);
+        let e = parse_json::<PpoConfig>(r#"{"force_limit": "sideways"}"#, "config.json").expect_err("unknown");
+        assert_eq!(e.field, "force_limit");
+        assert!(e.problem.contains("unknown variant `sideways`"), "{}", e.problem);
     }
 }

@@ -64,6 +64,7 @@ impl Control for ControlService {
             seed: r.seed,
             randomization: r.randomization.as_ref(),
             min_robot_gap: r.min_robot_gap,
+            force_limit: r.force_limit,
         })?;
         let clock = match pb::ClockMode::try_from(r.clock) {
             Ok(pb::ClockMode::RealTime) => ClockMode::RealTime,

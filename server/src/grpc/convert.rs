@@ -8,7 +8,7 @@ use crate::world::episode::EndCause;
 use crate::world::geometry::{Pose2, Vec2};
 use crate::world::metrics::EpisodeMetrics;
 use crate::world::observe::{Observation, GRID_CELLS, GRID_CHANNELS, GRID_RESOLUTION, GRID_SIZE};
-use crate::world::params::{RandomizationParams, Range};
+use crate::world::params::{ForceLimit, RandomizationParams, Range};
 use crate::world::physics::{BodyRef, Twist};
 use crate::world::scenario::Scenario;
 
@@ -278,11 +278,13 @@ pub struct EpisodeRequest<'a> {
     pub randomization: Option<&'a pb::Randomization>,
     /// Safety buffer between robots (m); unset = 0.
     pub min_robot_gap: Option<f32>,
+    /// How the robots' force limit applies (`pb::ForceLimit` as sent).
+    pub force_limit: i32,
 }
 
 /// The episode configuration a create request names: scenario by name or
 /// inline JSON, team size (1..=12), seed, randomization overrides and the
-/// robots' safety buffer.
+/// robots' safety buffer and force limit.
 pub fn episode_config(r: EpisodeRequest) -> Result<crate::world::EpisodeConfig, Status> {
     let EpisodeRequest {
         name,
@@ -291,6 +293,7 @@ pub fn episode_config(r: EpisodeRequest) -> Result<crate::world::EpisodeConfig, 
         seed,
         randomization,
         min_robot_gap,
+        force_limit,
     } = r;
     let scenario = self::scenario(name, json)?;
     let max = crate::world::scenario::MAX_TEAM;
@@ -305,7 +308,28 @@ pub fn episode_config(r: EpisodeRequest) -> Result<crate::world::EpisodeConfig, 
     crate::world::params::check_min_robot_gap(gap)
         .map_err(|problem| Status::invalid_argument(format!("min_robot_gap: {problem}")))?;
     config.sim.min_robot_gap = gap;
+    config.sim.force_limit = self::force_limit(force_limit)?;
     Ok(config)
+}
+
+/// A force-limit mode from the wire; unspecified = the default.
+pub fn force_limit(value: i32) -> Result<ForceLimit, Status> {
+    match pb::ForceLimit::try_from(value) {
+        Ok(pb::ForceLimit::Unspecified) => Ok(ForceLimit::default()),
+        Ok(pb::ForceLimit::BodyAxes) => Ok(ForceLimit::BodyAxes),
+        Ok(pb::ForceLimit::Norm) => Ok(ForceLimit::Norm),
+        Err(_) => Err(Status::invalid_argument(format!(
+            "force_limit: {value} is not a ForceLimit (0 unspecified, 1 body axes, 2 norm)"
+        ))),
+    }
+}
+
+/// A force-limit mode on the wire.
+pub fn force_limit_to_pb(limit: ForceLimit) -> pb::ForceLimit {
+    match limit {
+        ForceLimit::BodyAxes => pb::ForceLimit::BodyAxes,
+        ForceLimit::Norm => pb::ForceLimit::Norm,
+    }
 }
 
 /// Randomization ranges on the wire (every range set).

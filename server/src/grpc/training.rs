@@ -165,6 +165,7 @@ impl Training for TrainingService {
             seed: 0,
             randomization: r.randomization.as_ref(),
             min_robot_gap: r.min_robot_gap,
+            force_limit: r.force_limit,
         })?;
         let max = self.host.limits().max_batch_episodes;
         if r.episodes == 0 {

@@ -4,6 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::geometry::Vec2;
+
 /// Fixed physical and task constants of the simulation (not randomized).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -18,10 +20,14 @@ pub struct SimParams {
     pub robot_width: f32,
     /// Robot mass (kg). Default 12.
     pub robot_mass: f32,
-    /// Largest horizontal force a robot's legs can exert (N), the norm of the
-    /// PD output is clipped to it. Default 10: with μ = 0.5 one robot moves a
-    /// 1 kg load (4.9 N of friction) and three are needed for 4.6 kg (22.6 N).
+    /// Largest horizontal force a robot's legs can exert (N), applied to the
+    /// PD output as `force_limit` says. Default 10: with μ = 0.5 one robot
+    /// pulling straight ahead moves a 1 kg load (4.9 N of friction) and three
+    /// are needed for 4.6 kg (22.6 N).
     pub robot_max_force: f32,
+    /// How `robot_max_force` limits the PD output. Default
+    /// [`ForceLimit::BodyAxes`].
+    pub force_limit: ForceLimit,
     /// Largest yaw torque a robot can exert (N·m). Default 3.
     pub robot_max_torque: f32,
     /// Top forward speed command (m/s); also the reward weight α. Default 0.6.
@@ -63,6 +69,7 @@ impl Default for SimParams {
             robot_width: 0.3,
             robot_mass: 12.0,
             robot_max_force: 10.0,
+            force_limit: ForceLimit::default(),
             robot_max_torque: 3.0,
             max_forward_speed: 0.6,
             max_backward_speed: 0.3,
@@ -76,6 +83,68 @@ impl Default for SimParams {
             timeout_offset: 20.0,
             min_robot_gap: 0.0,
         }
+    }
+}
+
+/// How a robot's force limit applies to the horizontal force its PD velocity
+/// tracking asks for (docs/world.md, "Robots").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ForceLimit {
+    /// The forward and the lateral component, in the robot's frame, are each
+    /// clipped to the limit: one actuator per degree of freedom, as the
+    /// paper's MuJoCo robots (a box on x, y and yaw joints, each with its
+    /// own force range). Holding position sideways against a cable costs
+    /// none of the forward pull; pulling along a diagonal of the robot's
+    /// frame reaches √2 × the limit.
+    #[default]
+    BodyAxes,
+    /// The force's norm is clipped to the limit (the physics of sessions
+    /// 1–22): whatever a robot spends resisting its cable sideways it
+    /// lacks for pulling.
+    Norm,
+}
+
+impl ForceLimit {
+    /// Every variant, by its name on the command line and in JSON.
+    pub const ALL: [(&'static str, ForceLimit); 2] = [("body-axes", Self::BodyAxes), ("norm", Self::Norm)];
+
+    /// The horizontal force `force` (world frame, N) of a robot facing `yaw`
+    /// (rad) after the limit `max` (N).
+    pub fn apply(self, force: Vec2, yaw: f32, max: f32) -> Vec2 {
+        match self {
+            Self::BodyAxes => {
+                let (s, c) = yaw.sin_cos();
+                let forward = (c * force.x + s * force.y).clamp(-max, max);
+                let lateral = (c * force.y - s * force.x).clamp(-max, max);
+                Vec2::new(c * forward - s * lateral, s * forward + c * lateral)
+            }
+            Self::Norm => {
+                let norm = force.length();
+                if norm > max {
+                    force * (max / norm)
+                } else {
+                    force
+                }
+            }
+        }
+    }
+
+    /// This variant's name (`body-axes` or `norm`).
+    pub fn name(self) -> &'static str {
+        Self::ALL.iter().find(|(_, v)| *v == self).map_or("", |(n, _)| n)
+    }
+}
+
+impl std::str::FromStr for ForceLimit {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .iter()
+            .find(|(n, _)| *n == s)
+            .map(|(_, v)| *v)
+            .ok_or_else(|| format!("{s:?} is not one of `body-axes`, `norm`"))
     }
 }
 
@@ -342,5 +411,61 @@ impl RandomizationParams {
             }
         })?;
         Ok(p)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: Vec2, b: Vec2) -> bool {
+        (a - b).length() < 1e-5
+    }
+
+    #[test]
+    fn body_axes_limit_each_component_in_the_robot_frame_norm_limits_the_length() {
+        let half_pi = std::f32::consts::FRAC_PI_2;
+        // 20 N forward and 20 N to the left of a robot facing +x.
+        let f = Vec2::new(20.0, 20.0);
+        assert!(close(ForceLimit::BodyAxes.apply(f, 0.0, 10.0), Vec2::new(10.0, 10.0)));
+        let n = 10.0 / 2f32.sqrt();
+        assert!(close(ForceLimit::Norm.apply(f, 0.0, 10.0), Vec2::new(n, n)));
+        // Facing +y, the same world force is 20 N forward and 20 N to its
+        // right: still each clipped to 10 N.
+        assert!(close(
+            ForceLimit::BodyAxes.apply(f, half_pi, 10.0),
+            Vec2::new(10.0, 10.0)
+        ));
+        // 30 N straight ahead of a robot facing +y, 3 N sideways: the
+        // sideways part is kept whole, the forward part clipped.
+        let ahead = Vec2::new(3.0, 30.0);
+        assert!(close(
+            ForceLimit::BodyAxes.apply(ahead, half_pi, 10.0),
+            Vec2::new(3.0, 10.0)
+        ));
+        let norm = ForceLimit::Norm.apply(ahead, half_pi, 10.0);
+        assert!((norm.length() - 10.0).abs() < 1e-4 && norm.x < 1.0, "{norm:?}");
+        // Within the limit both leave the force as it is.
+        let small = Vec2::new(-4.0, 5.0);
+        for limit in [ForceLimit::BodyAxes, ForceLimit::Norm] {
+            assert!(close(limit.apply(small, 0.7, 10.0), small), "{limit:?}");
+        }
+    }
+
+    #[test]
+    fn force_limits_parse_by_name_and_refuse_others() {
+        for (name, limit) in ForceLimit::ALL {
+            assert_eq!(name.parse::<ForceLimit>(), Ok(limit));
+            assert_eq!(limit.name(), name);
+            assert_eq!(serde_json::to_string(&limit).expect("json"), format!("\"{name}\""));
+        }
+        assert_eq!(ForceLimit::default(), ForceLimit::BodyAxes);
+        assert_eq!(
+            "sideways".parse::<ForceLimit>(),
+            Err("\"sideways\" is not one of `body-axes`, `norm`".to_string())
+        );
+        let e = parse_json::<SimParams>(r#"{"force_limit": "sideways"}"#, "sim.json").expect_err("unknown");
+        assert_eq!(e.field, "force_limit");
+        assert!(e.problem.contains("unknown variant `sideways`"), "{}", e.problem);
     }
 }

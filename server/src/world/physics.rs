@@ -317,9 +317,14 @@ impl Physics {
         None
     }
 
-    /// PD velocity tracking with clipped force and torque, as impulses.
+    /// PD velocity tracking with limited force (`SimParams::force_limit`) and
+    /// clipped torque, as impulses.
     fn apply_robot_control(&mut self, dt: f32) {
-        let (max_f, max_t) = (self.sim.robot_max_force, self.sim.robot_max_torque);
+        let (max_f, max_t, limit) = (
+            self.sim.robot_max_force,
+            self.sim.robot_max_torque,
+            self.sim.force_limit,
+        );
         for r in &mut self.robots {
             let Some(rb) = self.world.bodies.get_mut(r.body) else {
                 continue;
@@ -337,11 +342,7 @@ impl Physics {
             let dew = (ew - r.prev_error[2]) / dt;
             r.prev_error = [e.x, e.y, ew];
             let d = r.dynamics;
-            let mut force = (e * d.kp_linear + de * d.kd_linear) * rb.mass();
-            let norm = force.length();
-            if norm > max_f {
-                force *= max_f / norm;
-            }
+            let force = limit.apply((e * d.kp_linear + de * d.kd_linear) * rb.mass(), yaw, max_f);
             let inertia = rb.mass_properties().local_mprops.principal_inertia();
             let torque = ((ew * d.kp_yaw + dew * d.kd_yaw) * inertia).clamp(-max_t, max_t);
             rb.apply_impulse(force * dt, true);
@@ -558,6 +559,7 @@ impl super::worlds::World for Physics {
 mod tests {
     use super::*;
     use crate::world::map::attachment_layout;
+    use crate::world::params::ForceLimit;
     use crate::world::planner::Path;
     use crate::world::scenario::ArenaSpec;
 
@@ -700,6 +702,51 @@ mod tests {
         run(&mut three, 100, FORWARD);
         let d3 = three.load_pose().x - 10.0;
         assert!(d3 > 0.5, "three robots moved 4.6 kg only {d3} m in 10 s");
+    }
+
+    /// How far (m) one robot drags a load of `mass` kg in 10 s on the
+    /// command `twist`, its force limited as `limit` says.
+    fn dragged(limit: ForceLimit, mass: f32, twist: Twist) -> f32 {
+        let (r, a) = pullers(1);
+        let mut p = scene_with(&r, a, mass);
+        p.sim.force_limit = limit;
+        run(&mut p, 100, twist);
+        (p.load_pose().position() - Vec2::new(10.0, 10.0)).length()
+    }
+
+    #[test]
+    fn a_sideways_command_takes_the_pull_only_under_the_norm_limit() {
+        let sideways = Twist {
+            lateral: 0.3,
+            ..FORWARD
+        };
+        // Straight ahead along its cable the two limits are the same physics.
+        for mass in [1.8, 2.0] {
+            let (body, norm) = (
+                dragged(ForceLimit::BodyAxes, mass, FORWARD),
+                dragged(ForceLimit::Norm, mass, FORWARD),
+            );
+            assert!((body - norm).abs() < 1e-3, "{mass} kg: {body} against {norm} m");
+        }
+        // 1.8 kg (8.8 N of friction, 88 % of the limit) while also stepping
+        // sideways: under the norm limit the sideways force is taken from
+        // the pull; per body axis the pull keeps its 10 N.
+        let (body, norm) = (
+            dragged(ForceLimit::BodyAxes, 1.8, sideways),
+            dragged(ForceLimit::Norm, 1.8, sideways),
+        );
+        assert!(body > 3.5 && norm < 1.5, "1.8 kg: {body} m per axis, {norm} m by norm");
+        // 2 kg (98 % of the limit): pulling along a diagonal of its frame a
+        // robot exceeds the limit per axis (up to √2 × 10 N), not by norm.
+        let (body, norm) = (
+            dragged(ForceLimit::BodyAxes, 2.0, sideways),
+            dragged(ForceLimit::Norm, 2.0, sideways),
+        );
+        let straight = dragged(ForceLimit::BodyAxes, 2.0, FORWARD);
+        assert!(
+            body > 2.0 * straight && norm < 0.5,
+            "2 kg: {body} m per axis, {norm} m by norm, {straight} m straight"
+        );
     }
 
     #[test]
