@@ -284,8 +284,8 @@ fn decentralized(
         let gate = Arc::new(tokio::sync::Semaphore::new(args.threads.max(1)));
         let mut jobs = tokio::task::JoinSet::new();
         for k in 0..args.maps {
-            let seed = eval::EVAL_SEED_BASE + k as u64;
             let config = eval::map_config(scenario, robots, k, args.force_limit);
+            let seed = config.seed;
             let (host, gate, exe, policy, url) = (
                 server.host.clone(),
                 gate.clone(),

@@ -622,6 +622,21 @@ mod tests {
         assert!((mass - 2.832).abs() < 0.01, "{mass}");
     }
 
+    /// `envs` random-map episodes of `robots` robots on an embedded server,
+    /// seeds from `seed_base`, default randomization, under `rules`.
+    fn embedded_batch(robots: usize, envs: usize, seed_base: u64, rules: EpisodeRules) -> BatchEnv {
+        BatchEnv::new(
+            &[],
+            "random",
+            robots,
+            envs,
+            seed_base,
+            &RandomizationParams::default(),
+            rules,
+        )
+        .expect("embedded server")
+    }
+
     #[test]
     fn a_safety_buffer_ends_teams_sooner() {
         // The same 8 four-robot episodes, every robot circling (full speed
@@ -632,8 +647,7 @@ mod tests {
                 min_robot_gap: gap,
                 ..EpisodeRules::default()
             };
-            let mut env = BatchEnv::new(&[], "random", 4, 8, 11, &RandomizationParams::default(), rules)
-                .expect("embedded server");
+            let mut env = embedded_batch(4, 8, 11, rules);
             env.reset((11..19).collect()).expect("reset");
             let circle = pb::Twist {
                 forward: 0.6,
@@ -663,8 +677,7 @@ mod tests {
                 force_limit,
                 ..EpisodeRules::default()
             };
-            let mut env = BatchEnv::new(&[], "random", 1, 4, 21, &RandomizationParams::default(), rules)
-                .expect("embedded server");
+            let mut env = embedded_batch(1, 4, 21, rules);
             env.reset((21..25).collect()).expect("reset");
             let diagonal = pb::Twist {
                 forward: 0.6,

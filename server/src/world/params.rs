@@ -109,12 +109,13 @@ impl ForceLimit {
     /// Every variant, by its name on the command line and in JSON.
     pub const ALL: [(&'static str, ForceLimit); 2] = [("body-axes", Self::BodyAxes), ("norm", Self::Norm)];
 
-    /// The horizontal force `force` (world frame, N) of a robot facing `yaw`
-    /// (rad) after the limit `max` (N).
-    pub fn apply(self, force: Vec2, yaw: f32, max: f32) -> Vec2 {
+    /// The horizontal force `force` (world frame, N) of a robot whose
+    /// forward axis is the unit vector `heading` (cos yaw, sin yaw), after
+    /// the limit `max` (N).
+    pub fn apply(self, force: Vec2, heading: Vec2, max: f32) -> Vec2 {
         match self {
             Self::BodyAxes => {
-                let (s, c) = yaw.sin_cos();
+                let (c, s) = (heading.x, heading.y);
                 let forward = (c * force.x + s * force.y).clamp(-max, max);
                 let lateral = (c * force.y - s * force.x).clamp(-max, max);
                 Vec2::new(c * forward - s * lateral, s * forward + c * lateral)
@@ -132,7 +133,10 @@ impl ForceLimit {
 
     /// This variant's name (`body-axes` or `norm`).
     pub fn name(self) -> &'static str {
-        Self::ALL.iter().find(|(_, v)| *v == self).map_or("", |(n, _)| n)
+        match self {
+            Self::BodyAxes => "body-axes",
+            Self::Norm => "norm",
+        }
     }
 }
 
@@ -140,11 +144,10 @@ impl std::str::FromStr for ForceLimit {
     type Err = String;
 
     fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL
-            .iter()
-            .find(|(n, _)| *n == s)
-            .map(|(_, v)| *v)
-            .ok_or_else(|| format!("{s:?} is not one of `body-axes`, `norm`"))
+        Self::ALL.iter().find(|(n, _)| *n == s).map(|(_, v)| *v).ok_or_else(|| {
+            let names: Vec<String> = Self::ALL.iter().map(|(n, _)| format!("`{n}`")).collect();
+            format!("{s:?} is not one of {}", names.join(", "))
+        })
     }
 }
 
@@ -422,33 +425,41 @@ mod tests {
         (a - b).length() < 1e-5
     }
 
+    /// The forward axis of a robot facing `yaw`.
+    fn facing(yaw: f32) -> Vec2 {
+        Vec2::new(yaw.cos(), yaw.sin())
+    }
+
     #[test]
     fn body_axes_limit_each_component_in_the_robot_frame_norm_limits_the_length() {
         let half_pi = std::f32::consts::FRAC_PI_2;
         // 20 N forward and 20 N to the left of a robot facing +x.
         let f = Vec2::new(20.0, 20.0);
-        assert!(close(ForceLimit::BodyAxes.apply(f, 0.0, 10.0), Vec2::new(10.0, 10.0)));
+        assert!(close(
+            ForceLimit::BodyAxes.apply(f, facing(0.0), 10.0),
+            Vec2::new(10.0, 10.0)
+        ));
         let n = 10.0 / 2f32.sqrt();
-        assert!(close(ForceLimit::Norm.apply(f, 0.0, 10.0), Vec2::new(n, n)));
+        assert!(close(ForceLimit::Norm.apply(f, facing(0.0), 10.0), Vec2::new(n, n)));
         // Facing +y, the same world force is 20 N forward and 20 N to its
         // right: still each clipped to 10 N.
         assert!(close(
-            ForceLimit::BodyAxes.apply(f, half_pi, 10.0),
+            ForceLimit::BodyAxes.apply(f, facing(half_pi), 10.0),
             Vec2::new(10.0, 10.0)
         ));
         // 30 N straight ahead of a robot facing +y, 3 N sideways: the
         // sideways part is kept whole, the forward part clipped.
         let ahead = Vec2::new(3.0, 30.0);
         assert!(close(
-            ForceLimit::BodyAxes.apply(ahead, half_pi, 10.0),
+            ForceLimit::BodyAxes.apply(ahead, facing(half_pi), 10.0),
             Vec2::new(3.0, 10.0)
         ));
-        let norm = ForceLimit::Norm.apply(ahead, half_pi, 10.0);
+        let norm = ForceLimit::Norm.apply(ahead, facing(half_pi), 10.0);
         assert!((norm.length() - 10.0).abs() < 1e-4 && norm.x < 1.0, "{norm:?}");
         // Within the limit both leave the force as it is.
         let small = Vec2::new(-4.0, 5.0);
         for limit in [ForceLimit::BodyAxes, ForceLimit::Norm] {
-            assert!(close(limit.apply(small, 0.7, 10.0), small), "{limit:?}");
+            assert!(close(limit.apply(small, facing(0.7), 10.0), small), "{limit:?}");
         }
     }
 

@@ -342,7 +342,7 @@ impl Physics {
             let dew = (ew - r.prev_error[2]) / dt;
             r.prev_error = [e.x, e.y, ew];
             let d = r.dynamics;
-            let force = limit.apply((e * d.kp_linear + de * d.kd_linear) * rb.mass(), yaw, max_f);
+            let force = limit.apply((e * d.kp_linear + de * d.kd_linear) * rb.mass(), Vec2::new(c, s), max_f);
             let inertia = rb.mass_properties().local_mprops.principal_inertia();
             let torque = ((ew * d.kp_yaw + dew * d.kd_yaw) * inertia).clamp(-max_t, max_t);
             rb.apply_impulse(force * dt, true);
