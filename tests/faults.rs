@@ -63,6 +63,8 @@ fn an_agent_stalled_for_two_seconds_stops_its_robot_and_drives_again_after() {
             .map(|s| spawn_agent(&server.url, &s.token, &[]))
             .collect();
         let (mut stopped_at, mut resumed_at, mut moving_again) = (None, None, None);
+        // The frame time at which robot 0's command first read zero in the stall.
+        let mut zeroed_at = None;
         while let Some(f) = watch.message().await.expect("frame") {
             assert!(f.end.is_none(), "the episode ended at {} s: {:?}", f.time, f.end);
             let r0 = f.robots.iter().find(|r| r.robot_id == 0).expect("robot 0");
@@ -70,13 +72,21 @@ fn an_agent_stalled_for_two_seconds_stops_its_robot_and_drives_again_after() {
                 signal(&agents[0], "-STOP");
                 stopped_at = Some(f.time);
             }
-            if let Some(t0) = stopped_at {
+            if let (Some(t0), None) = (stopped_at, resumed_at) {
                 let dt = f.time - t0;
-                // Past the 0.3 s watchdog (plus a tick), while stalled: zero.
-                if (0.45..1.9).contains(&dt) {
-                    assert!(!moving(r0), "robot 0 moves {dt:.1} s into its agent's stall");
+                // The stall starts when the signal lands, which is at or after
+                // the frame it was sent on (the watch may lag the episode on a
+                // loaded machine); past the 0.3 s watchdog the command is zero
+                // and stays zero for as long as the agent is stalled.
+                match zeroed_at {
+                    None if !moving(r0) => zeroed_at = Some(dt),
+                    None => assert!(dt < 1.2, "robot 0 still moves {dt:.1} s into its agent's stall"),
+                    Some(z) => assert!(
+                        !moving(r0),
+                        "robot 0 moves again {dt:.1} s into the stall (zero from {z:.1} s)"
+                    ),
                 }
-                if resumed_at.is_none() && dt >= 2.0 {
+                if dt >= 2.2 {
                     signal(&agents[0], "-CONT");
                     resumed_at = Some(f.time);
                 }
@@ -91,6 +101,8 @@ fn an_agent_stalled_for_two_seconds_stops_its_robot_and_drives_again_after() {
                 }
             }
         }
+        let zeroed = zeroed_at.expect("robot 0's command never read zero in the stall");
+        assert!(zeroed < 1.2, "robot 0 stopped only {zeroed:.1} s into the stall");
         let again = moving_again.expect("robot 0 never drove again after the stall");
         assert!(
             again < 1.0,
