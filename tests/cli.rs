@@ -68,6 +68,11 @@ fn demo_runs_an_episode_and_writes_its_pictures() {
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stdout}\n{stderr}");
     assert!(stdout.contains("spawned 4 agent processes"), "{stdout}");
+    // By default: the shipped policy, behind the shield.
+    assert!(
+        stdout.contains("stage4-policy/actor.onnx behind the safety shield"),
+        "{stdout}"
+    );
     assert!(stdout.contains("outcome: success (END_CAUSE_GOAL)"), "{stdout}");
     let replay = towline(&dir, &["replay", "demo/ep-1.jsonl"]);
     assert!(
@@ -367,7 +372,12 @@ fn a_sampled_demo_repeats_and_is_not_the_mean() {
     assert_eq!(sampled, demo(&["--sample"], "b"), "a sampled demo repeats");
     assert_ne!(sampled, demo(&[], "mean"), "sampled commands are not the mean's");
     // The baseline has no Gaussian to sample.
-    let run = towline(&dir, &["demo", "--fast", "--sample", "--out", "baseline"]);
+    let run = towline(
+        &dir,
+        &[
+            "demo", "--fast", "--policy", "baseline", "--sample", "--out", "baseline",
+        ],
+    );
     assert_eq!(run.status.code(), Some(1));
     assert!(text(&run).1.contains("--sample: the baseline"), "{:?}", text(&run));
 }
@@ -422,6 +432,24 @@ fn decentralized_eval_gives_the_in_process_table() {
         episodes("sampled"),
         episodes("local"),
         "sampling changes what the robots do"
+    );
+    // Behind the safety shield (the shipped deployment form), policy and
+    // baseline alike: agent processes run with `--shield` and repeat the
+    // in-process episodes; the table names the shield and its settings.
+    let shielded = table(&["--shield"], "shielded");
+    let shielded_deployed = table(&["--shield", "--decentralized"], "shielded-deployed");
+    assert_eq!(shielded["rows"], shielded_deployed["rows"]);
+    assert_eq!(shielded["baseline"], shielded_deployed["baseline"]);
+    let margin = shielded["shield"]["margin"].as_f64().expect("shield margin");
+    assert!((margin - 0.12).abs() < 1e-6, "margin {margin}");
+    assert_eq!(local["shield"], serde_json::Value::Null);
+    assert!(std::fs::read_to_string(dir.join("shielded/table.md"))
+        .expect("md")
+        .contains("behind the safety shield"));
+    assert_ne!(
+        episodes("shielded"),
+        episodes("local"),
+        "the shield changes what the robots do"
     );
     // The former physics (the force's norm limited) through both paths:
     // the same table again, named in it, and other episodes.

@@ -7,6 +7,7 @@ use clap::Args;
 use crate::baseline::Baseline;
 use crate::policy::{ActionSampler, Policy};
 use crate::seat_client::{run_seat, SeatConfig};
+use crate::shield::{ShieldConfig, Shielded};
 
 /// Arguments of `towline agent`.
 #[derive(Args, Debug, Clone)]
@@ -35,6 +36,11 @@ pub struct AgentArgs {
     /// each robot's); without it the command is the Gaussian's mean.
     #[arg(long)]
     pub sample_seed: Option<u64>,
+    /// Pass every command through the safety shield (`shield` module: the
+    /// command scaled down or turned aside when it would close in on what
+    /// the robot's own grids show), with its default settings.
+    #[arg(long)]
+    pub shield: bool,
 }
 
 /// Runs one agent until its episode ends. Prints how it ended.
@@ -51,6 +57,9 @@ pub fn run(args: AgentArgs) -> Result<(), Box<dyn std::error::Error + Send + Syn
         ),
         other => return Err(format!("--policy: unknown policy {other:?}; use baseline or FILE.onnx").into()),
     };
+    if args.shield {
+        policy = Box::new(Shielded::new(policy, ShieldConfig::default()));
+    }
     if !args.give_up_after.is_finite() || args.give_up_after < 0.0 {
         return Err(format!("--give-up-after: {} is not a duration", args.give_up_after).into());
     }

@@ -12,3 +12,4 @@ pub mod policy;
 pub mod rollout;
 pub mod seat_client;
 pub mod service_bench;
+pub mod shield;

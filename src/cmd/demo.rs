@@ -24,8 +24,9 @@ use crate::picture;
 pub struct DemoArgs {
     #[command(flatten)]
     pub episode: super::EpisodeArgs,
-    /// Policy every agent runs: `baseline` or an exported actor (`.onnx`).
-    #[arg(long, default_value = "baseline")]
+    /// Policy every agent runs: `baseline` or an exported actor (`.onnx`);
+    /// by default the shipped one (this checkout's `models/stage4-policy`).
+    #[arg(long, default_value = super::SHIPPED_POLICY)]
     pub policy: String,
     /// Each agent sends a draw from the policy's Gaussian, as the paper
     /// executes its policy, instead of its mean; robot r's draws are seeded
@@ -33,6 +34,11 @@ pub struct DemoArgs {
     /// demo repeats.
     #[arg(long)]
     pub sample: bool,
+    /// Run the agents without the safety shield (by default each runs
+    /// behind it, `towline agent --shield`, as the shipped policy is meant
+    /// to be deployed).
+    #[arg(long)]
+    pub no_shield: bool,
     /// Lockstep instead of real time at 10 Hz: as fast as the agents answer.
     #[arg(long)]
     pub fast: bool,
@@ -182,13 +188,18 @@ pub fn run(args: DemoArgs) -> Result<()> {
             .context("creating the episode")?
             .into_inner();
         println!(
-            "towline demo: {} on {url}: scenario {}, {} robots, seed {}, {} clock, policy {}",
+            "towline demo: {} on {url}: scenario {}, {} robots, seed {}, {} clock, policy {}{}",
             created.episode_id,
             args.episode.scenario,
             config.robots,
             config.seed,
             if args.fast { "lockstep" } else { "real-time 10 Hz" },
-            args.policy
+            args.policy,
+            if args.no_shield {
+                ""
+            } else {
+                " behind the safety shield"
+            }
         );
         if args.sample {
             println!("commands sampled from the policy's Gaussian, seeded from the episode seed");
@@ -215,7 +226,15 @@ pub fn run(args: DemoArgs) -> Result<()> {
         for seat in &created.seats {
             agents.push((
                 seat.robot_id,
-                super::spawn_agent(&exe, &url, &seat.token, &args.policy, sample_seed(seat.robot_id), false)?,
+                super::spawn_agent(
+                    &exe,
+                    &url,
+                    &seat.token,
+                    &args.policy,
+                    sample_seed(seat.robot_id),
+                    !args.no_shield,
+                    false,
+                )?,
             ));
         }
         println!(
@@ -266,6 +285,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                                     &seat.token,
                                     &args.policy,
                                     sample_seed(seat.robot_id),
+                                    !args.no_shield,
                                     false,
                                 )?,
                             ));

@@ -57,7 +57,8 @@ impl Embedded {
 /// limit plus a minute of wall time passes); closes it and waits for its
 /// agents. With `sample_episode_seed` (the episode's seed) every agent
 /// samples its commands, robot r with [`ActionSampler::seed_for`] of it, as
-/// in-process evaluation does. Its final info.
+/// in-process evaluation does; with `shield` every agent runs behind the
+/// safety shield. Its final info.
 pub async fn run_with_agents(
     host: &Arc<Host>,
     created: &CreatedEpisode,
@@ -65,11 +66,12 @@ pub async fn run_with_agents(
     exe: &Path,
     policy: &str,
     sample_episode_seed: Option<u64>,
+    shield: bool,
 ) -> Result<EpisodeInfo> {
     let mut agents = Vec::with_capacity(created.seats.len());
     for ((robot, token), url) in created.seats.iter().zip(urls) {
         let sample_seed = sample_episode_seed.map(|s| ActionSampler::seed_for(s, *robot));
-        agents.push(super::spawn_agent(exe, url, token, policy, sample_seed, true)?);
+        agents.push(super::spawn_agent(exe, url, token, policy, sample_seed, shield, true)?);
     }
     let hosted = host.episode(created.id)?;
     let limit = Duration::from_secs_f32(hosted.time_limit() + 60.0);

@@ -9,6 +9,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use towline_agent::baseline::Baseline;
 use towline_agent::policy::ActionSampler;
+use towline_agent::shield::{ShieldConfig, Shielded};
 use towline_server::host::hosted::{ClockMode, EpisodeOptions};
 use towline_server::world::metrics::EpisodeMetrics;
 use towline_server::world::params::ForceLimit;
@@ -18,7 +19,7 @@ use towline_trainer::eval::{self, TableRow};
 use super::embedded::{run_with_agents, Embedded};
 
 /// Arguments of `towline eval`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, Clone)]
 pub struct EvalArgs {
     /// Policy: `baseline` (the non-learned controller), a training run
     /// folder (its checkpoint's actor in candle, deterministic) or an
@@ -61,6 +62,11 @@ pub struct EvalArgs {
     /// limited, the physics of the tables before session 23).
     #[arg(long, default_value = "body-axes")]
     pub force_limit: ForceLimit,
+    /// Run the policy, and the baseline beside it, behind the safety shield
+    /// (`towline agent --shield`): each command scaled down or turned aside
+    /// when it would close in on what the robot's own grids show.
+    #[arg(long)]
+    pub shield: bool,
 }
 
 /// What an evaluation found.
@@ -161,9 +167,23 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
                 // The agents run the policy named on the command line.
                 decentralized(args, label == "baseline", &scenario, n, &exe, &|| bar.inc(1))?
             } else {
-                eval::evaluate(&scenario, n, args.maps, args.force_limit, args.threads, make, &|| {
-                    bar.inc(1)
-                })?
+                let shielded = |seed| {
+                    let policy = make(seed);
+                    if args.shield {
+                        Box::new(Shielded::new(policy, ShieldConfig::default()))
+                    } else {
+                        policy
+                    }
+                };
+                eval::evaluate(
+                    &scenario,
+                    n,
+                    args.maps,
+                    args.force_limit,
+                    args.threads,
+                    &shielded,
+                    &|| bar.inc(1),
+                )?
             };
             bar.finish_and_clear();
             csv += &eval::episodes_csv(label, n, &metrics, loads);
@@ -182,13 +202,14 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         Some(rows)
     };
     let mut table = format!(
-        "`{}`{} on {} unseen `{}` maps per team size{}\n\n",
+        "`{}`{}{} on {} unseen `{}` maps per team size{}\n\n",
         args.policy,
         if args.sample {
             " (commands sampled from its Gaussian)"
         } else {
             ""
         },
+        if args.shield { " behind the safety shield" } else { "" },
         args.maps,
         args.scenario,
         if args.decentralized {
@@ -207,7 +228,11 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
     table += &eval::markdown(&rows);
     table += &format!("\n{}", eval::pull_markdown(&rows));
     if let Some(b) = &baseline {
-        table += &format!("\nthe baseline controller on the same maps\n\n{}", eval::markdown(b));
+        table += &format!(
+            "\nthe baseline controller on the same maps{}\n\n{}",
+            if args.shield { ", behind the same shield" } else { "" },
+            eval::markdown(b)
+        );
         table += &format!("\n{}", eval::pull_markdown(b));
     }
     Ok(Evaluation {
@@ -230,6 +255,7 @@ pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
         "scenario": args.scenario,
         "sampled": args.sample,
         "force_limit": args.force_limit.name(),
+        "shield": args.shield.then(ShieldConfig::default),
         "rows": rows,
         "baseline": baseline
     });
@@ -262,7 +288,8 @@ pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
 
 /// The evaluation maps run as deployed: an embedded server, lockstep, one
 /// agent process per robot running the baseline or `args.policy` (sampling
-/// its commands with `args.sample`); `args.threads` episodes at once.
+/// its commands with `args.sample`, behind the shield with `args.shield`);
+/// `args.threads` episodes at once.
 /// Metrics in map order, as [`eval::evaluate`] gives them.
 fn decentralized(
     args: &EvalArgs,
@@ -272,6 +299,7 @@ fn decentralized(
     exe: &std::path::Path,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<EpisodeMetrics>> {
+    let shield = args.shield;
     let (policy, sample) = if baseline {
         ("baseline", false)
     } else {
@@ -310,6 +338,7 @@ fn decentralized(
                     &exe,
                     &policy,
                     sample.then_some(seed),
+                    shield,
                 )
                 .await?;
                 if info.metrics.end.is_none() {

@@ -23,6 +23,12 @@ use towline_server::world::params::RandomizationParams;
 use towline_server::world::scenario::Scenario;
 use towline_server::world::EpisodeConfig;
 
+/// The shipped policy's actor in this checkout (`towline ship` wrote it;
+/// its card says how it was trained and scored; the path is fixed at build
+/// time, so the demo finds it from any directory): what the demo runs by
+/// default, behind the safety shield.
+pub const SHIPPED_POLICY: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/stage4-policy/actor.onnx");
+
 /// What selects one episode: shared by the commands that run or draw one.
 #[derive(Args, Debug)]
 pub struct EpisodeArgs {
@@ -32,8 +38,8 @@ pub struct EpisodeArgs {
     /// Team size.
     #[arg(long, default_value_t = 4)]
     pub robots: usize,
-    /// Episode seed (the demo's default shows the baseline succeeding; see
-    /// the README for its success rate over seeds).
+    /// Episode seed (the demo's default shows the shipped policy, and the
+    /// baseline, succeeding; see the README for success rates over seeds).
     #[arg(long, default_value_t = 8)]
     pub seed: u64,
     /// Domain-randomization ranges as JSON (fields of RandomizationParams in
@@ -64,19 +70,24 @@ pub fn check_sample(sample: bool, policy: &str) -> anyhow::Result<()> {
 
 /// Spawns `towline agent` (this same binary) for one seat, its token in the
 /// environment rather than on the command line; with `sample_seed` it draws
-/// its commands from the policy's Gaussian; `quiet` drops its stderr.
+/// its commands from the policy's Gaussian; with `shield` its commands pass
+/// the safety shield; `quiet` drops its stderr.
 pub fn spawn_agent(
     exe: &std::path::Path,
     url: &str,
     token: &str,
     policy: &str,
     sample_seed: Option<u64>,
+    shield: bool,
     quiet: bool,
 ) -> Result<Child> {
     let mut command = std::process::Command::new(exe);
     command.args(["agent", "--server", url, "--policy", policy]);
     if let Some(seed) = sample_seed {
         command.args(["--sample-seed", &seed.to_string()]);
+    }
+    if shield {
+        command.arg("--shield");
     }
     command
         .env("TOWLINE_SEAT_TOKEN", token)

@@ -226,7 +226,7 @@ async fn run_episode(
         proxies.push(Proxy::start("127.0.0.1:0".parse()?, server.to_string(), seat_plan).await?);
     }
     let urls: Vec<String> = proxies.iter().map(|p| format!("http://{}", p.local_addr())).collect();
-    let info = run_with_agents(host, &created, &urls, exe, policy, None).await?;
+    let info = run_with_agents(host, &created, &urls, exe, policy, None, false).await?;
     drop(proxies);
     let cause = match &info.end {
         Some(HostEnd::Episode(c)) => Some(*c),

@@ -12,6 +12,8 @@ use serde::Serialize;
 use towline_server::world::params::ForceLimit;
 use towline_trainer::eval::{TableRow, EVAL_SEED_BASE};
 
+use towline_agent::shield::ShieldConfig;
+
 use super::eval::{evaluate, write, write_atomic, EvalArgs};
 
 /// The paper's success rates (Table I, 1024 maps) for 1–4 robots.
@@ -39,6 +41,11 @@ pub struct ShipArgs {
     /// Worker threads for the evaluation.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
+    /// Ship the actor behind the safety shield: evaluate it (and the
+    /// baseline) with `towline eval --shield` and record the shield's
+    /// settings in the card, for agents to run it with `--shield`.
+    #[arg(long)]
+    pub shield: bool,
 }
 
 /// The card written next to a shipped policy.
@@ -54,6 +61,8 @@ pub struct Card {
     pub evaluation: Evaluated,
     /// Whether it reaches the floor at every team size evaluated (1–4).
     pub meets_floor: bool,
+    /// The safety shield it runs behind (agents: `--shield`), if any.
+    pub shield: Option<ShieldConfig>,
 }
 
 /// The evaluation part of a card.
@@ -67,8 +76,11 @@ pub struct Evaluated {
     pub force_limit: &'static str,
     /// The policy, per team size.
     pub rows: Vec<TableRow>,
-    /// The baseline controller on the same maps.
+    /// The baseline controller on the same maps (behind the same shield).
     pub baseline: Vec<TableRow>,
+    /// For a shielded policy: the bare actor on the same maps, without
+    /// the shield.
+    pub without_shield: Option<Vec<TableRow>>,
     /// The paper's success rates for 1–4 robots.
     pub paper_success: [f64; 4],
     /// The floor for 1–4 robots.
@@ -107,10 +119,25 @@ pub fn run(args: ShipArgs) -> Result<()> {
         decentralized: false,
         sample: false,
         force_limit: ForceLimit::default(),
+        shield: args.shield,
     };
     let e = evaluate(&eval_args)?;
     print!("{}", e.markdown);
     write(&eval_args, &e)?;
+    let without_shield = if args.shield {
+        let bare = EvalArgs {
+            shield: false,
+            no_baseline: true,
+            out: args.out.join("without-shield"),
+            ..eval_args.clone()
+        };
+        let e = evaluate(&bare)?;
+        print!("{}", e.markdown);
+        write(&bare, &e)?;
+        Some(e.rows)
+    } else {
+        None
+    };
     let card = Card {
         model: "actor.onnx".into(),
         interface: "inputs vector [B,10], grids [B,3·57·57] (0/1 as f32), hidden [B,128]; outputs mean [B,3], std [B,3], next hidden [B,128]; actions in units of the robot's limits (forward, lateral, yaw rate)".into(),
@@ -120,12 +147,14 @@ pub fn run(args: ShipArgs) -> Result<()> {
             "progress": progress,
         }),
         meets_floor: meets_floor(&e.rows),
+        shield: args.shield.then(ShieldConfig::default),
         evaluation: Evaluated {
             scenario: "random".into(),
             seeds: format!("{EVAL_SEED_BASE} + i for map i (training seeds are below {EVAL_SEED_BASE})"),
             force_limit: eval_args.force_limit.name(),
             rows: e.rows,
             baseline: e.baseline.unwrap_or_default(),
+            without_shield,
             paper_success: PAPER_SUCCESS,
             floor: FLOOR,
         },
