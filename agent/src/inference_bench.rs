@@ -13,6 +13,7 @@ use towline_server::world::{Episode, EpisodeConfig};
 
 use crate::onnx_policy::OnnxPolicy;
 use crate::policy::Policy;
+use crate::shield::ShieldConfig;
 
 /// One team size's figures.
 #[derive(Clone, Debug, Serialize)]
@@ -25,6 +26,9 @@ pub struct InferenceRow {
     pub team_step_us: f64,
     /// Median time of the whole team as one batch in one session (µs).
     pub batched_us: f64,
+    /// Median time of the safety shield judging one robot's command (µs),
+    /// on top of its inference.
+    pub shield_us: f64,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -36,6 +40,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 pub fn run(model: &Path, sizes: &[usize], reps: usize) -> Result<Vec<InferenceRow>, String> {
     let mut single = OnnxPolicy::load(model)?;
     let mut batched = OnnxPolicy::load(model)?;
+    let shield = ShieldConfig::default();
     let mut rows = Vec::new();
     for &n in sizes {
         let scenario = Scenario::named("random").map_err(|e| e.to_string())?;
@@ -46,15 +51,18 @@ pub fn run(model: &Path, sizes: &[usize], reps: usize) -> Result<Vec<InferenceRo
         for o in obs {
             single.act(o, &hidden);
         }
-        let (mut per_robot, mut team) = (Vec::new(), Vec::new());
+        let (mut per_robot, mut team, mut shielding) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..reps {
             let mut slowest = 0.0f64;
             for o in obs {
                 let t = Instant::now();
-                single.act(o, &hidden);
+                let out = single.act(o, &hidden);
                 let us = t.elapsed().as_secs_f64() * 1e6;
                 per_robot.push(us);
                 slowest = slowest.max(us);
+                let t = Instant::now();
+                std::hint::black_box(shield.filter(o, out.command));
+                shielding.push(t.elapsed().as_secs_f64() * 1e6);
             }
             team.push(slowest);
         }
@@ -73,6 +81,7 @@ pub fn run(model: &Path, sizes: &[usize], reps: usize) -> Result<Vec<InferenceRo
             per_robot_us: median(per_robot),
             team_step_us: median(team),
             batched_us: median(whole),
+            shield_us: median(shielding),
         });
     }
     Ok(rows)

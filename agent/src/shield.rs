@@ -56,7 +56,14 @@ impl ShieldConfig {
     /// not come closer than the robot is now), the one departing least from
     /// `command`. A stop always qualifies.
     pub fn filter(&self, observation: &Observation, command: Twist) -> Twist {
-        let cells = self.nearby_cells(observation);
+        self.filter_grids(&observation.grids, command)
+    }
+
+    /// [`ShieldConfig::filter`] on an observation's grids alone
+    /// (`[channel][row][column]`, nonzero = occupied), as 0/1 bytes or as
+    /// the floats the networks take.
+    pub fn filter_grids<T: Copy + Into<f32>>(&self, grids: &[T], command: Twist) -> Twist {
+        let cells = self.nearby_cells(grids);
         if cells.is_empty() {
             return command;
         }
@@ -77,7 +84,7 @@ impl ShieldConfig {
 
     /// Robot-frame points (forward, left) of the occupied cells of the
     /// channels that count, within reach of the look-ahead.
-    fn nearby_cells(&self, o: &Observation) -> Vec<[f32; 2]> {
+    fn nearby_cells<T: Copy + Into<f32>>(&self, grids: &[T]) -> Vec<[f32; 2]> {
         let channels = [
             (Channel::Load, self.load),
             (Channel::Obstacles, self.obstacles),
@@ -92,9 +99,11 @@ impl ShieldConfig {
             if !on {
                 continue;
             }
-            let grid = &o.grids[channel as usize * GRID_CELLS..][..GRID_CELLS];
+            let Some(grid) = grids.get(channel as usize * GRID_CELLS..(channel as usize + 1) * GRID_CELLS) else {
+                continue;
+            };
             for (k, &v) in grid.iter().enumerate() {
-                if v == 0 {
+                if v.into() == 0.0 {
                     continue;
                 }
                 let (r, c) = ((k / GRID_SIZE) as f32, (k % GRID_SIZE) as f32);

@@ -188,13 +188,13 @@ pub fn run(args: BenchArgs) -> Result<()> {
             let sizes: Vec<usize> = (1..=12).collect();
             let rows = towline_agent::inference_bench::run(&policy, &sizes, reps).map_err(|e| anyhow::anyhow!(e))?;
             let mut md = format!(
-                "ONNX Runtime inference of {} (1 thread, median of {reps})\n\n| robots | per robot, batch 1 (µs) | team step, slowest robot (µs) | whole team as one batch (µs) |\n|---|---|---|---|\n",
+                "ONNX Runtime inference of {} (1 thread, median of {reps})\n\n| robots | per robot, batch 1 (µs) | team step, slowest robot (µs) | whole team as one batch (µs) | safety shield, per robot (µs) |\n|---|---|---|---|---|\n",
                 policy.display()
             );
             for r in &rows {
                 md += &format!(
-                    "| {} | {:.0} | {:.0} | {:.0} |\n",
-                    r.robots, r.per_robot_us, r.team_step_us, r.batched_us
+                    "| {} | {:.0} | {:.0} | {:.0} | {:.1} |\n",
+                    r.robots, r.per_robot_us, r.team_step_us, r.batched_us, r.shield_us
                 );
             }
             print!("{md}");
@@ -210,6 +210,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     ("per robot (decentralized, batch 1)".into(), line(|r| r.per_robot_us)),
                     ("team step (slowest robot)".into(), line(|r| r.team_step_us)),
                     ("whole team, one batch".into(), line(|r| r.batched_us)),
+                    ("safety shield, per robot".into(), line(|r| r.shield_us)),
                 ],
             }];
             let png = out.join("inference.png");

@@ -222,20 +222,14 @@ pub fn run(args: DemoArgs) -> Result<()> {
 
         // 3. One agent process per robot.
         let exe = std::env::current_exe().context("finding this program")?;
+        let spawn_seat = |seat: &pb::SeatCredential| -> Result<(u32, Child)> {
+            let sample = sample_seed(seat.robot_id);
+            let child = super::spawn_agent(&exe, &url, &seat.token, &args.policy, sample, !args.no_shield, false)?;
+            Ok((seat.robot_id, child))
+        };
         let mut agents: Vec<(u32, Child)> = Vec::new();
         for seat in &created.seats {
-            agents.push((
-                seat.robot_id,
-                super::spawn_agent(
-                    &exe,
-                    &url,
-                    &seat.token,
-                    &args.policy,
-                    sample_seed(seat.robot_id),
-                    !args.no_shield,
-                    false,
-                )?,
-            ));
+            agents.push(spawn_seat(seat)?);
         }
         println!(
             "spawned {} agent processes: {:?}",
@@ -277,18 +271,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                     Ok(r) => {
                         println!("t = {:.1} s: {} applied", frame.time, s.text);
                         if let Some(seat) = r.into_inner().added_seat {
-                            agents.push((
-                                seat.robot_id,
-                                super::spawn_agent(
-                                    &exe,
-                                    &url,
-                                    &seat.token,
-                                    &args.policy,
-                                    sample_seed(seat.robot_id),
-                                    !args.no_shield,
-                                    false,
-                                )?,
-                            ));
+                            agents.push(spawn_seat(&seat)?);
                         }
                     }
                     Err(e) => println!("t = {:.1} s: {} refused: {}", frame.time, s.text, e.message()),

@@ -24,6 +24,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use towline_agent::policy::{ACTION_HIGH, ACTION_LOW};
+use towline_agent::shield::ShieldConfig;
 use towline_server::world::observe::VECTOR_DIM;
 use towline_server::world::params::{check_min_robot_gap, ForceLimit, RandomizationParams};
 
@@ -216,6 +217,12 @@ pub struct PpoConfig {
     /// (`SimParams::force_limit`: `body-axes` or `norm`). Default
     /// `body-axes`, the server's default.
     pub force_limit: ForceLimit,
+    /// The safety shield the training episodes' commands pass through
+    /// (`towline agent --shield`; fields in `towline_agent::shield`), so the
+    /// policy learns with the shield it is deployed behind; the sampled
+    /// action stays what is learned from, the shield being part of the
+    /// environment. Default `null`: no shield.
+    pub shield: Option<ShieldConfig>,
 }
 
 impl Default for PpoConfig {
@@ -257,6 +264,7 @@ impl Default for PpoConfig {
             randomization: RandomizationParams::default(),
             min_robot_gap: 0.0,
             force_limit: ForceLimit::default(),
+            shield: None,
         }
     }
 }
@@ -494,6 +502,7 @@ impl Trainer {
             critic_vector: critic.body.shape.vector,
             critic_privileged: config.critic_privileged,
             clipped_log_prob: config.clipped_log_prob,
+            shield: config.shield,
         };
         let collector = Collector::new(env, batch, shape, rng.random());
         let learner_pool = rayon::ThreadPoolBuilder::new()

@@ -9,6 +9,7 @@ use candle_core::{Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use towline_agent::policy::{ACTION_HIGH, ACTION_LOW};
+use towline_agent::shield::ShieldConfig;
 use towline_proto::v1 as pb;
 use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 
@@ -99,6 +100,8 @@ pub(crate) struct RolloutShape {
     pub(crate) critic_privileged: bool,
     /// Log-probabilities of the commands as clipped ([`action_log_prob`]).
     pub(crate) clipped_log_prob: bool,
+    /// The safety shield each command passes before it is sent, if any.
+    pub(crate) shield: Option<ShieldConfig>,
 }
 
 /// Log-probability of actions `x` (rows of [`ACTION`]) under the actor's
@@ -225,8 +228,13 @@ impl Collector {
             let actions: Vec<f32> = action.flatten_all()?.to_vec1()?;
             let twists = actions
                 .chunks(ACTION)
-                .map(|c| {
-                    let t = action_to_twist(c);
+                .zip(self.batch.grids.chunks(GRID))
+                .map(|(c, grids)| {
+                    let sent = action_to_twist(c);
+                    let t = match &self.shape.shield {
+                        Some(shield) => shield.filter_grids(grids, sent),
+                        None => sent,
+                    };
                     pb::Twist {
                         forward: t.forward,
                         lateral: t.lateral,

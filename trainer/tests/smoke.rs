@@ -449,3 +449,36 @@ fn with_clipped_log_probs_the_actor_learns_with_finite_losses_and_a_small_first_
     assert_eq!(log.actor_steps, 4);
     assert_ne!(first_actor_param(&t), before, "the actor must learn something");
 }
+
+#[test]
+fn a_shield_in_the_config_changes_the_commands_sent_and_survives_a_resume() {
+    use towline_agent::shield::ShieldConfig;
+    // The first rollout runs before any learning: with one seed its mean
+    // reward repeats exactly, so a different one means other commands.
+    let first_reward = |config: PpoConfig| {
+        let mut t = Trainer::new(config, &[]).expect("trainer");
+        let log = t.iterate().expect("iterate");
+        assert_sane_losses(&log);
+        (log.reward, t)
+    };
+    let (plain, _) = first_reward(tiny(2));
+    assert_eq!(plain, first_reward(tiny(2)).0, "a seeded rollout repeats");
+    // A 1 m margin: robots a cable's length from the load and each other
+    // are inside it from the start, so the shield holds back their
+    // approaching commands.
+    let shield = ShieldConfig {
+        margin: 1.0,
+        ..ShieldConfig::default()
+    };
+    let (shielded, t) = first_reward(PpoConfig {
+        shield: Some(shield),
+        ..tiny(2)
+    });
+    assert!(shielded.is_finite());
+    assert_ne!(plain, shielded, "the shield changed what the robots did");
+    let dir = std::env::temp_dir().join(format!("towline-ckpt-shield-{}", std::process::id()));
+    t.save(&dir).expect("save");
+    let r = Trainer::resume(&dir, &[]).expect("resume");
+    assert_eq!(r.config.shield, Some(shield));
+    let _ = std::fs::remove_dir_all(&dir);
+}
