@@ -54,7 +54,8 @@ impl ShieldConfig {
     /// `command` as the shield passes it for `observation`: of the
     /// [`candidates`] whose look-ahead keeps the margin (or, inside it, does
     /// not come closer than the robot is now), the one departing least from
-    /// `command`. A stop always qualifies.
+    /// `command`. A stop always qualifies, and is what a non-finite command
+    /// becomes.
     pub fn filter(&self, observation: &Observation, command: Twist) -> Twist {
         self.filter_grids(&observation.grids, command)
     }
@@ -63,6 +64,12 @@ impl ShieldConfig {
     /// (`[channel][row][column]`, nonzero = occupied), as 0/1 bytes or as
     /// the floats the networks take.
     pub fn filter_grids<T: Copy + Into<f32>>(&self, grids: &[T], command: Twist) -> Twist {
+        if ![command.forward, command.lateral, command.yaw_rate]
+            .iter()
+            .all(|v| v.is_finite())
+        {
+            return Twist::default();
+        }
         let cells = self.nearby_cells(grids);
         if cells.is_empty() {
             return command;
@@ -256,6 +263,12 @@ mod tests {
         assert_eq!(shield.filter(&empty, command), command);
         // A teammate 1.5 m behind is out of the look-ahead's reach.
         assert_eq!(shield.filter(&seeing(Channel::Teammates, -1.5, 0.0), command), command);
+        // Whatever the surroundings, a non-finite command becomes a stop.
+        assert_eq!(shield.filter(&empty, twist(f32::NAN, 0.0, 0.0)), Twist::default());
+        assert_eq!(
+            shield.filter(&seeing(Channel::Teammates, 0.66, 0.0), twist(0.2, f32::INFINITY, 0.0)),
+            Twist::default()
+        );
     }
 
     #[test]
