@@ -137,18 +137,25 @@ pub fn run(
         on_update(&trainer, &log);
         done += 1;
         if last_save.elapsed().as_secs_f64() >= trainer.config.checkpoint_minutes * 60.0 {
-            trainer.save(dir)?;
-            rehearsal.save()?;
+            save_run(dir, &trainer, &rehearsal)?;
             last_save = Instant::now();
         }
     }
+    save_run(dir, &trainer, &rehearsal)?;
+    Ok(trainer)
+}
+
+/// Checkpoints the stage and its rehearsals and exports the actor to
+/// `actor.onnx`, so the deployment file always holds the checkpoint's actor
+/// (an agent pointed at a run mid-training gets its latest weights).
+fn save_run(dir: &Path, trainer: &Trainer, rehearsal: &Rehearsal) -> Result<(), TrainError> {
     trainer.save(dir)?;
     rehearsal.save()?;
-    crate::onnx::export_actor(&trainer.actor, &dir.join("actor.onnx")).map_err(|problem| TrainError::Checkpoint {
-        path: dir.join("actor.onnx").display().to_string(),
+    let onnx = dir.join("actor.onnx");
+    crate::onnx::export_actor(&trainer.actor, &onnx).map_err(|problem| TrainError::Checkpoint {
+        path: onnx.display().to_string(),
         problem,
-    })?;
-    Ok(trainer)
+    })
 }
 
 /// One curriculum stage: a team size and its agent-step budget.

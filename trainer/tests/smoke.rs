@@ -482,3 +482,32 @@ fn a_shield_in_the_config_changes_the_commands_sent_and_survives_a_resume() {
     assert_eq!(r.config.shield, Some(shield));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn every_checkpoint_also_exports_the_actor_it_holds() {
+    use std::sync::atomic::AtomicBool;
+    use towline_trainer::run::{run, StageStart};
+    let dir = std::env::temp_dir().join(format!("towline-export-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = PpoConfig {
+        checkpoint_minutes: 0.0,
+        ..tiny(1)
+    };
+    let stop = AtomicBool::new(false);
+    let onnx = dir.join("actor.onnx");
+    // Seen at each update, before that update's checkpoint: update 1 finds
+    // none, update 2 the export of update 1's checkpoint.
+    let mut seen: Vec<Option<Vec<u8>>> = Vec::new();
+    run(&dir, config, &[], Some(2), &stop, StageStart::default(), |_, _| {
+        seen.push(std::fs::read(&onnx).ok());
+    })
+    .expect("run");
+    let last = std::fs::read(&onnx).expect("actor.onnx after the run");
+    assert_eq!(seen.len(), 2);
+    assert!(seen[0].is_none(), "no export before the first checkpoint");
+    let mid = seen[1]
+        .as_ref()
+        .expect("the first periodic checkpoint exported actor.onnx");
+    assert_ne!(mid, &last, "each export holds its own checkpoint's actor");
+    let _ = std::fs::remove_dir_all(&dir);
+}
