@@ -483,3 +483,49 @@ fn decentralized_eval_gives_the_in_process_table() {
     assert_eq!(run.status.code(), Some(1));
     assert!(text(&run).1.contains("--decentralized"), "{:?}", text(&run));
 }
+
+#[test]
+fn eval_runs_the_maps_a_user_picks_by_first_seed_and_randomization() {
+    let dir = fresh_dir("eval-maps");
+    std::fs::write(
+        dir.join("heavy.json"),
+        r#"{"load_mass": {"lo": 2.5, "hi": 2.5}, "friction": {"lo": 0.5, "hi": 0.5}}"#,
+    )
+    .expect("write");
+    let episodes = |extra: &[&str], out: &str| -> Vec<Vec<String>> {
+        let mut args = vec!["eval", "--robots", "2", "--maps", "3", "--out", out];
+        args.extend_from_slice(extra);
+        let run = towline(&dir, &args);
+        assert!(run.status.success(), "{:?}", text(&run));
+        std::fs::read_to_string(dir.join(out).join("episodes.csv"))
+            .expect("csv")
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(str::to_string).collect())
+            .collect()
+    };
+    let seeds = |rows: &[Vec<String>]| rows.iter().map(|r| r[3].clone()).collect::<Vec<_>>();
+    let default = episodes(&[], "default");
+    assert_eq!(seeds(&default), ["1099511627776", "1099511627777", "1099511627778"]);
+    // Seeds from 5: map 0 is seed 5, and decentralized agents play the same maps.
+    let picked = episodes(&["--first-seed", "5", "--randomization", "heavy.json"], "picked");
+    assert_eq!(seeds(&picked), ["5", "6", "7"]);
+    for row in &picked {
+        assert_eq!((row[9].as_str(), row[10].as_str()), ("0.500", "2.500"), "{row:?}");
+    }
+    let deployed = episodes(
+        &["--first-seed", "5", "--randomization", "heavy.json", "--decentralized"],
+        "picked-deployed",
+    );
+    assert_eq!(picked, deployed);
+    let md = std::fs::read_to_string(dir.join("picked/table.md")).expect("md");
+    assert!(
+        md.contains("seeds from 5") && md.contains("randomization from `heavy.json`"),
+        "{md}"
+    );
+    // A file that is not a randomization is an error naming the flag.
+    std::fs::write(dir.join("bad.json"), r#"{"load_mass": "heavy"}"#).expect("write");
+    let run = towline(&dir, &["eval", "--randomization", "bad.json", "--maps", "1"]);
+    assert_eq!(run.status.code(), Some(1));
+    assert!(text(&run).1.contains("--randomization"), "{:?}", text(&run));
+}

@@ -12,9 +12,9 @@ use towline_agent::policy::ActionSampler;
 use towline_agent::shield::{ShieldConfig, Shielded};
 use towline_server::host::hosted::{ClockMode, EpisodeOptions};
 use towline_server::world::metrics::EpisodeMetrics;
-use towline_server::world::params::ForceLimit;
+use towline_server::world::params::{ForceLimit, RandomizationParams};
 use towline_server::world::scenario::Scenario;
-use towline_trainer::eval::{self, TableRow};
+use towline_trainer::eval::{self, MapSet, TableRow};
 
 use super::embedded::{run_with_agents, Embedded};
 
@@ -35,6 +35,16 @@ pub struct EvalArgs {
     /// Scenario the maps are drawn from.
     #[arg(long, default_value = "random")]
     pub scenario: String,
+    /// Seed of the first map (map i uses this + i). The default is the
+    /// first held-out seed, above every training seed; pick another to
+    /// evaluate on maps no earlier table used.
+    #[arg(long, default_value_t = eval::EVAL_SEED_BASE)]
+    pub first_seed: u64,
+    /// Domain-randomization ranges as JSON (fields of RandomizationParams
+    /// in docs/world.md; unset fields keep their defaults), e.g. a fixed
+    /// load mass or friction.
+    #[arg(long)]
+    pub randomization: Option<PathBuf>,
     /// Worker threads.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
@@ -79,6 +89,8 @@ pub struct Evaluation {
     pub markdown: String,
     /// Every episode of every table, as CSV (`episodes.csv`).
     pub episodes_csv: String,
+    /// The randomization ranges the maps drew from.
+    pub randomization: RandomizationParams,
 }
 
 /// Runs the evaluation, prints the table and writes it.
@@ -145,19 +157,33 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         }
     };
     let scenario = Scenario::resolve(&args.scenario)?;
-    let exe = std::env::current_exe().context("finding this program")?;
-    // Each map's load, per team size, for both tables' episodes.csv lines.
-    let loads = args
+    let randomization = match &args.randomization {
+        Some(path) => RandomizationParams::load(path).with_context(|| "--randomization".to_string())?,
+        None => RandomizationParams::default(),
+    };
+    let sets: Vec<MapSet> = args
         .robots
         .iter()
-        .map(|&n| eval::map_loads(&scenario, n, args.maps))
+        .map(|&robots| MapSet {
+            first_seed: args.first_seed,
+            force_limit: args.force_limit,
+            randomization: randomization.clone(),
+            ..MapSet::new(&scenario, robots)
+        })
+        .collect();
+    let exe = std::env::current_exe().context("finding this program")?;
+    // Each map's load, per team size, for both tables' episodes.csv lines.
+    let loads = sets
+        .iter()
+        .map(|set| eval::map_loads(set, args.maps))
         .collect::<Result<Vec<_>, _>>()?;
     // Each table's rows, and its episodes as lines of episodes.csv.
     let table_of = |label: &str,
                     make: &(dyn Fn(u64) -> Box<dyn towline_agent::policy::Policy> + Sync)|
      -> Result<(Vec<TableRow>, String)> {
         let (mut rows, mut csv) = (Vec::new(), String::new());
-        for (&n, loads) in args.robots.iter().zip(&loads) {
+        for (set, loads) in sets.iter().zip(&loads) {
+            let n = set.robots;
             let bar = ProgressBar::new(args.maps as u64).with_style(
                 ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} maps, eta {eta}")
                     .context("progress style")?,
@@ -165,7 +191,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
             bar.set_message(format!("{label}, {n} robot(s)"));
             let metrics = if args.decentralized {
                 // The agents run the policy named on the command line.
-                decentralized(args, label == "baseline", &scenario, n, &exe, &|| bar.inc(1))?
+                decentralized(args, label == "baseline", set, &exe, &|| bar.inc(1))?
             } else {
                 let shielded = |seed| {
                     let policy = make(seed);
@@ -175,18 +201,10 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
                         policy
                     }
                 };
-                eval::evaluate(
-                    &scenario,
-                    n,
-                    args.maps,
-                    args.force_limit,
-                    args.threads,
-                    &shielded,
-                    &|| bar.inc(1),
-                )?
+                eval::evaluate(set, args.maps, args.threads, &shielded, &|| bar.inc(1))?
             };
             bar.finish_and_clear();
-            csv += &eval::episodes_csv(label, n, &metrics, loads);
+            csv += &eval::episodes_csv(label, set, &metrics, loads);
             rows.push(TableRow::from_metrics(n, &metrics, loads));
         }
         Ok((rows, csv))
@@ -225,6 +243,16 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
             ForceLimit::default().name()
         );
     }
+    if args.first_seed != eval::EVAL_SEED_BASE {
+        table += &format!(
+            "maps' seeds from {} (not the default {})\n\n",
+            args.first_seed,
+            eval::EVAL_SEED_BASE
+        );
+    }
+    if let Some(path) = &args.randomization {
+        table += &format!("randomization from `{}`\n\n", path.display());
+    }
     table += &eval::markdown(&rows);
     table += &format!("\n{}", eval::pull_markdown(&rows));
     if let Some(b) = &baseline {
@@ -240,6 +268,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         baseline,
         markdown: table,
         episodes_csv,
+        randomization,
     })
 }
 
@@ -255,6 +284,8 @@ pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
         "scenario": args.scenario,
         "sampled": args.sample,
         "force_limit": args.force_limit.name(),
+        "first_seed": args.first_seed,
+        "randomization": e.randomization,
         "shield": args.shield.then(ShieldConfig::default),
         "rows": rows,
         "baseline": baseline
@@ -294,8 +325,7 @@ pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
 fn decentralized(
     args: &EvalArgs,
     baseline: bool,
-    scenario: &Scenario,
-    robots: usize,
+    set: &MapSet,
     exe: &std::path::Path,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<EpisodeMetrics>> {
@@ -311,8 +341,9 @@ fn decentralized(
         let url = format!("http://{}", server.addr);
         let gate = Arc::new(tokio::sync::Semaphore::new(args.threads.max(1)));
         let mut jobs = tokio::task::JoinSet::new();
+        let robots = set.robots;
         for k in 0..args.maps {
-            let config = eval::map_config(scenario, robots, k, args.force_limit);
+            let config = set.config(k);
             let seed = config.seed;
             let (host, gate, exe, policy, url) = (
                 server.host.clone(),

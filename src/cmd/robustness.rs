@@ -14,7 +14,6 @@ use serde::Serialize;
 use towline_chaos::{FaultPlan, Proxy};
 use towline_server::host::hosted::{ClockMode, EpisodeOptions, HostEnd};
 use towline_server::host::registry::Host;
-use towline_server::world::params::ForceLimit;
 use towline_server::world::scenario::Scenario;
 use towline_server::world::{EndCause, EpisodeConfig};
 use towline_trainer::eval;
@@ -164,7 +163,7 @@ pub fn run(args: RobustnessArgs) -> Result<()> {
         let mut jobs = tokio::task::JoinSet::new();
         for (li, (_, plan)) in levels.iter().enumerate() {
             for k in 0..args.maps {
-                let mut config = eval::map_config(&scenario, args.robots, k, ForceLimit::default());
+                let mut config = eval::MapSet::new(&scenario, args.robots).config(k);
                 if let Some(t) = args.time_limit {
                     config.sim.timeout_per_metre = 0.0;
                     config.sim.timeout_offset = t;

@@ -113,6 +113,8 @@ pub fn run(args: ShipArgs) -> Result<()> {
         robots: args.robots.clone(),
         maps: args.maps,
         scenario: "random".into(),
+        first_seed: EVAL_SEED_BASE,
+        randomization: None,
         threads: args.threads,
         out: args.out.clone(),
         no_baseline: false,

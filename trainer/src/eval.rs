@@ -1,8 +1,9 @@
 //! Evaluation on unseen random maps: the paper's Table I (success rate,
 //! average load speed ± sd, heading cosine similarity ± sd) per team size.
 //!
-//! Evaluation seeds start at [`EVAL_SEED_BASE`]; training seeds are drawn
-//! below it, so no evaluation map is ever seen in training.
+//! Evaluation seeds start at [`EVAL_SEED_BASE`] unless a user picks another
+//! first seed; training seeds are drawn below it, so no evaluation map is
+//! ever seen in training.
 
 use std::collections::BTreeMap;
 
@@ -10,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use towline_agent::policy::Policy;
 use towline_agent::rollout::run_episode;
 use towline_server::world::metrics::EpisodeMetrics;
-use towline_server::world::params::ForceLimit;
+use towline_server::world::params::{ForceLimit, RandomizationParams};
 use towline_server::world::scenario::Scenario;
 use towline_server::world::{EndCause, Episode, EpisodeConfig, EpisodeError};
 
@@ -141,22 +142,56 @@ impl TableRow {
     }
 }
 
-/// Evaluation map `k` of `scenario` for a team of `robots` (seed
-/// `EVAL_SEED_BASE + k`), its robots' force limit applied as `force_limit`.
-pub fn map_config(scenario: &Scenario, robots: usize, k: usize, force_limit: ForceLimit) -> EpisodeConfig {
-    let mut config = EpisodeConfig::new(scenario.clone(), robots, EVAL_SEED_BASE + k as u64);
-    config.sim.force_limit = force_limit;
-    config
+/// The maps an evaluation runs: map `k` is `scenario` for a team of
+/// `robots` with seed `first_seed + k`, its robots' force limit applied as
+/// `force_limit` and its draws from `randomization`.
+#[derive(Clone, Debug)]
+pub struct MapSet {
+    /// Scenario the maps are drawn from.
+    pub scenario: Scenario,
+    /// Team size.
+    pub robots: usize,
+    /// Seed of map 0 (default [`EVAL_SEED_BASE`]).
+    pub first_seed: u64,
+    /// How the robots' force limit applies.
+    pub force_limit: ForceLimit,
+    /// Domain-randomization ranges the maps draw from.
+    pub randomization: RandomizationParams,
 }
 
-/// Runs `maps` evaluation maps of `scenario` for a team of `robots` under
-/// `force_limit`, one policy instance per robot, on `threads` threads.
-/// Results are in map order and independent of the thread count.
+impl MapSet {
+    /// The default held-out maps of `scenario` for `robots` robots: seeds
+    /// from [`EVAL_SEED_BASE`], default physics and randomization.
+    pub fn new(scenario: &Scenario, robots: usize) -> Self {
+        Self {
+            scenario: scenario.clone(),
+            robots,
+            first_seed: EVAL_SEED_BASE,
+            force_limit: ForceLimit::default(),
+            randomization: RandomizationParams::default(),
+        }
+    }
+
+    /// The seed of map `k`.
+    pub fn seed(&self, k: usize) -> u64 {
+        self.first_seed.wrapping_add(k as u64)
+    }
+
+    /// The episode configuration of map `k`.
+    pub fn config(&self, k: usize) -> EpisodeConfig {
+        let mut config = EpisodeConfig::new(self.scenario.clone(), self.robots, self.seed(k));
+        config.sim.force_limit = self.force_limit;
+        config.randomization = self.randomization.clone();
+        config
+    }
+}
+
+/// Runs the first `maps` maps of `set`, one policy instance per robot, on
+/// `threads` threads. Results are in map order and independent of the
+/// thread count.
 pub fn evaluate(
-    scenario: &Scenario,
-    robots: usize,
+    set: &MapSet,
     maps: usize,
-    force_limit: ForceLimit,
     threads: usize,
     make_policy: &(dyn Fn(u64) -> Box<dyn Policy> + Sync),
     progress: &(dyn Fn() + Sync),
@@ -168,7 +203,7 @@ pub fn evaluate(
         for (c, out) in results.chunks_mut(chunk).enumerate() {
             s.spawn(move || {
                 for (k, slot) in out.iter_mut().enumerate() {
-                    let config = map_config(scenario, robots, c * chunk + k, force_limit);
+                    let config = set.config(c * chunk + k);
                     *slot = Some(Episode::new(config).and_then(|mut e| run_episode(&mut e, make_policy, |_| {})));
                     progress();
                 }
@@ -204,12 +239,13 @@ pub struct MapLoad {
     pub pull: f32,
 }
 
-/// The load of each of `maps` evaluation maps of `scenario` for `robots`
-/// robots (the episodes are rebuilt from their seeds; nothing is stepped).
-pub fn map_loads(scenario: &Scenario, robots: usize, maps: usize) -> Result<Vec<MapLoad>, EpisodeError> {
+/// The load of each of the first `maps` maps of `set` (the episodes are
+/// rebuilt from their seeds; nothing is stepped).
+pub fn map_loads(set: &MapSet, maps: usize) -> Result<Vec<MapLoad>, EpisodeError> {
+    let robots = set.robots;
     (0..maps)
         .map(|k| {
-            let config = map_config(scenario, robots, k, ForceLimit::default());
+            let config = set.config(k);
             let sim = config.sim.clone();
             let e = Episode::new(config)?;
             let (friction, load_mass) = (e.world().friction(), e.world().load_mass());
@@ -226,15 +262,16 @@ pub fn map_loads(scenario: &Scenario, robots: usize, maps: usize) -> Result<Vec<
 pub const EPISODES_CSV_HEADER: &str =
     "policy,robots,map,seed,end,steps,duration_s,avg_load_speed,heading_cosine,friction,load_mass_kg,pull\n";
 
-/// Every episode of one table, one CSV line each (under
-/// [`EPISODES_CSV_HEADER`]): which maps fail, how, how soon and under how
-/// heavy a load (`loads` from [`map_loads`]), for a reader's own analysis.
-pub fn episodes_csv(policy: &str, robots: usize, metrics: &[EpisodeMetrics], loads: &[MapLoad]) -> String {
+/// Every episode of one table on the maps of `set`, one CSV line each
+/// (under [`EPISODES_CSV_HEADER`]): which maps fail, how, how soon and under
+/// how heavy a load (`loads` from [`map_loads`]), for a reader's own analysis.
+pub fn episodes_csv(policy: &str, set: &MapSet, metrics: &[EpisodeMetrics], loads: &[MapLoad]) -> String {
+    let robots = set.robots;
     let mut s = String::new();
     for (k, (m, l)) in metrics.iter().zip(loads).enumerate() {
         s += &format!(
             "{policy},{robots},{k},{},{},{},{:.2},{:.4},{:.4},{:.3},{:.3},{:.3}\n",
-            EVAL_SEED_BASE + k as u64,
+            set.seed(k),
             end_label(m),
             m.steps,
             m.duration,
@@ -308,6 +345,7 @@ pub fn pull_markdown(rows: &[TableRow]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use towline_server::world::params::Range;
 
     #[test]
     fn mean_sd() {
@@ -348,7 +386,8 @@ mod tests {
         assert_eq!(row.collisions_by_kind.get("load-wall"), Some(&1));
         assert_eq!(row.collisions_by_kind.len(), 2);
         assert!(markdown(&[row]).contains("| 3 (robot-obstacle 2, load-wall 1) | 1 |"));
-        let csv = EPISODES_CSV_HEADER.to_string() + &episodes_csv("baseline", 2, &metrics, &[load; 5]);
+        let set = MapSet::new(&Scenario::named("random").unwrap(), 2);
+        let csv = EPISODES_CSV_HEADER.to_string() + &episodes_csv("baseline", &set, &metrics, &[load; 5]);
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines.len(), 6);
         assert_eq!(
@@ -408,7 +447,7 @@ mod tests {
     #[test]
     fn map_loads_stay_within_what_the_team_can_pull() {
         let scenario = Scenario::named("random").unwrap();
-        let loads = map_loads(&scenario, 2, 16).unwrap();
+        let loads = map_loads(&MapSet::new(&scenario, 2), 16).unwrap();
         assert_eq!(loads.len(), 16);
         for l in &loads {
             // The default mass cap: the team's force is ≥ 1.2 × the friction.
@@ -418,6 +457,32 @@ mod tests {
             assert!((l.pull - want).abs() < 1e-5, "{l:?}");
         }
         // The same seeds draw the same loads.
-        assert_eq!(loads, map_loads(&scenario, 2, 16).unwrap());
+        assert_eq!(loads, map_loads(&MapSet::new(&scenario, 2), 16).unwrap());
+    }
+
+    #[test]
+    fn a_map_set_draws_from_its_first_seed_and_its_randomization() {
+        let scenario = Scenario::named("random").unwrap();
+        let default = MapSet::new(&scenario, 2);
+        assert_eq!((default.seed(0), default.seed(7)), (EVAL_SEED_BASE, EVAL_SEED_BASE + 7));
+        // A later first seed is the default set shifted: its map 0 is map 5.
+        let shifted = MapSet {
+            first_seed: EVAL_SEED_BASE + 5,
+            ..default.clone()
+        };
+        assert_eq!(map_loads(&shifted, 3).unwrap(), map_loads(&default, 8).unwrap()[5..]);
+        // A fixed load mass and friction reach every map.
+        let randomization = RandomizationParams {
+            load_mass: Range::fixed(1.5),
+            friction: Range::fixed(0.4),
+            ..RandomizationParams::default()
+        };
+        let fixed = MapSet {
+            randomization,
+            ..default
+        };
+        for l in map_loads(&fixed, 6).unwrap() {
+            assert_eq!((l.load_mass, l.friction), (1.5, 0.4), "{l:?}");
+        }
     }
 }

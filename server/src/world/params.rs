@@ -226,13 +226,48 @@ impl SimParams {
     }
 }
 
-/// A closed interval `[lo, hi]` a parameter is drawn from uniformly.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+/// A closed interval `[lo, hi]` a parameter is drawn from uniformly. In
+/// JSON, `{"lo": 0.8, "hi": 5.0}`, or a single number for a fixed value
+/// (`4.6` reads as `{"lo": 4.6, "hi": 4.6}`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Range {
     /// Lower bound.
     pub lo: f32,
     /// Upper bound (≥ lo; equal bounds fix the value).
     pub hi: f32,
+}
+
+impl<'de> Deserialize<'de> for Range {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        /// Both bounds, as the object form names them.
+        #[derive(Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct Bounds {
+            lo: f32,
+            hi: f32,
+        }
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = Range;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(r#"a number (a fixed value) or {"lo": …, "hi": …}"#)
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<Range, E> {
+                Ok(Range::fixed(v as f32))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Range, E> {
+                Ok(Range::fixed(v as f32))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Range, E> {
+                Ok(Range::fixed(v as f32))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> Result<Range, A::Error> {
+                let b = Bounds::deserialize(serde::de::value::MapAccessDeserializer::new(map))?;
+                Ok(Range::new(b.lo, b.hi))
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
 }
 
 impl Range {
@@ -478,5 +513,27 @@ mod tests {
         let e = parse_json::<SimParams>(r#"{"force_limit": "sideways"}"#, "sim.json").expect_err("unknown");
         assert_eq!(e.field, "force_limit");
         assert!(e.problem.contains("unknown variant `sideways`"), "{}", e.problem);
+    }
+
+    #[test]
+    fn a_range_reads_as_bounds_or_as_one_fixed_number() {
+        let p = RandomizationParams::parse(
+            r#"{"load_mass": 4.6, "friction": {"lo": 0.4, "hi": 0.5}, "cable_length": 1}"#,
+            "r.json",
+        )
+        .expect("parses");
+        assert_eq!(p.load_mass, Range::fixed(4.6));
+        assert_eq!(p.friction, Range::new(0.4, 0.5));
+        assert_eq!(p.cable_length, Range::fixed(1.0));
+        assert_eq!(p.kp_linear, RandomizationParams::default().kp_linear);
+        let e = RandomizationParams::parse(r#"{"load_mass": "heavy"}"#, "r.json").expect_err("a string");
+        assert_eq!(e.field, "load_mass");
+        assert!(
+            e.problem.contains(r#"a number (a fixed value) or {"lo": …, "hi": …}"#),
+            "{}",
+            e.problem
+        );
+        let e = RandomizationParams::parse(r#"{"load_mass": {"lo": 1, "high": 2}}"#, "r.json").expect_err("a typo");
+        assert!(e.problem.contains("unknown field `high`"), "{}", e.problem);
     }
 }
