@@ -306,6 +306,30 @@ fn scenario_with_no_path_is_an_error_not_a_hang() {
 }
 
 #[test]
+fn a_goal_inside_the_success_radius_of_the_start_is_refused_naming_the_field() {
+    let text = r#"{"name": "there", "arena": {"width": 10, "height": 10},
+        "load": {"x": 2, "y": 5}, "goal": {"x": 2.3, "y": 5}}"#;
+    let s = Scenario::parse(text, "there.json").expect("schema ok");
+    let err = Episode::new(EpisodeConfig::new(s, 1, 0)).err().expect("refused");
+    assert!(
+        err.to_string()
+            .starts_with("scenario.goal: (2.3, 5) is 0.30 m from the load's start, within the 0.5 m success radius"),
+        "{err}"
+    );
+    let text = r#"{"name": "near", "arena": {"width": 10, "height": 10}, "min_goal_distance": 0.2}"#;
+    let s = Scenario::parse(text, "near.json").expect("schema ok");
+    let err = Episode::new(EpisodeConfig::new(s, 1, 0)).err().expect("refused");
+    assert!(
+        err.to_string().starts_with("scenario.min_goal_distance: 0.2 m"),
+        "{err}"
+    );
+    // Just outside the radius is an episode.
+    let text = r#"{"name": "far", "arena": {"width": 10, "height": 10},
+        "load": {"x": 2, "y": 5}, "goal": {"x": 2.6, "y": 5}}"#;
+    assert!(Episode::new(EpisodeConfig::new(Scenario::parse(text, "far.json").expect("ok"), 1, 0)).is_ok());
+}
+
+#[test]
 fn batched_stepping_on_two_threads_equals_one_thread() {
     let make = || (0..6).map(|s| episode("random", 2, 100 + s)).collect::<Vec<_>>();
     let mut one = BatchSim::new(make(), 1);

@@ -92,8 +92,9 @@ pub struct Batch {
     pub terminated: Vec<bool>,
     /// Ended by timeout `[E]`.
     pub truncated: Vec<bool>,
-    /// Ended by the load reaching the goal `[E]` (also `terminated`).
-    pub goals: Vec<bool>,
+    /// Ended by the load reaching the goal `[E]` (also `terminated`): the
+    /// control steps that were left to the episode's T_max.
+    pub goals: Vec<Option<u64>>,
     /// Success of the episodes that ended this step.
     pub finished: Vec<pb::Metrics>,
 }
@@ -483,7 +484,7 @@ fn decode(state: pb::BatchState, robots: usize) -> Result<Batch, EnvError> {
         rewards: state.rewards,
         terminated: state.terminated,
         truncated: state.truncated,
-        goals: vec![false; e],
+        goals: vec![None; e],
         finished: Vec::with_capacity(state.ended.len()),
     };
     for ended in &state.ended {
@@ -493,7 +494,9 @@ fn decode(state: pb::BatchState, robots: usize) -> Result<Batch, EnvError> {
                 "batch state.ended: episode {k} of a batch of {e}"
             )));
         }
-        b.goals[k] = ended.end.is_some_and(|end| end.cause() == pb::EndCause::Goal);
+        if ended.end.is_some_and(|end| end.cause() == pb::EndCause::Goal) {
+            b.goals[k] = Some(ended.steps_left);
+        }
         if let Some(m) = ended.final_metrics {
             b.finished.push(m);
         }
@@ -543,6 +546,7 @@ mod tests {
                     success: true,
                     ..Default::default()
                 }),
+                steps_left: 37,
             }],
         }
     }
@@ -561,7 +565,7 @@ mod tests {
         let row = &b.global_vectors[(n * VECTOR_DIM + p)..][..n * VECTOR_DIM + p];
         assert_eq!(row[0], (n * VECTOR_DIM) as f32);
         assert_eq!(row[n * VECTOR_DIM], -(p as f32));
-        assert_eq!(b.goals, vec![true, false, false]);
+        assert_eq!(b.goals, vec![Some(37), None, None]);
         assert_eq!(b.terminated, vec![true, false, true]);
         assert_eq!(b.finished.len(), 1);
     }

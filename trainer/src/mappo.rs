@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use towline_agent::policy::{ACTION_HIGH, ACTION_LOW};
 use towline_agent::shield::ShieldConfig;
 use towline_server::world::observe::VECTOR_DIM;
-use towline_server::world::params::{check_min_robot_gap, ForceLimit, RandomizationParams};
+use towline_server::world::params::{check_min_robot_gap, ForceLimit, RandomizationParams, SimParams};
 
 use crate::adam::Adam;
 use crate::env::{BatchEnv, EnvError, EpisodeRules, ServerSpec};
@@ -84,16 +84,17 @@ pub struct PpoConfig {
     pub gae_lambda: f32,
     /// Value of the state after the load reached the goal, which GAE
     /// bootstraps a goal end with (the return that holding the goal earns).
-    /// In the paper reaching the goal does not end an episode: r_ex keeps
-    /// paying α (the top speed, 0.6) every step the load stays, until the
-    /// timeout, worth up to α/(1−γ) = 60 at γ 0.99 — so success outweighs
-    /// speed and a collision forfeits it. Our episodes end at the goal (no
-    /// samples spent waiting there), and this adds that value back. Default
-    /// 0, which values the goal as only its one step's α: the committed
-    /// stage-1 run trained so throughout, and every trial with 60 (or 120 at
-    /// γ 0.995, critic re-fitted first) from its 1.40 M checkpoint lost
-    /// success (40 → 30–38 %, faster and more collisions; sessions 4 and 6).
+    /// Our episodes end at the goal (no samples spent waiting there); in the
+    /// paper they do not, and r_ex keeps paying α every step until the
+    /// timeout. Default 0: the goal is worth only its one step's α (see
+    /// `goal_alpha_to_timeout` for the paper's objective).
     pub goal_value: f32,
+    /// The paper's objective: a goal end is also bootstrapped with the α
+    /// stream the episode would have paid until its T_max had the load
+    /// stayed, α·(1 − γ^k)/(1 − γ) for the k control steps left (α the
+    /// robots' top speed, 0.6 m/s; up to 60 at γ 0.99), so a success
+    /// outweighs speed and a collision forfeits it. Default false.
+    pub goal_alpha_to_timeout: bool,
     /// Value of the state after a collision (or an abort), which GAE
     /// bootstraps such an end with: ≤ 0, a penalty the trainer adds, not the
     /// environment (whose reward stays the paper's, with no collision
@@ -246,6 +247,7 @@ impl Default for PpoConfig {
             gamma: 0.99,
             gae_lambda: 0.95,
             goal_value: 0.0,
+            goal_alpha_to_timeout: false,
             collision_value: 0.0,
             bound_coef: 0.0,
             distill_clipped: false,
@@ -427,7 +429,7 @@ fn advantages(rewards: &[f32], values: &[f32], ends: &[StepEnd], last: f32, c: &
         let v = values[t];
         // (value after the step, whether the next step continues this episode)
         let (next_value, chain) = match ends[t] {
-            StepEnd::Goal => (c.goal_value, 0.0),
+            StepEnd::Goal { steps_left } => (c.goal_value + c.alpha_to_timeout(steps_left), 0.0),
             StepEnd::Terminated => (c.collision_value, 0.0),
             StepEnd::Truncated => (v, 0.0),
             StepEnd::Running => (values.get(t + 1).copied().unwrap_or(last), 1.0),
@@ -438,6 +440,19 @@ fn advantages(rewards: &[f32], values: &[f32], ends: &[StepEnd], last: f32, c: &
         ret[t] = next_adv + v;
     }
     (adv, ret)
+}
+
+impl PpoConfig {
+    /// The α stream a goal end forgoes with `steps_left` control steps to
+    /// T_max: α·(1 − γ^k)/(1 − γ) with `goal_alpha_to_timeout`, else 0.
+    fn alpha_to_timeout(&self, steps_left: u64) -> f32 {
+        if !self.goal_alpha_to_timeout {
+            return 0.0;
+        }
+        let alpha = SimParams::default().alpha();
+        let k = i32::try_from(steps_left).unwrap_or(i32::MAX);
+        alpha * (1.0 - self.gamma.powi(k)) / (1.0 - self.gamma)
+    }
 }
 
 // ------------------------------------------------------------------ trainer
@@ -1265,7 +1280,7 @@ mod tests {
         let run = |end| advantages(&rewards, &values, &[StepEnd::Running, end], 99.0, &c);
         // Step 1: reward 2, then 60 (goal), −8 (collision), its own 20 (timeout), 99 (running on).
         for (end, after) in [
-            (StepEnd::Goal, 60.0),
+            (StepEnd::Goal { steps_left: 5 }, 60.0),
             (StepEnd::Terminated, -8.0),
             (StepEnd::Truncated, 20.0),
             (StepEnd::Running, 99.0),
@@ -1283,14 +1298,58 @@ mod tests {
             collision_value: 0.0,
             ..c.clone()
         };
-        let goal = advantages(&rewards, &values, &[StepEnd::Running, StepEnd::Goal], 99.0, &c0);
+        let goal = advantages(
+            &rewards,
+            &values,
+            &[StepEnd::Running, StepEnd::Goal { steps_left: 5 }],
+            99.0,
+            &c0,
+        );
         let hit = advantages(&rewards, &values, &[StepEnd::Running, StepEnd::Terminated], 99.0, &c0);
         assert_eq!(goal, hit);
         // An episode that ended does not chain into the next one.
         let (adv, _) = advantages(&rewards, &values, &[StepEnd::Terminated, StepEnd::Running], 99.0, &c);
         assert!(close(adv[0], 1.0 + 0.5 * -8.0 - 10.0));
-        assert_eq!(StepEnd::of(true, true, false), StepEnd::Goal);
-        assert_eq!(StepEnd::of(false, false, true), StepEnd::Truncated);
+        assert_eq!(StepEnd::of(Some(4), true, false), StepEnd::Goal { steps_left: 4 });
+        assert_eq!(StepEnd::of(None, true, false), StepEnd::Terminated);
+        assert_eq!(StepEnd::of(None, false, true), StepEnd::Truncated);
+    }
+
+    #[test]
+    fn the_paper_objective_bootstraps_a_goal_with_the_alpha_stream_to_the_timeout() {
+        let c = PpoConfig {
+            gamma: 0.5,
+            gae_lambda: 1.0,
+            goal_value: 1.0,
+            goal_alpha_to_timeout: true,
+            ..PpoConfig::default()
+        };
+        let (rewards, values) = ([1.0, 2.0], [10.0, 20.0]);
+        // k steps of α = 0.6 at γ 0.5: 0.6 · (1 − 0.5^k) / 0.5.
+        for (k, stream) in [(0, 0.0), (1, 0.6), (3, 1.05), (10_000, 1.2)] {
+            let (_, ret) = advantages(
+                &rewards,
+                &values,
+                &[StepEnd::Running, StepEnd::Goal { steps_left: k }],
+                99.0,
+                &c,
+            );
+            let want = 2.0 + 0.5 * (1.0 + stream);
+            assert!(close(ret[1], want), "k {k}: {} vs {want}", ret[1]);
+        }
+        // Off, the steps left change nothing.
+        let off = PpoConfig {
+            goal_alpha_to_timeout: false,
+            ..c.clone()
+        };
+        let (_, ret) = advantages(
+            &rewards,
+            &values,
+            &[StepEnd::Running, StepEnd::Goal { steps_left: 3 }],
+            99.0,
+            &off,
+        );
+        assert!(close(ret[1], 2.5), "{}", ret[1]);
     }
 
     #[test]

@@ -65,8 +65,13 @@ pub(crate) struct Rollout {
 pub(crate) enum StepEnd {
     /// The episode goes on.
     Running,
-    /// The load reached the goal: bootstrapped with `goal_value`.
-    Goal,
+    /// The load reached the goal with this many control steps left to its
+    /// T_max: bootstrapped with `goal_value` (and, with
+    /// `goal_alpha_to_timeout`, the α those steps would pay).
+    Goal {
+        /// Control steps from the end to T_max.
+        steps_left: u64,
+    },
     /// A collision (or an abort): nothing follows.
     Terminated,
     /// The timeout: bootstrapped with the value of the state it ended in.
@@ -75,9 +80,9 @@ pub(crate) enum StepEnd {
 
 impl StepEnd {
     /// The end of a step from the training plane's flags.
-    pub(crate) fn of(goal: bool, terminated: bool, truncated: bool) -> Self {
+    pub(crate) fn of(goal: Option<u64>, terminated: bool, truncated: bool) -> Self {
         match (goal, terminated, truncated) {
-            (true, _, _) => Self::Goal,
+            (Some(steps_left), _, _) => Self::Goal { steps_left },
             (_, true, _) => Self::Terminated,
             (_, _, true) => Self::Truncated,
             _ => Self::Running,

@@ -45,6 +45,7 @@ struct EpisodeRows {
     reward: f32,
     end: Option<EndCause>,
     final_metrics: Option<pb::Metrics>,
+    steps_left: u64,
     seed: u64,
     tick: u64,
 }
@@ -66,6 +67,7 @@ fn episode_rows(e: &Episode, seed: u64, r: Option<&StepResult>) -> EpisodeRows {
         reward: r.map_or(0.0, |r| r.reward),
         end: r.and_then(|r| r.end),
         final_metrics: r.and_then(|r| r.final_metrics.as_ref().map(convert::metrics)),
+        steps_left: r.map_or(0, |r| r.steps_left),
         seed,
         tick: e.metrics().steps,
     }
@@ -106,6 +108,7 @@ fn batch_state(rows: Vec<EpisodeRows>, robots: usize) -> pb::BatchState {
                 episode: k as u32,
                 end: Some(convert::end_cause(end)),
                 final_metrics: r.final_metrics,
+                steps_left: r.steps_left,
             });
         }
     }

@@ -103,3 +103,23 @@ pub enum HostError {
     #[error("{0}")]
     Internal(String),
 }
+
+/// An episode that could not be built, as the request field it is about:
+/// the team size for a team the scenario has no room for, the config's own
+/// field path for a bad config, else the scenario.
+pub fn episode_refused(e: crate::world::EpisodeError) -> HostError {
+    use crate::world::map::MapError;
+    use crate::world::EpisodeError;
+    let (field, problem) = match e {
+        EpisodeError::InvalidConfig { field, problem } => (field, problem),
+        EpisodeError::Map(m @ (MapError::TooManyRobots { .. } | MapError::NoRobots)) => {
+            let text = m.to_string();
+            (
+                "robots".into(),
+                text.strip_prefix("robots: ").unwrap_or(&text).to_string(),
+            )
+        }
+        other => ("scenario".into(), other.to_string()),
+    };
+    HostError::InvalidArgument { field, problem }
+}

@@ -17,6 +17,8 @@ pub struct StepResult {
     pub end: Option<EndCause>,
     /// The ended episode's metrics.
     pub final_metrics: Option<EpisodeMetrics>,
+    /// Control steps from the end to the ended episode's T_max.
+    pub steps_left: u64,
 }
 
 /// A batch of training episodes.
@@ -30,10 +32,7 @@ pub struct TrainingBatch {
 }
 
 fn invalid(e: EpisodeError) -> HostError {
-    HostError::InvalidArgument {
-        field: "scenario".into(),
-        problem: e.to_string(),
-    }
+    super::episode_refused(e)
 }
 
 impl TrainingBatch {
@@ -162,6 +161,7 @@ impl TrainingBatch {
                 reward: outcome.reward,
                 end: outcome.end,
                 final_metrics: None,
+                steps_left: 0,
             });
         }
         let (template, seeds) = (&self.template, &self.seeds);
@@ -169,6 +169,7 @@ impl TrainingBatch {
             let mut r = results[i].clone();
             if let Some(seed) = reseed[i] {
                 r.final_metrics = Some(e.metrics());
+                r.steps_left = e.steps_left();
                 *e = Episode::new(EpisodeConfig {
                     seed,
                     ..template.clone()

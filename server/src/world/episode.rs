@@ -250,6 +250,27 @@ impl Episode {
             .validate()
             .map_err(|(f, p)| invalid((format!("scenario.{f}"), p)))?;
         config.sim.validate().map_err(invalid)?;
+        if let (Some(load), Some(goal)) = (config.scenario.load, config.scenario.goal) {
+            let d = Vec2::new(goal.x - load.x, goal.y - load.y).length();
+            if d < config.sim.goal_threshold {
+                return Err(invalid((
+                    "scenario.goal".into(),
+                    format!(
+                        "({}, {}) is {d:.2} m from the load's start, within the {} m success radius: the episode would end at once",
+                        goal.x, goal.y, config.sim.goal_threshold
+                    ),
+                )));
+            }
+        }
+        if config.scenario.goal.is_none() && config.scenario.min_goal_distance < config.sim.goal_threshold {
+            return Err(invalid((
+                "scenario.min_goal_distance".into(),
+                format!(
+                    "{} m is within the {} m success radius: a goal drawn that close would end the episode at once",
+                    config.scenario.min_goal_distance, config.sim.goal_threshold
+                ),
+            )));
+        }
         let mut dyn_rng = randomize::rng_for(config.seed, Stream::Dynamics);
         let robots: Vec<RobotDynamics> = (0..config.robots)
             .map(|_| RobotDynamics::draw(&mut dyn_rng, &config.randomization))
@@ -552,6 +573,13 @@ impl Episode {
     /// Episode time (s).
     pub fn time(&self) -> f32 {
         self.time
+    }
+
+    /// Whole control steps from now to T_max (0 at or past it).
+    pub fn steps_left(&self) -> u64 {
+        ((self.time_limit - self.time) / self.config.sim.control_dt)
+            .round()
+            .max(0.0) as u64
     }
 
     /// T_max (s).
