@@ -8,3 +8,4 @@ mod real_world;
 mod security;
 mod service;
 mod util;
+mod viewer;

@@ -41,6 +41,11 @@ pub struct ServerProcess {
     pub operator: String,
     /// Its trainer token.
     pub trainer: String,
+    /// Its viewer token.
+    pub viewer: String,
+    /// The web viewer's `http://127.0.0.1:PORT` (or https), when started
+    /// with `--http`.
+    pub http: Option<String>,
     /// Its folder (replays land in `replays/`).
     pub dir: PathBuf,
 }
@@ -62,11 +67,13 @@ impl ServerProcess {
         use std::io::BufRead;
         let operator = format!("op-{name}-{}", std::process::id());
         let trainer = format!("tr-{name}-{}", std::process::id());
+        let viewer = format!("vw-{name}-{}", std::process::id());
         let mut child = Command::new(env!("CARGO_BIN_EXE_towline"))
             .args(["serve", "--listen", listen, "--record-dir", "replays"])
             .args(extra)
             .env("TOWLINE_OPERATOR_TOKEN", &operator)
             .env("TOWLINE_TRAINER_TOKEN", &trainer)
+            .env("TOWLINE_VIEWER_TOKEN", &viewer)
             .current_dir(&dir)
             .stdout(std::process::Stdio::piped())
             .spawn()
@@ -76,6 +83,11 @@ impl ServerProcess {
         let first = lines.next().expect("a line").expect("text");
         let addr = first.split_whitespace().nth(4).expect("address").to_string();
         assert!(first.starts_with("towline server listening on"), "{first}");
+        let http = extra.contains(&"--http").then(|| {
+            let line = lines.next().expect("a line").expect("text");
+            let url = line.strip_prefix("web viewer on ").unwrap_or_else(|| panic!("{line}"));
+            url.to_string()
+        });
         // Keep draining stdout so the server never blocks on a full pipe.
         std::thread::spawn(move || for _ in lines {});
         Self {
@@ -86,6 +98,8 @@ impl ServerProcess {
             ),
             operator,
             trainer,
+            viewer,
+            http,
             dir,
         }
     }

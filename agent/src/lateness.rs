@@ -40,6 +40,15 @@ impl LatenessHistogram {
         samples.into_iter().for_each(|s| self.add(s));
     }
 
+    /// Adds every sample of `other`.
+    pub fn merge(&mut self, other: &Self) {
+        for (mine, theirs) in self.counts.iter_mut().zip(&other.counts) {
+            *mine = mine.saturating_add(*theirs);
+        }
+        self.total += other.total;
+        self.max_ms = self.max_ms.max(other.max_ms);
+    }
+
     /// Samples added.
     pub fn len(&self) -> usize {
         self.total as usize

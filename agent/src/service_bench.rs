@@ -725,3 +725,222 @@ mod tests {
         assert_eq!(u[0].stalled_ms_by_probe, vec![0.0, 0.0]);
     }
 }
+
+/// The web viewer's cost: the same real-time episodes with and without one
+/// browser's worth of watchers each (`towline bench viewer`).
+#[derive(Clone, Debug, Serialize)]
+pub struct ViewerBench {
+    /// Real-time 4-robot episodes at 10 Hz (robots idle: nothing drives
+    /// them, so none ends during the run).
+    pub episodes: usize,
+    /// Watchers in the watched phases: each streams one episode's frames
+    /// and lists the server every 2 s, as the page does.
+    pub watchers: usize,
+    /// Seconds per phase; phases alternate unwatched, watched.
+    pub seconds: f32,
+    /// Phase pairs run.
+    pub rounds: usize,
+    /// The server's CPU (% of one core) in each unwatched phase.
+    pub cpu_unwatched: Vec<f64>,
+    /// The server's CPU (% of one core) in each watched phase.
+    pub cpu_watched: Vec<f64>,
+    /// Median watched minus median unwatched, over the median unwatched (%).
+    pub added_cpu_percent: f64,
+    /// Frames each watcher received per second (median watcher).
+    pub frames_per_watcher_s: f64,
+    /// p99 tick lateness over every episode, unwatched phases (ms).
+    pub p99_unwatched_ms: f32,
+    /// p99 tick lateness over every episode, watched phases (ms).
+    pub p99_watched_ms: f32,
+    /// The machine's own p99 over the unwatched phases (ms).
+    pub machine_p99_unwatched_ms: f32,
+    /// The machine's own p99 over the watched phases (ms).
+    pub machine_p99_watched_ms: f32,
+}
+
+/// CPU seconds so far of this process's threads named `prefix…` (Linux;
+/// 0 elsewhere): utime + stime of /proc/self/task/*/stat at 100 ticks/s.
+fn threads_cpu_s(prefix: &str) -> f64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return 0.0;
+    };
+    let mut ticks = 0u64;
+    for t in tasks.flatten() {
+        let Ok(stat) = std::fs::read_to_string(t.path().join("stat")) else {
+            continue;
+        };
+        // "tid (comm) state …": comm may hold spaces; fields after it are plain.
+        let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else {
+            continue;
+        };
+        if !stat[open + 1..close].starts_with(prefix) {
+            continue;
+        }
+        let rest: Vec<&str> = stat[close + 2..].split_whitespace().collect();
+        // Fields 14 and 15 of stat are the 12th and 13th after the comm.
+        ticks += rest.get(11).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+        ticks += rest.get(12).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+    }
+    ticks as f64 / 100.0
+}
+
+/// One browser's worth of watching: episode `id`'s frame stream, and the
+/// listing every 2 s, until `stop`; the frames received.
+async fn watcher(
+    addr: std::net::SocketAddr,
+    token: String,
+    id: String,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+) -> usize {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let request = |path: &str| format!("GET {path} HTTP/1.1\r\nHost: bench\r\nAuthorization: Bearer {token}\r\n\r\n");
+    let Ok(mut stream) = tokio::net::TcpStream::connect(addr).await else {
+        return 0;
+    };
+    if stream
+        .write_all(request(&format!("/api/episodes/{id}/frames")).as_bytes())
+        .await
+        .is_err()
+    {
+        return 0;
+    }
+    let lister = {
+        let (request, stop) = (request("/api/episodes"), stop.clone());
+        tokio::spawn(async move {
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                if let Ok(mut s) = tokio::net::TcpStream::connect(addr).await {
+                    let _ = s
+                        .write_all(request.replace("\r\n\r\n", "\r\nConnection: close\r\n\r\n").as_bytes())
+                        .await;
+                    let mut sink = Vec::new();
+                    let _ = s.read_to_end(&mut sink).await;
+                }
+                tokio::time::sleep(Duration::from_secs(2)).await;
+            }
+        })
+    };
+    let mut frames = 0;
+    let mut buf = vec![0u8; 64 << 10];
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        match tokio::time::timeout(Duration::from_millis(200), stream.read(&mut buf)).await {
+            Ok(Ok(0)) | Ok(Err(_)) => break,
+            Ok(Ok(n)) => frames += buf[..n].windows(12).filter(|w| w == b"event: frame").count(),
+            Err(_) => {}
+        }
+    }
+    let _ = lister.await;
+    frames
+}
+
+/// Runs `episodes` real-time episodes on an in-process server with the web
+/// viewer, and alternates `rounds` times a phase of `seconds` without
+/// watchers and one with a watcher per episode. The server's CPU is its own
+/// runtime's threads alone: the watchers run on a runtime of their own.
+pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBench, Err> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .thread_name("towline-server")
+        .enable_all()
+        .build()?;
+    let watchers_rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name("towline-watcher")
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let server = start_server().await?;
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let http = listener.local_addr()?;
+        tokio::spawn(towline_server::web::serve(
+            Arc::clone(&server.host),
+            listener,
+            std::future::pending(),
+        ));
+        let mut ids = Vec::new();
+        for k in 0..episodes {
+            let config = EpisodeConfig::new(Scenario::named("u-turn")?, 4, k as u64);
+            let options = EpisodeOptions {
+                clock: ClockMode::RealTime,
+                ..EpisodeOptions::default()
+            };
+            ids.push(tokio::task::block_in_place(|| server.host.create_episode(config, options, false))?.id);
+        }
+        // Let every clock settle in before measuring.
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        let samples_so_far = |host: &Host| -> Vec<usize> {
+            ids.iter()
+                .map(|id| host.episode(*id).map_or(0, |e| e.lateness_samples().len()))
+                .collect()
+        };
+        let (mut cpu_unwatched, mut cpu_watched) = (Vec::new(), Vec::new());
+        let (mut late_unwatched, mut late_watched) = (LatenessHistogram::default(), LatenessHistogram::default());
+        let (mut machine_unwatched, mut machine_watched) = (LatenessHistogram::default(), LatenessHistogram::default());
+        let mut frame_rates = Vec::new();
+        for _ in 0..rounds {
+            for watched in [false, true] {
+                let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+                let clients: Vec<_> = if watched {
+                    ids.iter()
+                        .map(|id| {
+                            watchers_rt.spawn(watcher(
+                                http,
+                                server.tokens.viewer.clone(),
+                                id.to_string(),
+                                stop.clone(),
+                            ))
+                        })
+                        .collect()
+                } else {
+                    Vec::new()
+                };
+                // The watchers connect and get their first frames before the window.
+                tokio::time::sleep(Duration::from_millis(300)).await;
+                let before = samples_so_far(&server.host);
+                let probe = StallProbe::start();
+                let (cpu0, t0) = (threads_cpu_s("towline-server"), Instant::now());
+                tokio::time::sleep(Duration::from_secs_f32(seconds)).await;
+                let cpu = 100.0 * (threads_cpu_s("towline-server") - cpu0) / t0.elapsed().as_secs_f64();
+                let machine = probe.finish().0;
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                let (late, machine_all, cpus) = if watched {
+                    (&mut late_watched, &mut machine_watched, &mut cpu_watched)
+                } else {
+                    (&mut late_unwatched, &mut machine_unwatched, &mut cpu_unwatched)
+                };
+                cpus.push(cpu);
+                machine_all.merge(&machine);
+                for (id, from) in ids.iter().zip(before) {
+                    if let Ok(e) = server.host.episode(*id) {
+                        late.extend(e.lateness_samples().into_iter().skip(from));
+                    }
+                }
+                for c in clients {
+                    let frames = c.await.unwrap_or(0);
+                    frame_rates.push(frames as f64 / (f64::from(seconds) + 0.3));
+                }
+            }
+        }
+        for id in ids {
+            let _ = server.host.close_episode(id);
+        }
+        let median = |v: &[f64]| quantile(&mut v.to_vec(), 0.5);
+        let (a, b) = (median(&cpu_unwatched), median(&cpu_watched));
+        Ok(ViewerBench {
+            episodes,
+            watchers: episodes,
+            seconds,
+            rounds,
+            added_cpu_percent: 100.0 * (b - a) / a.max(1e-9),
+            frames_per_watcher_s: if frame_rates.is_empty() {
+                0.0
+            } else {
+                median(&frame_rates)
+            },
+            cpu_unwatched,
+            cpu_watched,
+            p99_unwatched_ms: late_unwatched.quantile(0.99),
+            p99_watched_ms: late_watched.quantile(0.99),
+            machine_p99_unwatched_ms: machine_unwatched.quantile(0.99),
+            machine_p99_watched_ms: machine_watched.quantile(0.99),
+        })
+    })
+}

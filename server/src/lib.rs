@@ -16,4 +16,5 @@ pub mod grpc;
 pub mod host;
 pub mod mocap;
 pub mod serve_cli;
+pub mod web;
 pub mod world;

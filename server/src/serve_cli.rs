@@ -23,6 +23,14 @@ pub struct ServeArgs {
     /// Trainer token (training plane); generated and printed when unset.
     #[arg(long, env = "TOWLINE_TRAINER_TOKEN", hide_env_values = true)]
     pub trainer_token: Option<String>,
+    /// Viewer token (watch only: lists and watches episodes and batches over
+    /// gRPC and the web viewer); generated and printed when unset.
+    #[arg(long, env = "TOWLINE_VIEWER_TOKEN", hide_env_values = true)]
+    pub viewer_token: Option<String>,
+    /// Also serve the web viewer on this address (HTTP, or HTTPS with the
+    /// TLS flags): live episodes and training batches drawn in a browser.
+    #[arg(long)]
+    pub http: Option<SocketAddr>,
     /// Folder for replay files of recorded episodes.
     #[arg(long, default_value = "replays")]
     pub record_dir: PathBuf,
@@ -94,6 +102,7 @@ pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Syn
                 .clone()
                 .unwrap_or_else(|| generated.operator.clone()),
             trainer: args.trainer_token.clone().unwrap_or_else(|| generated.trainer.clone()),
+            viewer: args.viewer_token.clone().unwrap_or_else(|| generated.viewer.clone()),
         };
         let limits = Limits {
             max_episodes: args.max_episodes,
@@ -123,6 +132,23 @@ pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Syn
             "towline server listening on {addr}{}",
             if tls.is_some() { " (TLS only)" } else { "" }
         );
+        if let Some(http) = args.http {
+            let listener = tokio::net::TcpListener::bind(http)
+                .await
+                .map_err(|e| format!("--http {http}: {e}"))?;
+            let at = listener.local_addr()?;
+            match (&args.tls_cert, &args.tls_key) {
+                (Some(cert), Some(key)) => {
+                    let config = crate::web::tls_config(&std::fs::read(cert)?, &std::fs::read(key)?)?;
+                    println!("web viewer on https://{at}");
+                    tokio::spawn(crate::web::serve_tls(Arc::clone(&host), listener, config));
+                }
+                _ => {
+                    println!("web viewer on http://{at}");
+                    tokio::spawn(crate::web::serve(Arc::clone(&host), listener, std::future::pending()));
+                }
+            }
+        }
         if let Some(real) = host.real_world() {
             println!(
                 "real world over zenoh ({} robots; listening on {:?}, connecting to {:?})",
@@ -136,6 +162,9 @@ pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Syn
         }
         if args.trainer_token.is_none() {
             println!("trainer token: {}", tokens.trainer);
+        }
+        if args.viewer_token.is_none() {
+            println!("viewer token: {}", tokens.viewer);
         }
         grpc::serve(host, listener, tls, shutdown_signal()).await?;
         println!("towline server stopped");

@@ -64,6 +64,22 @@ pub enum BenchKind {
         #[arg(long, default_value = "out/bench")]
         out: std::path::PathBuf,
     },
+    /// The web viewer's cost: real-time episodes with and without a watcher
+    /// each (one browser's worth: the frame stream and the listing).
+    Viewer {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Real-time 4-robot episodes, one watcher each in the watched phases.
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        /// Seconds per phase.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f32,
+        /// Pairs of phases (unwatched, watched), alternating.
+        #[arg(long, default_value_t = 3)]
+        rounds: usize,
+    },
     /// World stepping, observations, map generation and batched stepping.
     World {
         /// Print JSON instead of a table.
@@ -216,6 +232,45 @@ pub fn run(args: BenchArgs) -> Result<()> {
             let png = out.join("inference.png");
             crate::curves::write_panels(&png, "robots", &panels)?;
             println!("written: {}, inference.md, inference.json", png.display());
+            Ok(())
+        }
+        BenchKind::Viewer {
+            json,
+            episodes,
+            seconds,
+            rounds,
+        } => {
+            let b = towline_agent::service_bench::viewer(episodes, seconds, rounds).map_err(|e| anyhow::anyhow!(e))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&b)?);
+                return Ok(());
+            }
+            let cpu = |v: &[f64]| v.iter().map(|c| format!("{c:.1}")).collect::<Vec<_>>().join(", ");
+            println!(
+                "{} real-time 4-robot episodes at 10 Hz, phases of {} s alternating, {} rounds",
+                b.episodes, b.seconds, b.rounds
+            );
+            println!(
+                "| phase | server CPU, % of one core | p99 tick lateness ms | machine p99 ms |
+|---|---|---|---|"
+            );
+            println!(
+                "| no watchers | {} | {:.2} | {:.2} |",
+                cpu(&b.cpu_unwatched),
+                b.p99_unwatched_ms,
+                b.machine_p99_unwatched_ms
+            );
+            println!(
+                "| {} watchers | {} | {:.2} | {:.2} |",
+                b.watchers,
+                cpu(&b.cpu_watched),
+                b.p99_watched_ms,
+                b.machine_p99_watched_ms
+            );
+            println!(
+                "watchers add {:.1} % to the server's CPU (medians); each received {:.1} frames/s",
+                b.added_cpu_percent, b.frames_per_watcher_s
+            );
             Ok(())
         }
         BenchKind::World { json, seconds } => {

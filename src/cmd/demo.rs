@@ -53,6 +53,17 @@ pub struct DemoArgs {
     /// Also write robot 0's three ego grids at the start as a picture.
     #[arg(long)]
     pub grids: bool,
+    /// Serve the live web viewer here while the demo runs (a free port
+    /// when this one is taken); the demo prints the page's address.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub http: std::net::SocketAddr,
+    /// Do not serve the web viewer.
+    #[arg(long)]
+    pub no_http: bool,
+    /// After the episode ends, keep the viewer (and the episode's replay in
+    /// it) up until Ctrl-C.
+    #[arg(long)]
+    pub linger: bool,
 }
 
 /// A scheduled event.
@@ -154,7 +165,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
         // 1. A server on a free loopback port, recording into the output folder.
-        let server = super::embedded::Embedded::start(Some(args.out.clone())).await?;
+        let mut server = super::embedded::Embedded::start(Some(args.out.clone())).await?;
+        let viewer = if args.no_http {
+            None
+        } else {
+            Some(server.serve_viewer(args.http).await?)
+        };
         let tokens = server.tokens.clone();
         let url = format!("http://{}", server.addr);
         let channel = Channel::from_shared(url.clone())?
@@ -203,6 +219,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
         );
         if args.sample {
             println!("commands sampled from the policy's Gaussian, seeded from the episode seed");
+        }
+        if let Some(addr) = viewer {
+            println!(
+                "watch it live: http://{addr}/#token={}&episode={}",
+                tokens.viewer, created.episode_id
+            );
         }
         if args.grids {
             let local = Episode::new(config.clone())?;
@@ -292,6 +314,13 @@ pub fn run(args: DemoArgs) -> Result<()> {
             if !status.is_some_and(|s| s.success()) {
                 failed.push((robot, status));
             }
+        }
+        if let (true, Some(addr)) = (args.linger, viewer) {
+            println!(
+                "the viewer stays up (the replay: http://{addr}/#token={}&replay={}); Ctrl-C stops it",
+                tokens.viewer, created.episode_id
+            );
+            let _ = tokio::signal::ctrl_c().await;
         }
         server.stop().await;
 

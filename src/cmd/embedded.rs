@@ -23,6 +23,7 @@ pub struct Embedded {
     pub tokens: ServerTokens,
     stop: tokio::sync::oneshot::Sender<()>,
     task: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+    viewer: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
 }
 
 impl Embedded {
@@ -42,13 +43,36 @@ impl Embedded {
             tokens,
             stop,
             task,
+            viewer: None,
         })
+    }
+
+    /// Also serves the web viewer on `addr`, or on a free loopback port
+    /// when `addr` is taken; the address it listens on.
+    pub async fn serve_viewer(&mut self, addr: SocketAddr) -> Result<SocketAddr> {
+        let listener = match tokio::net::TcpListener::bind(addr).await {
+            Ok(l) => l,
+            Err(_) => tokio::net::TcpListener::bind((addr.ip(), 0))
+                .await
+                .with_context(|| format!("--http {addr}"))?,
+        };
+        let bound = listener.local_addr()?;
+        let host = self.host.clone();
+        self.viewer = Some(tokio::spawn(towline_server::web::serve(
+            host,
+            listener,
+            std::future::pending(),
+        )));
+        Ok(bound)
     }
 
     /// Stops serving and waits for the server to wind down.
     pub async fn stop(self) {
         let _ = self.stop.send(());
         let _ = self.task.await;
+        if let Some(viewer) = self.viewer {
+            viewer.abort();
+        }
     }
 }
 

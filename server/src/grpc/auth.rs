@@ -49,7 +49,7 @@ pub fn plane(
         };
         let allowed = matches!(
             (plane, principal),
-            (Plane::Control, Principal::Operator)
+            (Plane::Control, Principal::Operator | Principal::Viewer)
                 | (Plane::Training, Principal::Trainer)
                 | (Plane::Seat, Principal::Seat(_))
         );
@@ -57,6 +57,7 @@ pub fn plane(
             let who = match principal {
                 Principal::Operator => "an operator credential",
                 Principal::Trainer => "a trainer credential",
+                Principal::Viewer => "a viewer credential",
                 Principal::Seat(_) => "a seat credential",
             };
             return Err(Status::permission_denied(format!(
@@ -65,6 +66,17 @@ pub fn plane(
         }
         req.extensions_mut().insert(principal);
         Ok(req)
+    }
+}
+
+/// Refuses a viewer on a control call that changes something: the viewer
+/// credential lists, gets and watches only.
+pub fn require_operator<T>(req: &Request<T>) -> Result<(), Status> {
+    match req.extensions().get::<Principal>() {
+        Some(Principal::Viewer) => Err(Status::permission_denied(
+            "a viewer credential only lists, gets and watches episodes",
+        )),
+        _ => Ok(()),
     }
 }
 

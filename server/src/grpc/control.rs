@@ -9,7 +9,7 @@ use tonic::{Request, Response, Status};
 use towline_proto::v1 as pb;
 use towline_proto::v1::control_server::Control;
 
-use super::{convert, to_status};
+use super::{auth, convert, to_status};
 use crate::host::hosted::{ClockMode, EpisodeOptions};
 use crate::host::registry::Host;
 use crate::host::EpisodeId;
@@ -51,6 +51,7 @@ impl Control for ControlService {
         &self,
         req: Request<pb::CreateEpisodeRequest>,
     ) -> Result<Response<pb::CreateEpisodeResponse>, Status> {
+        auth::require_operator(&req)?;
         let r = req.into_inner();
         let (name, json) = match &r.scenario {
             Some(pb::create_episode_request::Scenario::ScenarioName(n)) => (Some(n.as_str()), None),
@@ -137,6 +138,7 @@ impl Control for ControlService {
         &self,
         req: Request<pb::CloseEpisodeRequest>,
     ) -> Result<Response<pb::CloseEpisodeResponse>, Status> {
+        auth::require_operator(&req)?;
         let id = episode_id(&req.get_ref().episode_id)?;
         let e = self.host.close_episode(id).map_err(to_status)?;
         Ok(Response::new(pb::CloseEpisodeResponse {
@@ -148,6 +150,7 @@ impl Control for ControlService {
         &self,
         req: Request<pb::InjectEventRequest>,
     ) -> Result<Response<pb::InjectEventResponse>, Status> {
+        auth::require_operator(&req)?;
         let r = req.into_inner();
         let id = episode_id(&r.episode_id)?;
         use pb::inject_event_request::Event as E;
@@ -186,36 +189,9 @@ impl Control for ControlService {
     async fn watch(&self, req: Request<pb::WatchRequest>) -> Result<Response<Self::WatchStream>, Status> {
         let id = episode_id(&req.get_ref().episode_id)?;
         let e = self.host.episode(id).map_err(to_status)?;
-        let (latest, mut rx) = e.subscribe();
-        let (tx, out) = tokio::sync::mpsc::channel(16);
-        tokio::spawn(async move {
-            let mut last_tick = None;
-            if let Some(f) = latest {
-                last_tick = Some(f.tick);
-                let done = f.end.is_some();
-                if tx.send(Ok(convert::frame(&f))).await.is_err() || done {
-                    return;
-                }
-            }
-            loop {
-                match rx.recv().await {
-                    Ok(f) => {
-                        if last_tick.is_some_and(|t| f.tick <= t && f.end.is_none()) {
-                            continue;
-                        }
-                        last_tick = Some(f.tick);
-                        let done = f.end.is_some();
-                        if tx.send(Ok(convert::frame(&f))).await.is_err() || done {
-                            return;
-                        }
-                    }
-                    Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
-                    Err(tokio::sync::broadcast::error::RecvError::Closed) => return,
-                }
-            }
-        });
-        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(
-            out,
-        ))))
+        let frames = tokio_stream::wrappers::ReceiverStream::new(e.watch());
+        Ok(Response::new(Box::pin(tokio_stream::StreamExt::map(frames, |f| {
+            Ok(convert::frame(&f))
+        }))))
     }
 }

@@ -1,5 +1,5 @@
 //! Credentials: an operator token (control plane), a trainer token (training
-//! plane) and one token per robot seat, each of 128 random bits from the
+//! plane), a viewer token (watching only) and one token per robot seat, each of 128 random bits from the
 //! operating system, written as 32 hex digits.
 
 use super::EpisodeId;
@@ -51,6 +51,8 @@ pub enum Principal {
     Operator,
     /// The trainer: the training plane.
     Trainer,
+    /// A viewer: watches episodes and batches, changes nothing.
+    Viewer,
     /// One robot's seat.
     Seat(SeatIdentity),
 }

@@ -405,6 +405,41 @@ impl HostedEpisode {
         (s.latest.clone(), self.frames.subscribe())
     }
 
+    /// The episode's frames for one watcher: the latest at once, then each
+    /// new tick's, ending after the final frame. A watcher that falls behind
+    /// skips to the newest frames instead of slowing the episode.
+    pub fn watch(&self) -> tokio::sync::mpsc::Receiver<Arc<Frame>> {
+        let (latest, mut rx) = self.subscribe();
+        let (tx, out) = tokio::sync::mpsc::channel(16);
+        tokio::spawn(async move {
+            let mut last_tick = None;
+            if let Some(f) = latest {
+                last_tick = Some(f.tick);
+                let done = f.end.is_some();
+                if tx.send(f).await.is_err() || done {
+                    return;
+                }
+            }
+            loop {
+                match rx.recv().await {
+                    Ok(f) => {
+                        if last_tick.is_some_and(|t| f.tick <= t && f.end.is_none()) {
+                            continue;
+                        }
+                        last_tick = Some(f.tick);
+                        let done = f.end.is_some();
+                        if tx.send(f).await.is_err() || done {
+                            return;
+                        }
+                    }
+                    Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                    Err(broadcast::error::RecvError::Closed) => return,
+                }
+            }
+        });
+        out
+    }
+
     /// A summary of the episode.
     pub fn info(&self) -> EpisodeInfo {
         let s = self.lock();
@@ -429,6 +464,27 @@ impl HostedEpisode {
             metrics: s.episode.metrics(),
             lateness_ms: (q(0.5), q(0.99), l.last().copied().unwrap_or(0.0)),
         }
+    }
+
+    /// The map as the episode now sees it: arena, walls, obstacles, goal and
+    /// the load's planned path (replanned after a push, say).
+    pub fn map(&self) -> crate::world::map::MapInstance {
+        self.lock().episode.map().clone()
+    }
+
+    /// The episode's configuration (its simulation constants among them).
+    pub fn config(&self) -> crate::world::EpisodeConfig {
+        self.lock().episode.config().clone()
+    }
+
+    /// Robot `robot`'s latest own observation (vector and ego grids).
+    pub fn observation(&self, robot: RobotId) -> Option<crate::world::observe::Observation> {
+        self.lock()
+            .episode
+            .observations()
+            .iter()
+            .find(|o| o.robot == robot)
+            .cloned()
     }
 
     /// The episode's time limit T_max (s of simulated time).

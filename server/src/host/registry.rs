@@ -44,21 +44,25 @@ impl Default for Limits {
     }
 }
 
-/// The operator's and the trainer's tokens.
+/// The operator's, the trainer's and the viewer's tokens.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ServerTokens {
     /// Opens the control plane.
     pub operator: String,
     /// Opens the training plane.
     pub trainer: String,
+    /// Watches only: lists, gets and watches episodes and training batches
+    /// (gRPC and the web viewer), never creates, commands, closes or trains.
+    pub viewer: String,
 }
 
 impl ServerTokens {
-    /// Fresh random tokens for both.
+    /// Fresh random tokens for all three.
     pub fn generate() -> Self {
         Self {
             operator: new_token(),
             trainer: new_token(),
+            viewer: new_token(),
         }
     }
 }
@@ -145,6 +149,9 @@ impl Host {
         if tokens_equal(token, &self.tokens.trainer) {
             return Ok(Principal::Trainer);
         }
+        if tokens_equal(token, &self.tokens.viewer) {
+            return Ok(Principal::Viewer);
+        }
         self.lock()
             .seats
             .get(token)
@@ -161,10 +168,7 @@ impl Host {
         record: bool,
     ) -> Result<CreatedEpisode, HostError> {
         let episode = match &self.real {
-            None => Episode::new(config).map_err(|e| HostError::InvalidArgument {
-                field: "scenario".into(),
-                problem: e.to_string(),
-            })?,
+            None => Episode::new(config).map_err(super::episode_refused)?,
             Some(real) => {
                 let n = real.config.robots.len();
                 if config.robots != n {
@@ -294,6 +298,13 @@ impl Host {
             .get(&id)
             .cloned()
             .ok_or_else(|| HostError::NotFound(format!("batch_id: {id} not found")))
+    }
+
+    /// Every training batch, in id order.
+    pub fn batches(&self) -> Vec<(BatchId, Arc<tokio::sync::Mutex<TrainingBatch>>)> {
+        let mut v: Vec<_> = self.lock().batches.iter().map(|(id, b)| (*id, Arc::clone(b))).collect();
+        v.sort_by_key(|(id, _)| id.0);
+        v
     }
 
     /// Frees a batch.
