@@ -672,9 +672,64 @@ fn tls_only_server_refuses_plaintext_and_serves_tls_agents() {
     let server = ServerProcess::start_in(
         dir.clone(),
         "tls",
-        &["--tls-cert", "server.pem", "--tls-key", "server.key"],
+        &[
+            "--tls-cert",
+            "server.pem",
+            "--tls-key",
+            "server.key",
+            "--http",
+            "127.0.0.1:0",
+        ],
     );
     assert!(server.url.starts_with("https://"));
+    // The web viewer serves HTTPS with the same certificate: a client that
+    // trusts the CA gets the listing; plain HTTP on its port gets nothing.
+    let viewer = server.http.clone().expect("the viewer's address");
+    let addr = viewer.strip_prefix("https://").expect("an https viewer").to_string();
+    let mut s_client = std::process::Command::new("openssl")
+        .args([
+            "s_client",
+            "-connect",
+            &addr,
+            "-CAfile",
+            "ca.pem",
+            "-verify_return_error",
+            "-quiet",
+        ])
+        .current_dir(&dir)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("openssl s_client");
+    {
+        use std::io::Write;
+        let mut stdin = s_client.stdin.take().expect("stdin");
+        write!(
+            stdin,
+            "GET /api/episodes HTTP/1.1\r\nHost: localhost\r\nAuthorization: Bearer {}\r\nConnection: close\r\n\r\n",
+            server.viewer
+        )
+        .expect("request");
+    }
+    let reply = s_client.wait_with_output().expect("s_client");
+    let reply = String::from_utf8_lossy(&reply.stdout);
+    assert!(reply.starts_with("HTTP/1.1 200"), "{reply}");
+    assert!(reply.contains(r#"{"episodes":[],"batches":[]}"#), "{reply}");
+    {
+        use std::io::{Read, Write};
+        let mut plain = std::net::TcpStream::connect(&addr).expect("connect");
+        plain
+            .set_read_timeout(Some(std::time::Duration::from_secs(5)))
+            .expect("timeout");
+        let _ = plain.write_all(b"GET /api/episodes HTTP/1.1\r\nHost: x\r\n\r\n");
+        let mut got = Vec::new();
+        let _ = plain.read_to_end(&mut got);
+        assert!(
+            !String::from_utf8_lossy(&got).contains("200 OK"),
+            "plain HTTP was served"
+        );
+    }
     rt().block_on(async {
         // Plaintext to a TLS-only server fails.
         let plain = server.url.replace("https://", "http://");
