@@ -33,6 +33,24 @@ pub trait Policy: Send {
     fn act(&mut self, observation: &Observation, hidden: &[f32]) -> PolicyOutput;
 }
 
+/// A robot that never moves: a zero command every step (a stand-in where
+/// a seat must answer but nothing should drive the robot).
+pub struct Idle;
+
+impl Policy for Idle {
+    fn initial_hidden(&self) -> Vec<f32> {
+        Vec::new()
+    }
+
+    fn act(&mut self, _: &Observation, _: &[f32]) -> PolicyOutput {
+        PolicyOutput {
+            command: Twist::default(),
+            std: [0.0; 3],
+            hidden: Vec::new(),
+        }
+    }
+}
+
 /// The range of each action dimension (forward, lateral, yaw rate) in
 /// units of the robot's limits; [`action_to_twist`] clips to it.
 pub const ACTION_LOW: [f32; 3] = [-0.5, -1.0, -1.0];

@@ -730,8 +730,9 @@ mod tests {
 /// browser's worth of watchers each (`towline bench viewer`).
 #[derive(Clone, Debug, Serialize)]
 pub struct ViewerBench {
-    /// Real-time 4-robot episodes at 10 Hz (robots idle: nothing drives
-    /// them, so none ends during the run).
+    /// Real-time 4-robot u-turn episodes at 10 Hz, each seat answered by a
+    /// client that keeps its robot still, their time limit an hour (so none
+    /// ends during the run).
     pub episodes: usize,
     /// Watchers in the watched phases: each streams one episode's frames
     /// and lists the server every 2 s, as the page does.
@@ -804,16 +805,39 @@ async fn watcher(
     {
         return 0;
     }
+    // The listing on one kept-alive connection, as a browser reuses one.
     let lister = {
         let (request, stop) = (request("/api/episodes"), stop.clone());
         tokio::spawn(async move {
+            let Ok(mut s) = tokio::net::TcpStream::connect(addr).await else {
+                return;
+            };
+            let mut buf = vec![0u8; 64 << 10];
             while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                if let Ok(mut s) = tokio::net::TcpStream::connect(addr).await {
-                    let _ = s
-                        .write_all(request.replace("\r\n\r\n", "\r\nConnection: close\r\n\r\n").as_bytes())
-                        .await;
-                    let mut sink = Vec::new();
-                    let _ = s.read_to_end(&mut sink).await;
+                if s.write_all(request.as_bytes()).await.is_err() {
+                    return;
+                }
+                // One response: its headers, then Content-Length bytes.
+                let mut got = Vec::new();
+                let complete = |got: &[u8]| -> bool {
+                    let text = String::from_utf8_lossy(got);
+                    let Some((head, body)) = text.split_once("\r\n\r\n") else {
+                        return false;
+                    };
+                    let length = head
+                        .lines()
+                        .find_map(|l| {
+                            l.strip_prefix("content-length: ")
+                                .and_then(|v| v.trim().parse::<usize>().ok())
+                        })
+                        .unwrap_or(0);
+                    body.len() >= length
+                };
+                while !complete(&got) {
+                    match s.read(&mut buf).await {
+                        Ok(0) | Err(_) => return,
+                        Ok(n) => got.extend_from_slice(&buf[..n]),
+                    }
                 }
                 tokio::time::sleep(Duration::from_secs(2)).await;
             }
@@ -833,7 +857,8 @@ async fn watcher(
 }
 
 /// Runs `episodes` real-time episodes on an in-process server with the web
-/// viewer, and alternates `rounds` times a phase of `seconds` without
+/// viewer (their seats answered on `agents_rt` with zero commands), and
+/// alternates `rounds` times a phase of `seconds` without
 /// watchers and one with a watcher per episode. The server's CPU is its own
 /// runtime's threads alone: the watchers run on a runtime of their own.
 pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBench, Err> {
@@ -846,6 +871,12 @@ pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBenc
         .thread_name("towline-watcher")
         .enable_all()
         .build()?;
+    // The seat clients stand in for agent processes: off the server's threads.
+    let agents_rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name("towline-agents")
+        .enable_all()
+        .build()?;
     rt.block_on(async {
         let server = start_server().await?;
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
@@ -856,13 +887,29 @@ pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBenc
             std::future::pending(),
         ));
         let mut ids = Vec::new();
+        let mut seats = Vec::new();
         for k in 0..episodes {
-            let config = EpisodeConfig::new(Scenario::named("u-turn")?, 4, k as u64);
+            let mut config = EpisodeConfig::new(Scenario::named("u-turn")?, 4, k as u64);
+            // An hour's time limit: none times out during the run.
+            config.sim.timeout_offset = 3600.0;
             let options = EpisodeOptions {
                 clock: ClockMode::RealTime,
                 ..EpisodeOptions::default()
             };
-            ids.push(tokio::task::block_in_place(|| server.host.create_episode(config, options, false))?.id);
+            let created = tokio::task::block_in_place(|| server.host.create_episode(config, options, false))?;
+            ids.push(created.id);
+            for (_, token) in created.seats {
+                let cfg = SeatConfig {
+                    server: server.url.clone(),
+                    token,
+                    reconnect: false,
+                    give_up_after: Duration::from_secs(1),
+                    tls_ca: None,
+                };
+                seats.push(agents_rt.spawn(async move {
+                    let _ = run_seat(&cfg, &mut crate::policy::Idle).await;
+                }));
+            }
         }
         // Let every clock settle in before measuring.
         tokio::time::sleep(Duration::from_secs(1)).await;
@@ -919,8 +966,18 @@ pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBenc
                 }
             }
         }
+        let ended = ids
+            .iter()
+            .filter(|id| server.host.episode(**id).map_or(true, |e| e.ended()))
+            .count();
+        if ended > 0 {
+            return Err(format!("{ended} of the {episodes} episodes ended during the run").into());
+        }
         for id in ids {
             let _ = server.host.close_episode(id);
+        }
+        for s in seats {
+            let _ = s.await;
         }
         let median = |v: &[f64]| quantile(&mut v.to_vec(), 0.5);
         let (a, b) = (median(&cpu_unwatched), median(&cpu_watched));

@@ -144,7 +144,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
                 // made stands still rather than silently running another policy.
                 Err(e) => {
                     eprintln!("towline: warning: {e}: this robot stands still");
-                    Box::new(Idle)
+                    Box::new(towline_agent::policy::Idle)
                 }
             };
         }
@@ -387,27 +387,6 @@ fn decentralized(
         server.stop().await;
         Ok(metrics.into_iter().flatten().collect())
     })
-}
-
-/// A robot that never moves.
-struct Idle;
-
-impl towline_agent::policy::Policy for Idle {
-    fn initial_hidden(&self) -> Vec<f32> {
-        Vec::new()
-    }
-
-    fn act(
-        &mut self,
-        _: &towline_server::world::observe::Observation,
-        _: &[f32],
-    ) -> towline_agent::policy::PolicyOutput {
-        towline_agent::policy::PolicyOutput {
-            command: Default::default(),
-            std: [0.0; 3],
-            hidden: Vec::new(),
-        }
-    }
 }
 
 /// Writes `bytes` to `path` through a temporary file and a rename.

@@ -189,8 +189,7 @@ impl Control for ControlService {
     async fn watch(&self, req: Request<pb::WatchRequest>) -> Result<Response<Self::WatchStream>, Status> {
         let id = episode_id(&req.get_ref().episode_id)?;
         let e = self.host.episode(id).map_err(to_status)?;
-        let frames = tokio_stream::wrappers::ReceiverStream::new(e.watch());
-        Ok(Response::new(Box::pin(tokio_stream::StreamExt::map(frames, |f| {
+        Ok(Response::new(Box::pin(tokio_stream::StreamExt::map(e.watch(), |f| {
             Ok(convert::frame(&f))
         }))))
     }

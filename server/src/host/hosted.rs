@@ -143,8 +143,6 @@ pub struct EpisodeInfo {
     pub end: Option<HostEnd>,
     /// Metrics so far.
     pub metrics: EpisodeMetrics,
-    /// Real-time tick lateness so far: (p50, p99, max) in ms.
-    pub lateness_ms: (f32, f32, f32),
 }
 
 struct LastCommand {
@@ -179,6 +177,55 @@ struct State {
 const WARM_UP_TICKS: u64 = 10;
 /// Most real-time lateness samples kept per episode.
 const LATENESS_SAMPLES: usize = 100_000;
+
+/// One watcher's frames of an episode ([`HostedEpisode::watch`]): read
+/// straight from the episode's broadcast, no task or queue of its own.
+pub struct FrameStream {
+    latest: Option<Arc<Frame>>,
+    rx: tokio_stream::wrappers::BroadcastStream<Arc<Frame>>,
+    last_tick: Option<u64>,
+    done: bool,
+}
+
+impl FrameStream {
+    fn emit(&mut self, f: Arc<Frame>) -> std::task::Poll<Option<Arc<Frame>>> {
+        self.last_tick = Some(f.tick);
+        self.done = f.end.is_some();
+        std::task::Poll::Ready(Some(f))
+    }
+}
+
+impl tokio_stream::Stream for FrameStream {
+    type Item = Arc<Frame>;
+
+    fn poll_next(
+        self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Arc<Frame>>> {
+        use std::task::Poll;
+        let this = self.get_mut();
+        if this.done {
+            return Poll::Ready(None);
+        }
+        if let Some(f) = this.latest.take() {
+            return this.emit(f);
+        }
+        loop {
+            match std::pin::Pin::new(&mut this.rx).poll_next(cx) {
+                Poll::Pending => return Poll::Pending,
+                Poll::Ready(None) => return Poll::Ready(None),
+                // Lagged: the frames missed are gone; the next one follows.
+                Poll::Ready(Some(Err(_))) => continue,
+                Poll::Ready(Some(Ok(f))) => {
+                    if this.last_tick.is_some_and(|t| f.tick <= t && f.end.is_none()) {
+                        continue;
+                    }
+                    return this.emit(f);
+                }
+            }
+        }
+    }
+}
 
 /// One hosted episode.
 pub struct HostedEpisode {
@@ -408,50 +455,20 @@ impl HostedEpisode {
     /// The episode's frames for one watcher: the latest at once, then each
     /// new tick's, ending after the final frame. A watcher that falls behind
     /// skips to the newest frames instead of slowing the episode.
-    pub fn watch(&self) -> tokio::sync::mpsc::Receiver<Arc<Frame>> {
-        let (latest, mut rx) = self.subscribe();
-        let (tx, out) = tokio::sync::mpsc::channel(16);
-        tokio::spawn(async move {
-            let mut last_tick = None;
-            if let Some(f) = latest {
-                last_tick = Some(f.tick);
-                let done = f.end.is_some();
-                if tx.send(f).await.is_err() || done {
-                    return;
-                }
-            }
-            loop {
-                match rx.recv().await {
-                    Ok(f) => {
-                        if last_tick.is_some_and(|t| f.tick <= t && f.end.is_none()) {
-                            continue;
-                        }
-                        last_tick = Some(f.tick);
-                        let done = f.end.is_some();
-                        if tx.send(f).await.is_err() || done {
-                            return;
-                        }
-                    }
-                    Err(broadcast::error::RecvError::Lagged(_)) => continue,
-                    Err(broadcast::error::RecvError::Closed) => return,
-                }
-            }
-        });
-        out
+    pub fn watch(&self) -> FrameStream {
+        let (latest, rx) = self.subscribe();
+        FrameStream {
+            latest,
+            rx: tokio_stream::wrappers::BroadcastStream::new(rx),
+            last_tick: None,
+            done: false,
+        }
     }
 
-    /// A summary of the episode.
+    /// A summary of the episode (cheap: it holds the episode's lock only to
+    /// copy a few fields; lateness figures come from [`Self::lateness_samples`]).
     pub fn info(&self) -> EpisodeInfo {
         let s = self.lock();
-        let mut l = s.lateness_ms.clone();
-        l.sort_by(f32::total_cmp);
-        let q = |f: f32| {
-            if l.is_empty() {
-                0.0
-            } else {
-                l[((l.len() - 1) as f32 * f) as usize]
-            }
-        };
         EpisodeInfo {
             id: self.id,
             scenario: self.scenario.clone(),
@@ -462,7 +479,6 @@ impl HostedEpisode {
             connected: s.seats.iter().filter(|x| x.connected).map(|x| x.robot).collect(),
             end: s.end.clone(),
             metrics: s.episode.metrics(),
-            lateness_ms: (q(0.5), q(0.99), l.last().copied().unwrap_or(0.0)),
         }
     }
 

@@ -11,17 +11,15 @@ pub mod view;
 
 use std::convert::Infallible;
 use std::sync::Arc;
-use std::time::Duration;
 
 use axum::body::Bytes;
 use axum::extract::{Path, State};
 use axum::http::{header, HeaderMap, StatusCode};
-use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::sse::{Event, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use serde::Serialize;
-use tokio_stream::wrappers::ReceiverStream;
 
 use crate::host::credentials::Principal;
 use crate::host::registry::Host;
@@ -183,11 +181,11 @@ async fn frames(
 ) -> Result<Sse<impl tokio_stream::Stream<Item = Result<Event, Infallible>>>, ApiError> {
     authorize(&host, &headers)?;
     let e = host.episode(episode_id(&id)?)?;
-    let frames = tokio_stream::StreamExt::map(ReceiverStream::new(e.watch()), |f| {
+    let frames = tokio_stream::StreamExt::map(e.watch(), |f| {
         let json = serde_json::to_string(&ViewFrame::from_frame(&f)).unwrap_or_else(|_| "{}".into());
         Ok(Event::default().event("frame").data(json))
     });
-    Ok(Sse::new(frames).keep_alive(KeepAlive::new().interval(Duration::from_secs(5))))
+    Ok(Sse::new(frames))
 }
 
 async fn grids(
