@@ -97,3 +97,16 @@ pub async fn watch(
         .expect("watch")
         .into_inner()
 }
+
+/// Reads `watch` to its final frame and returns it.
+pub async fn final_frame(watch: &mut tonic::Streaming<pb::WatchFrame>) -> pb::WatchFrame {
+    let mut last = None;
+    while let Some(f) = watch.message().await.expect("frame") {
+        let done = f.end.is_some();
+        last = Some(f);
+        if done {
+            break;
+        }
+    }
+    last.expect("frames")
+}

@@ -41,7 +41,11 @@ fn real_config(dir: &Path, robots: usize, port: u16) -> (PathBuf, RealConfig) {
 
 fn real_server(dir: &Path, name: &str, config: &Path) -> ServerProcess {
     let config = config.to_str().expect("utf-8 path");
-    ServerProcess::start_in(dir.to_path_buf(), name, &["--world", "zenoh", "--config", config])
+    ServerProcess::start_in(
+        dir.to_path_buf(),
+        name,
+        &["--world", "zenoh", "--config", config, "--http", "127.0.0.1:0"],
+    )
 }
 
 /// Creates a real-time episode once every body has been seen (until then
@@ -84,15 +88,21 @@ fn a_mocap_server_fake_robots_and_four_agents_complete_narrow_gap() {
             .iter()
             .map(|s| spawn_agent(&server.url, &s.token, &[]))
             .collect();
-        let mut last = None;
-        while let Some(f) = watch.message().await.expect("frame") {
-            let done = f.end.is_some();
-            last = Some(f);
-            if done {
-                break;
-            }
-        }
-        let last = last.expect("frames");
+        // The web viewer draws what the server believes of the real world:
+        // the mocap poses, frame by frame.
+        let (http, viewer, id) = (
+            server.http.clone().expect("viewer"),
+            server.viewer.clone(),
+            created.episode_id.clone(),
+        );
+        let frames = tokio::task::spawn_blocking(move || crate::util::viewer_frames(&http, &viewer, &id, 5))
+            .await
+            .expect("viewer frames");
+        assert_eq!(frames.len(), 5);
+        assert_eq!(frames[4]["robots"].as_array().map(Vec::len), Some(4), "{}", frames[4]);
+        let ticks: Vec<u64> = frames.iter().map(|f| f["tick"].as_u64().expect("tick")).collect();
+        assert!(ticks.windows(2).all(|w| w[1] > w[0]), "ticks {ticks:?}");
+        let last = grpc::final_frame(&mut watch).await;
         let end = last.end.expect("an end");
         assert_eq!(
             pb::EndCause::try_from(end.cause),

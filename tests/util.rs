@@ -172,3 +172,30 @@ pub fn wait_for(child: &mut std::process::Child, secs: f32) -> Option<std::proce
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
 }
+
+/// The first `count` frames of episode `id`'s web-viewer stream (server-sent
+/// events on `http`, e.g. `http://127.0.0.1:PORT`), read with `token`.
+pub fn viewer_frames(http: &str, token: &str, id: &str, count: usize) -> Vec<serde_json::Value> {
+    use std::io::{BufRead, Write};
+    let addr = http.trim_start_matches("http://");
+    let mut s = std::net::TcpStream::connect(addr).expect("connect to the viewer");
+    s.set_read_timeout(Some(std::time::Duration::from_secs(10)))
+        .expect("timeout");
+    write!(
+        s,
+        "GET /api/episodes/{id}/frames HTTP/1.1\r\nHost: test\r\nAuthorization: Bearer {token}\r\n\r\n"
+    )
+    .expect("request");
+    let mut frames = Vec::new();
+    let reader = std::io::BufReader::new(s);
+    for line in reader.lines() {
+        let line = line.expect("a line of the stream");
+        if let Some(data) = line.strip_prefix("data: ") {
+            frames.push(serde_json::from_str(data).expect("a JSON frame"));
+            if frames.len() == count {
+                break;
+            }
+        }
+    }
+    frames
+}

@@ -280,15 +280,7 @@ fn the_viewer_draws_a_live_episode_refuses_a_wrong_token_and_replays_the_end() {
         // The episode runs to its end; its replay, opened in the page, ends
         // on the episode's own last tick and cause.
         let mut watch = grpc::watch(&mut control, &id).await;
-        let mut last = None;
-        while let Some(f) = watch.message().await.expect("frame") {
-            let done = f.end.is_some();
-            last = Some(f);
-            if done {
-                break;
-            }
-        }
-        let last = last.expect("frames");
+        let last = grpc::final_frame(&mut watch).await;
         for a in &mut agents {
             assert_exits_ok(a, 10.0);
         }

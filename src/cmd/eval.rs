@@ -69,7 +69,7 @@ pub struct EvalArgs {
     pub sample: bool,
     /// How the robots' force limit applies: `body-axes` (forward and lateral
     /// each limited, the default physics) or `norm` (the force's norm
-    /// limited, the physics of the tables before session 23).
+    /// limited, the former default physics).
     #[arg(long, default_value = "body-axes")]
     pub force_limit: ForceLimit,
     /// Run the policy, and the baseline beside it, behind the safety shield

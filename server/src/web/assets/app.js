@@ -109,9 +109,11 @@ async function watchEpisode(id) {
     state.abort = abort;
     const response = await api(`/api/episodes/${id}/frames`, { signal: abort.signal });
     await readEvents(response.body, (frame) => {
+      const first = state.frame === null;
       state.frame = frame;
       render();
-      if (state.grids !== null && frame.tick % 5 === 0) showGrids(state.grids);
+      if (first && state.openGrids !== undefined) showGrids(state.openGrids);
+      else if (state.grids !== null && frame.tick % 5 === 0) showGrids(state.grids);
     });
   } catch (e) {
     if (e.name !== "AbortError") showError(e.message);
@@ -344,8 +346,10 @@ $("slider").addEventListener("input", (e) => {
 });
 
 // `#token=…&episode=…` (what `towline demo` prints) logs in and opens an
-// episode; `&replay=ID` opens the replay the server recorded for it.
+// episode (`&grids=R` with robot R's ego grids); `&replay=ID` opens the
+// replay the server recorded for it.
 const params = new URLSearchParams(location.hash.slice(1));
+if (params.get("grids") !== null) state.openGrids = Number(params.get("grids"));
 const token = params.get("token") || sessionStorage.getItem("towline-token") || "";
 if (token) {
   $("token").value = token;
