@@ -529,3 +529,27 @@ fn eval_runs_the_maps_a_user_picks_by_first_seed_and_randomization() {
     assert_eq!(run.status.code(), Some(1));
     assert!(text(&run).1.contains("--randomization"), "{:?}", text(&run));
 }
+
+#[test]
+fn a_demo_the_scenario_cannot_host_says_what_is_wrong_in_plain_words() {
+    let dir = fresh_dir("demo-too-many");
+    let run = towline(
+        &dir,
+        &[
+            "demo",
+            "--fast",
+            "--no-http",
+            "--scenario",
+            "narrow-gap",
+            "--robots",
+            "5",
+        ],
+    );
+    assert_eq!(run.status.code(), Some(1));
+    let err = text(&run).1;
+    assert!(
+        err.contains("creating the episode: robots: 5 asked but scenario narrow-gap has room for at most 4"),
+        "{err}"
+    );
+    assert!(!err.contains("code:"), "the gRPC wrapper leaks: {err}");
+}

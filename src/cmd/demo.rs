@@ -201,7 +201,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 ..Default::default()
             })
             .await
-            .context("creating the episode")?
+            .map_err(|status| anyhow::anyhow!("creating the episode: {}", status.message()))?
             .into_inner();
         println!(
             "towline demo: {} on {url}: scenario {}, {} robots, seed {}, {} clock, policy {}{}",
