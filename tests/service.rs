@@ -881,3 +881,55 @@ fn an_agent_process_drives_its_robot_with_an_exported_onnx_actor() {
         );
     });
 }
+
+#[test]
+fn reflection_lists_the_services_in_both_protocol_versions() {
+    let server = ServerProcess::start("reflection");
+    rt().block_on(async {
+        use tonic_reflection::pb::{v1, v1alpha};
+        let want = "towline.v1.Control";
+        // v1
+        let mut client =
+            v1::server_reflection_client::ServerReflectionClient::new(crate::grpc::channel(&server.url).await);
+        let req = v1::ServerReflectionRequest {
+            message_request: Some(v1::server_reflection_request::MessageRequest::ListServices(
+                String::new(),
+            )),
+            ..Default::default()
+        };
+        let mut replies = client
+            .server_reflection_info(tokio_stream::iter([req]))
+            .await
+            .expect("v1 reflection")
+            .into_inner();
+        let reply = replies.message().await.expect("reply").expect("one reply");
+        let Some(v1::server_reflection_response::MessageResponse::ListServicesResponse(list)) = reply.message_response
+        else {
+            panic!("v1: not a service list: {reply:?}");
+        };
+        let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+        assert!(names.iter().any(|n| n == want), "v1: {names:?}");
+        // v1alpha, as Python's grpcio-reflection asks
+        let mut client =
+            v1alpha::server_reflection_client::ServerReflectionClient::new(crate::grpc::channel(&server.url).await);
+        let req = v1alpha::ServerReflectionRequest {
+            message_request: Some(v1alpha::server_reflection_request::MessageRequest::ListServices(
+                String::new(),
+            )),
+            ..Default::default()
+        };
+        let mut replies = client
+            .server_reflection_info(tokio_stream::iter([req]))
+            .await
+            .expect("v1alpha reflection")
+            .into_inner();
+        let reply = replies.message().await.expect("reply").expect("one reply");
+        let Some(v1alpha::server_reflection_response::MessageResponse::ListServicesResponse(list)) =
+            reply.message_response
+        else {
+            panic!("v1alpha: not a service list: {reply:?}");
+        };
+        let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+        assert!(names.iter().any(|n| n == want), "v1alpha: {names:?}");
+    });
+}

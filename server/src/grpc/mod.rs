@@ -75,7 +75,7 @@ pub fn bounded(msg: String) -> String {
     format!("{}… ({} bytes in all)", &msg[..end], msg.len())
 }
 
-/// Serves every plane, health and reflection on `listener` until `shutdown`
+/// Serves every plane, health and reflection (v1 and v1alpha) on `listener` until `shutdown`
 /// resolves; then every episode is closed (seats get their end, watchers
 /// the final frame) before the server stops.
 /// With `tls`, only TLS connections are accepted.
@@ -99,9 +99,15 @@ pub async fn serve(
     health.set_serving::<ControlServer<control::ControlService>>().await;
     health.set_serving::<SeatServer<seat::SeatService>>().await;
     health.set_serving::<TrainingServer<training::TrainingService>>().await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(towline_proto::v1::FILE_DESCRIPTOR_SET)
-        .build_v1();
+    // Reflection in both versions: grpcurl speaks v1, many clients (Python's
+    // grpcio-reflection among them) still v1alpha.
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(towline_proto::v1::FILE_DESCRIPTOR_SET)
+    };
+    let reflection = reflection()
+        .build_v1()
+        .and_then(|v1| Ok((v1, reflection().build_v1alpha()?)));
     let closing = Arc::clone(&host);
     let shutdown = async move {
         shutdown.await;
@@ -148,7 +154,7 @@ pub async fn serve(
         ))
         .add_service(health_service);
     let router = match reflection {
-        Ok(r) => router.add_service(r),
+        Ok((v1, v1alpha)) => router.add_service(v1).add_service(v1alpha),
         Err(e) => {
             eprintln!("towline: reflection disabled: {e}");
             router
