@@ -61,38 +61,55 @@ pub struct Panel {
     pub series: Vec<(String, Vec<(f64, f64)>)>,
 }
 
-/// Writes `curves.png` (or .svg) for the run whose CSV is `csv`.
+/// The panels of a run's curves, and the CSV column each draws.
+const PANELS: [(&str, &str); 4] = [
+    ("success rate", "charts/success_rate"),
+    ("reward per step (m)", "charts/reward"),
+    ("value loss", "losses/value_loss"),
+    ("entropy", "losses/entropy"),
+];
+
+/// Writes `curves.png` (or .svg) for the run whose CSV is `csv`: every
+/// update and their rolling mean.
 pub fn write(csv: &Path, out: &Path) -> Result<()> {
-    let p = Progress::read(csv)?;
-    let x = p.column("agent_steps")?;
-    if x.is_empty() {
-        bail!("{}: no updates yet", csv.display());
-    }
-    let panels = [
-        ("success rate", "charts/success_rate"),
-        ("reward per step (m)", "charts/reward"),
-        ("value loss", "losses/value_loss"),
-        ("entropy", "losses/entropy"),
-    ]
-    .iter()
-    .map(|(title, column)| {
-        let y = p.column(column)?;
-        let mut series = vec![(
-            "per update".to_string(),
-            x.iter().copied().zip(y.iter().copied()).collect(),
-        )];
-        if y.len() >= 2 * SMOOTHING {
-            series.push((
-                smoothed_label(),
-                x.iter().copied().zip(rolling_mean(&y, SMOOTHING)).collect(),
-            ));
+    write_runs(&[(String::new(), csv)], out)
+}
+
+/// Writes one picture of the runs whose CSVs are `runs` (label, path): for
+/// one run as [`write`], for several (the arms of an experiment) each run's
+/// rolling mean labelled by its name.
+pub fn write_runs(runs: &[(String, &Path)], out: &Path) -> Result<()> {
+    let mut progress = Vec::with_capacity(runs.len());
+    for (label, csv) in runs {
+        let p = Progress::read(csv)?;
+        let x = p.column("agent_steps")?;
+        if x.is_empty() {
+            bail!("{}: no updates yet", csv.display());
         }
-        Ok(Panel {
-            title: title.to_string(),
-            series,
+        progress.push((label, p, x));
+    }
+    let panels = PANELS
+        .iter()
+        .map(|(title, column)| {
+            let mut series = Vec::new();
+            for (label, p, x) in &progress {
+                let y = p.column(column)?;
+                let smoothed = || x.iter().copied().zip(rolling_mean(&y, SMOOTHING)).collect();
+                if progress.len() == 1 {
+                    series.push(("per update".to_string(), x.iter().copied().zip(y.iter().copied()).collect()));
+                    if y.len() >= 2 * SMOOTHING {
+                        series.push((smoothed_label(), smoothed()));
+                    }
+                } else {
+                    series.push((format!("{label} ({})", smoothed_label()), smoothed()));
+                }
+            }
+            Ok(Panel {
+                title: title.to_string(),
+                series,
+            })
         })
-    })
-    .collect::<Result<Vec<_>>>()?;
+        .collect::<Result<Vec<_>>>()?;
     write_panels(out, "agent-steps", &panels)
 }
 

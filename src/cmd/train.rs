@@ -211,17 +211,29 @@ pub fn run(args: TrainArgs) -> Result<()> {
 /// Arguments of `towline curves`.
 #[derive(Args, Debug)]
 pub struct CurvesArgs {
-    /// The run folder (with progress.csv).
-    pub run: PathBuf,
-    /// Output picture; default RUN/curves.png.
+    /// The run folder (with progress.csv); several draw the runs' smoothed
+    /// curves over each other, labelled by folder name (an experiment's arms).
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
+    /// Output picture; default FIRST_RUN/curves.png.
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
 
-/// Draws a run's curves.
+/// Draws the runs' curves.
 pub fn curves(args: CurvesArgs) -> Result<()> {
-    let out = args.out.unwrap_or_else(|| args.run.join("curves.png"));
-    crate::curves::write(&args.run.join("progress.csv"), &out)?;
+    let out = args.out.unwrap_or_else(|| args.runs[0].join("curves.png"));
+    let csvs: Vec<PathBuf> = args.runs.iter().map(|r| r.join("progress.csv")).collect();
+    let runs: Vec<(String, &std::path::Path)> = args
+        .runs
+        .iter()
+        .zip(&csvs)
+        .map(|(run, csv)| {
+            let name = run.file_name().map_or_else(|| run.display().to_string(), |n| n.to_string_lossy().into_owned());
+            (name, csv.as_path())
+        })
+        .collect();
+    crate::curves::write_runs(&runs, &out)?;
     println!("{}", out.display());
     Ok(())
 }
