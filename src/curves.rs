@@ -96,7 +96,10 @@ pub fn write_runs(runs: &[(String, &Path)], out: &Path) -> Result<()> {
                 let y = p.column(column)?;
                 let smoothed = || x.iter().copied().zip(rolling_mean(&y, SMOOTHING)).collect();
                 if progress.len() == 1 {
-                    series.push(("per update".to_string(), x.iter().copied().zip(y.iter().copied()).collect()));
+                    series.push((
+                        "per update".to_string(),
+                        x.iter().copied().zip(y.iter().copied()).collect(),
+                    ));
                     if y.len() >= 2 * SMOOTHING {
                         series.push((smoothed_label(), smoothed()));
                     }

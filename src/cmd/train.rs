@@ -229,7 +229,9 @@ pub fn curves(args: CurvesArgs) -> Result<()> {
         .iter()
         .zip(&csvs)
         .map(|(run, csv)| {
-            let name = run.file_name().map_or_else(|| run.display().to_string(), |n| n.to_string_lossy().into_owned());
+            let name = run
+                .file_name()
+                .map_or_else(|| run.display().to_string(), |n| n.to_string_lossy().into_owned());
             (name, csv.as_path())
         })
         .collect();
