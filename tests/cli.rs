@@ -180,6 +180,22 @@ fn curves_are_drawn_from_a_progress_csv_with_labels() {
     let out = towline(&dir, &["curves", "."]);
     assert!(out.status.success(), "{:?}", text(&out));
     assert_eq!(&std::fs::read(dir.join("curves.png")).expect("png")[1..4], b"PNG");
+    // Two arms of an experiment in one picture, each labelled by its folder.
+    for arm in ["control", "treatment"] {
+        std::fs::create_dir_all(dir.join(arm)).expect("arm");
+        std::fs::copy(dir.join("progress.csv"), dir.join(arm).join("progress.csv")).expect("copy");
+    }
+    let out = towline(&dir, &["curves", "control", "treatment", "--out", "arms.svg"]);
+    assert!(out.status.success(), "{:?}", text(&out));
+    let svg = std::fs::read_to_string(dir.join("arms.svg")).expect("svg");
+    assert!(
+        svg.contains("control (mean of 50 updates)") && svg.contains("treatment (mean of 50 updates)"),
+        "arm labels missing"
+    );
+    assert!(
+        !svg.contains("per update"),
+        "an experiment's picture shows the arms' means only"
+    );
 }
 
 #[test]
