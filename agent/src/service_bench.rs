@@ -881,11 +881,7 @@ pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBenc
         let server = start_server().await?;
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
         let http = listener.local_addr()?;
-        tokio::spawn(towline_server::web::serve(
-            Arc::clone(&server.host),
-            listener,
-            std::future::pending(),
-        ));
+        tokio::spawn(towline_server::web::serve(Arc::clone(&server.host), listener));
         let mut ids = Vec::new();
         let mut seats = Vec::new();
         for k in 0..episodes {

@@ -145,7 +145,7 @@ pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Syn
                 }
                 _ => {
                     println!("web viewer on http://{at}");
-                    tokio::spawn(crate::web::serve(Arc::clone(&host), listener, std::future::pending()));
+                    tokio::spawn(crate::web::serve(Arc::clone(&host), listener));
                 }
             }
         }

@@ -58,11 +58,7 @@ impl Embedded {
         };
         let bound = listener.local_addr()?;
         let host = self.host.clone();
-        self.viewer = Some(tokio::spawn(towline_server::web::serve(
-            host,
-            listener,
-            std::future::pending(),
-        )));
+        self.viewer = Some(tokio::spawn(towline_server::web::serve(host, listener)));
         Ok(bound)
     }
 

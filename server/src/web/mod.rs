@@ -308,15 +308,9 @@ pub fn router(host: Arc<Host>) -> Router {
 }
 
 /// Serves the viewer over plain HTTP on `listener` until the task is
-/// dropped or `shutdown` resolves.
-pub async fn serve(
-    host: Arc<Host>,
-    listener: tokio::net::TcpListener,
-    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
-) -> std::io::Result<()> {
-    axum::serve(listener, router(host))
-        .with_graceful_shutdown(shutdown)
-        .await
+/// dropped (with the server: nothing here holds state worth a graceful end).
+pub async fn serve(host: Arc<Host>, listener: tokio::net::TcpListener) -> std::io::Result<()> {
+    axum::serve(listener, router(host)).await
 }
 
 /// The TLS configuration of a certificate chain and its private key (PEM),
