@@ -15,7 +15,7 @@ use ort::value::Tensor;
 use towline_server::world::observe::{Observation, GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 use towline_server::world::physics::Twist;
 
-use crate::policy::{choose_command, ActionSampler, Policy, PolicyOutput};
+use crate::policy::{choose_command, ActionDistribution, ActionSampler, Policy, PolicyOutput};
 
 /// The ONNX Runtime release fetched.
 pub const ORT_VERSION: &str = "1.31.1";
@@ -129,6 +129,7 @@ fn environment() -> Result<&'static ort::environment::Environment, String> {
 /// command, or samples of it with [`OnnxPolicy::sampled`].
 pub struct OnnxPolicy {
     session: Session,
+    distribution: ActionDistribution,
     sampler: Option<ActionSampler>,
 }
 
@@ -151,7 +152,25 @@ impl OnnxPolicy {
             .map_err(|e| err(e.into()))?
             .commit_from_file(model)
             .map_err(err)?;
-        Ok(Self { session, sampler: None })
+        let named = session
+            .metadata()
+            .map_err(err)?
+            .custom(ActionDistribution::METADATA_KEY);
+        let distribution = match named {
+            Some(name) => ActionDistribution::from_name(&name).map_err(|e| format!("{}: {e}", model.display()))?,
+            None => ActionDistribution::Clipped,
+        };
+        Ok(Self {
+            session,
+            distribution,
+            sampler: None,
+        })
+    }
+
+    /// How the model's Gaussian becomes commands (its metadata's
+    /// [`ActionDistribution::METADATA_KEY`]).
+    pub fn distribution(&self) -> ActionDistribution {
+        self.distribution
     }
 
     /// The same policy drawing its commands from its Gaussian with
@@ -198,7 +217,7 @@ impl Policy for OnnxPolicy {
         };
         match self.run(&o.vector, &grids, &h, 1) {
             Ok([mean, std, next]) => PolicyOutput {
-                command: choose_command(self.sampler.as_mut(), &mean, &std),
+                command: choose_command(self.sampler.as_mut(), self.distribution, &mean, &std),
                 std: [std[0], std[1], std[2]],
                 hidden: next,
             },

@@ -70,9 +70,63 @@ pub fn action_to_twist(a: &[f32]) -> Twist {
     }
 }
 
+/// How a learned actor's Gaussian over pre-action values `u` becomes an
+/// action within [`ACTION_LOW`]..[`ACTION_HIGH`]. A property of a trained
+/// actor, recorded with it (the ONNX model's metadata under
+/// [`ActionDistribution::METADATA_KEY`], the checkpoint's config).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionDistribution {
+    /// The action is `u` clipped to the limits: every sample beyond a
+    /// limit executes the same command.
+    #[default]
+    Clipped,
+    /// The action is `low + (high − low)·(tanh(u) + 1)/2` per component:
+    /// every sample is a distinct command strictly inside the limits.
+    TanhSquashed,
+}
+
+impl ActionDistribution {
+    /// The ONNX metadata key naming an exported actor's distribution
+    /// (absent: [`ActionDistribution::Clipped`]).
+    pub const METADATA_KEY: &'static str = "towline.action_distribution";
+
+    /// The name stored under [`Self::METADATA_KEY`] and in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Clipped => "clipped",
+            Self::TanhSquashed => "tanh_squashed",
+        }
+    }
+
+    /// The distribution called `name` (see [`Self::name`]).
+    pub fn from_name(name: &str) -> Result<Self, String> {
+        match name {
+            "clipped" => Ok(Self::Clipped),
+            "tanh_squashed" => Ok(Self::TanhSquashed),
+            other => Err(format!(
+                "unknown action distribution {other:?} (clipped or tanh_squashed)"
+            )),
+        }
+    }
+
+    /// The action (units of the robot's limits) of pre-action values `u`.
+    pub fn action(self, u: &[f32]) -> [f32; 3] {
+        std::array::from_fn(|k| match self {
+            Self::Clipped => u[k].clamp(ACTION_LOW[k], ACTION_HIGH[k]),
+            Self::TanhSquashed => ACTION_LOW[k] + (ACTION_HIGH[k] - ACTION_LOW[k]) * 0.5 * (u[k].tanh() + 1.0),
+        })
+    }
+
+    /// The velocity command of pre-action values `u`.
+    pub fn command(self, u: &[f32]) -> Twist {
+        action_to_twist(&self.action(u))
+    }
+}
+
 /// Draws a learned policy's commands from its Gaussian, as the paper
-/// executes its policy: each action component from N(mean, std²), then the
-/// limits of [`action_to_twist`]. Seeded, so that an evaluation repeats.
+/// executes its policy: each pre-action component from N(mean, std²), then
+/// the actor's [`ActionDistribution`]. Seeded, so that an evaluation repeats.
 #[derive(Clone, Debug)]
 pub struct ActionSampler {
     rng: WorldRng,
@@ -98,22 +152,28 @@ impl ActionSampler {
         z ^ (z >> 31)
     }
 
-    /// A sample of N(`mean`, `std`²) per component, as a command.
-    pub fn command(&mut self, mean: &[f32], std: &[f32]) -> Twist {
-        let a: [f32; 3] = std::array::from_fn(|k| {
+    /// A sample of N(`mean`, `std`²) per component, as the command of
+    /// `distribution`.
+    pub fn command(&mut self, distribution: ActionDistribution, mean: &[f32], std: &[f32]) -> Twist {
+        let u: [f32; 3] = std::array::from_fn(|k| {
             let e: f32 = StandardNormal.sample(&mut self.rng);
             mean[k] + std[k] * e
         });
-        action_to_twist(&a)
+        distribution.command(&u)
     }
 }
 
-/// The command of a learned policy whose Gaussian is (`mean`, `std`): a
-/// draw of `sampler` when there is one, else the mean.
-pub fn choose_command(sampler: Option<&mut ActionSampler>, mean: &[f32], std: &[f32]) -> Twist {
+/// The command of a learned policy whose Gaussian is (`mean`, `std`) under
+/// `distribution`: a draw of `sampler` when there is one, else the mean's.
+pub fn choose_command(
+    sampler: Option<&mut ActionSampler>,
+    distribution: ActionDistribution,
+    mean: &[f32],
+    std: &[f32],
+) -> Twist {
     match sampler {
-        Some(s) => s.command(mean, std),
-        None => action_to_twist(mean),
+        Some(s) => s.command(distribution, mean, std),
+        None => distribution.command(mean),
     }
 }
 
@@ -126,7 +186,9 @@ mod tests {
         let (mean, std) = ([0.2f32, 0.0, -0.3], [0.1f32, 0.2, 0.3]);
         let draw = |seed| {
             let mut s = ActionSampler::new(seed);
-            (0..2000).map(|_| s.command(&mean, &std)).collect::<Vec<_>>()
+            (0..2000)
+                .map(|_| s.command(ActionDistribution::Clipped, &mean, &std))
+                .collect::<Vec<_>>()
         };
         let a = draw(7);
         assert_eq!(a, draw(7), "the same seed gives the same commands");
@@ -138,18 +200,48 @@ mod tests {
         assert!((m - 0.12).abs() < 0.005, "mean {m}");
         assert!((sd - 0.06).abs() < 0.005, "sd {sd}");
         // Without a sampler the command is the mean.
-        assert_eq!(choose_command(None, &mean, &std), action_to_twist(&mean));
+        assert_eq!(
+            choose_command(None, ActionDistribution::Clipped, &mean, &std),
+            action_to_twist(&mean)
+        );
     }
 
     #[test]
     fn samples_stay_within_the_limits() {
         let mut s = ActionSampler::new(1);
         for _ in 0..500 {
-            let t = s.command(&[0.9, -0.9, 0.0], &[1.0, 1.0, 1.0]);
+            let t = s.command(ActionDistribution::Clipped, &[0.9, -0.9, 0.0], &[1.0, 1.0, 1.0]);
             assert!((-0.3..=0.6).contains(&t.forward), "{t:?}");
             assert!((-0.3..=0.3).contains(&t.lateral), "{t:?}");
             assert!((-1.0..=1.0).contains(&t.yaw_rate), "{t:?}");
         }
+    }
+
+    #[test]
+    fn squashed_samples_are_distinct_commands_strictly_inside_the_limits() {
+        let mut s = ActionSampler::new(1);
+        let mut forwards = Vec::new();
+        for _ in 0..500 {
+            let t = s.command(ActionDistribution::TanhSquashed, &[3.0, -3.0, 0.0], &[1.0, 1.0, 1.0]);
+            assert!(t.forward > -0.3 && t.forward < 0.6, "{t:?}");
+            assert!(t.lateral > -0.3 && t.lateral < 0.3, "{t:?}");
+            assert!(t.yaw_rate > -1.0 && t.yaw_rate < 1.0, "{t:?}");
+            forwards.push(t.forward);
+        }
+        forwards.sort_by(f32::total_cmp);
+        forwards.dedup();
+        assert!(
+            forwards.len() > 490,
+            "{} distinct forward commands of 500",
+            forwards.len()
+        );
+        // u = 0 is the middle of each range: forward (−0.5 + 1)/2 × 0.6 m/s.
+        let mid = ActionDistribution::TanhSquashed.command(&[0.0, 0.0, 0.0]);
+        assert!((mid.forward - 0.15).abs() < 1e-6 && mid.lateral.abs() < 1e-6, "{mid:?}");
+        for d in [ActionDistribution::Clipped, ActionDistribution::TanhSquashed] {
+            assert_eq!(ActionDistribution::from_name(d.name()), Ok(d));
+        }
+        assert!(ActionDistribution::from_name("beta").unwrap_err().contains("beta"));
     }
 
     #[test]

@@ -23,7 +23,7 @@ use candle_core::{Device, Tensor};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
-use towline_agent::policy::{ACTION_HIGH, ACTION_LOW};
+use towline_agent::policy::{ActionDistribution, ACTION_HIGH, ACTION_LOW};
 use towline_agent::shield::ShieldConfig;
 use towline_server::world::observe::VECTOR_DIM;
 use towline_server::world::params::{check_min_robot_gap, ForceLimit, RandomizationParams, SimParams};
@@ -32,7 +32,7 @@ use crate::adam::Adam;
 use crate::env::{BatchEnv, EnvError, EpisodeRules, ServerSpec};
 use crate::nets::{gaussian_entropy, gaussian_kl, Actor, Critic};
 use crate::rollout::{
-    action_log_prob, Collector, PerStep, Rollout, RolloutShape, StepEnd, ACTION, ACTOR_H, CRITIC_H, GRID,
+    action_log_prob, ActionDensity, Collector, PerStep, Rollout, RolloutShape, StepEnd, ACTION, ACTOR_H, CRITIC_H, GRID,
 };
 use crate::value_norm::ValueNorm;
 
@@ -224,6 +224,18 @@ pub struct PpoConfig {
     /// action stays what is learned from, the shield being part of the
     /// environment. Default `null`: no shield.
     pub shield: Option<ShieldConfig>,
+    /// How the actor's Gaussian becomes commands
+    /// (`towline_agent::policy::ActionDistribution`): `clipped`, each
+    /// sample clipped to the action limits, or `tanh_squashed`, each sample
+    /// squashed into them so that every sample is a command the robot
+    /// executes, the log-probability that of the squashed density
+    /// ([`crate::nets::squashed_gaussian_log_prob`]) and the distillation
+    /// KL that of the Gaussians over the pre-squash values (the squash is a
+    /// bijection, so it is the KL of the squashed distributions). The
+    /// entropy bonus stays the Gaussian's. Recorded with the actor (its
+    /// checkpoint's config, its ONNX metadata); teachers and a stage's
+    /// initial actor must share it. Default `clipped`.
+    pub action_distribution: ActionDistribution,
 }
 
 impl Default for PpoConfig {
@@ -267,6 +279,7 @@ impl Default for PpoConfig {
             min_robot_gap: 0.0,
             force_limit: ForceLimit::default(),
             shield: None,
+            action_distribution: ActionDistribution::Clipped,
         }
     }
 }
@@ -317,6 +330,19 @@ impl PpoConfig {
         check_min_robot_gap(self.min_robot_gap).map_err(|problem| format!("min_robot_gap: {problem}"))?;
         if !self.bound_coef.is_finite() || self.bound_coef < 0.0 {
             return Err(format!("bound_coef: {} is not a finite value ≥ 0", self.bound_coef));
+        }
+        if self.action_distribution == ActionDistribution::TanhSquashed {
+            for (field, set) in [
+                ("clipped_log_prob", self.clipped_log_prob),
+                ("distill_clipped", self.distill_clipped),
+                ("bound_coef", self.bound_coef > 0.0),
+            ] {
+                if set {
+                    return Err(format!(
+                        "{field}: treats samples beyond the action limits, which action_distribution tanh_squashed never draws; leave it off"
+                    ));
+                }
+            }
         }
         if !self.target_kl.is_finite() || self.target_kl < 0.0 {
             return Err(format!("target_kl: {} is not a finite value ≥ 0", self.target_kl));
@@ -383,7 +409,8 @@ pub struct UpdateLog {
     /// losses/bound: the action-bound loss (unweighted; 0 while `bound_coef` is 0).
     pub bound_loss: f32,
     /// charts/mean_out_of_bounds: the share of the rollout's action means
-    /// (every dimension of every agent-step) outside the action limits.
+    /// (every dimension of every agent-step) at an action limit: outside
+    /// it when clipped, squashed to within 1 % of it when squashed.
     pub mean_out_of_bounds: f32,
     /// charts/sps: agent-steps per second of wall time.
     pub sps: f32,
@@ -492,7 +519,8 @@ impl Trainer {
         config.validate().map_err(TrainError::Config)?;
         let dev = Device::Cpu;
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(config.seed);
-        let actor = Actor::new(&mut rng, &dev)?;
+        let mut actor = Actor::new(&mut rng, &dev)?;
+        actor.distribution = config.action_distribution;
         let critic = Critic::new(config.robots, &mut rng, &dev)?;
         // Training episodes draw seeds below the evaluation range.
         let seed_base = (config.seed << 20) % crate::eval::EVAL_SEED_BASE;
@@ -516,7 +544,7 @@ impl Trainer {
             steps: config.rollout_steps,
             critic_vector: critic.body.shape.vector,
             critic_privileged: config.critic_privileged,
-            clipped_log_prob: config.clipped_log_prob,
+            density: ActionDensity::of(&config),
             shield: config.shield,
         };
         let collector = Collector::new(env, batch, shape, rng.random());
@@ -551,6 +579,21 @@ impl Trainer {
     /// distils against the frozen `teachers` (every earlier stage's final
     /// actor); the critic stays fresh.
     pub fn set_curriculum(&mut self, init: Option<&Actor>, teachers: Vec<Actor>) -> Result<(), TrainError> {
+        let wanted = self.config.action_distribution;
+        for (what, actor) in init
+            .map(|a| ("the stage's initial actor", a))
+            .into_iter()
+            .chain(teachers.iter().map(|t| ("a teacher", t)))
+        {
+            if actor.distribution != wanted {
+                return Err(TrainError::Config(format!(
+                    "action_distribution: {} is {}, this run {}",
+                    what,
+                    actor.distribution.name(),
+                    wanted.name()
+                )));
+            }
+        }
         if let Some(init) = init {
             self.actor.params.copy_from(&init.params).map_err(TrainError::Config)?;
         }
@@ -788,7 +831,7 @@ impl Trainer {
     /// Copies of the actor and critic as they are now (reusing the last
     /// snapshot's storage), for a rollout that runs while they learn.
     fn snapshot(&mut self) -> Result<(Actor, Critic), TrainError> {
-        let (actor, critic) = match self.behaviour.take() {
+        let (mut actor, critic) = match self.behaviour.take() {
             Some(b) => b,
             None => {
                 // Initial values are overwritten below; the RNG only shapes them.
@@ -800,6 +843,7 @@ impl Trainer {
             }
         };
         actor.params.copy_from(&self.actor.params).map_err(TrainError::Config)?;
+        actor.distribution = self.actor.distribution;
         critic
             .params
             .copy_from(&self.critic.params)
@@ -905,8 +949,6 @@ struct CheckpointMeta {
     actor_t: u64,
     critic_t: u64,
 }
-
-pub use towline_agent::policy::action_to_twist;
 
 /// The networks and numbers a minibatch's loss needs, shared read-only by
 /// the threads that compute its parts.
@@ -1098,7 +1140,13 @@ impl LossContext<'_> {
     fn log_probs(&self, group: &[(usize, usize)]) -> Result<Vec<f32>, TrainError> {
         let x = self.rows(group)?;
         let (mean, std) = self.actor.sequence(&x.vectors, &x.grids, &x.actor_h, &x.keeps_agent)?;
-        Ok(action_log_prob(self.config.clipped_log_prob, &x.actions, &mean.detach(), &std.detach())?.to_vec1()?)
+        Ok(action_log_prob(
+            ActionDensity::of(self.config),
+            &x.actions,
+            &mean.detach(),
+            &std.detach(),
+        )?
+        .to_vec1()?)
     }
 
     /// The loss of the chunks `group` (each `chunk_len` steps from its
@@ -1142,7 +1190,7 @@ impl LossContext<'_> {
         }
         let rows = l * b * n;
         let (mean_t, std_t) = self.actor.sequence(&x.vectors, &x.grids, &x.actor_h, &x.keeps_agent)?;
-        let lp = action_log_prob(c.clipped_log_prob, &x.actions, &mean_t, &std_t)?;
+        let lp = action_log_prob(ActionDensity::of(c), &x.actions, &mean_t, &std_t)?;
         let old_lp = Tensor::from_vec(old_lp, rows, self.dev)?;
         let a_t = Tensor::from_vec(a_k, rows, self.dev)?;
         // The ratio's anchor, and the samples' weights (1 when in turn).
@@ -1433,6 +1481,44 @@ mod tests {
         });
         // Row 1's teacher turns at its limit 1: 1² / (2 · 0.25).
         assert!(close(commands[0], 0.0) && close(commands[1], 2.0), "{commands:?}");
+    }
+
+    #[test]
+    fn a_squashed_run_refuses_the_options_for_samples_beyond_the_limits() {
+        let squashed = PpoConfig {
+            action_distribution: ActionDistribution::TanhSquashed,
+            ..PpoConfig::default()
+        };
+        assert_eq!(squashed.validate(), Ok(()));
+        assert_eq!(ActionDensity::of(&squashed), ActionDensity::Squashed);
+        for (field, c) in [
+            (
+                "clipped_log_prob",
+                PpoConfig {
+                    clipped_log_prob: true,
+                    ..squashed.clone()
+                },
+            ),
+            (
+                "distill_clipped",
+                PpoConfig {
+                    distill_clipped: true,
+                    ..squashed.clone()
+                },
+            ),
+            (
+                "bound_coef",
+                PpoConfig {
+                    bound_coef: 0.1,
+                    ..squashed.clone()
+                },
+            ),
+        ] {
+            let e = c.validate().unwrap_err();
+            assert!(e.starts_with(&format!("{field}:")), "{e}");
+        }
+        let parsed: PpoConfig = serde_json::from_str(r#"{"action_distribution": "tanh_squashed"}"#).unwrap();
+        assert_eq!(parsed.action_distribution, ActionDistribution::TanhSquashed);
     }
 
     #[test]

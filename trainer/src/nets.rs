@@ -12,6 +12,7 @@ use candle_core::{DType, Device, Result, Tensor, Var, D};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
+use towline_agent::policy::ActionDistribution;
 use towline_server::world::observe::{GRID_CHANNELS, GRID_SIZE};
 
 use crate::ops::{add_bias, relu, ConvGeometry, Im2col};
@@ -447,6 +448,8 @@ pub struct Actor {
     std: Head,
     /// Parameters.
     pub params: Params,
+    /// How its Gaussian becomes commands.
+    pub distribution: ActionDistribution,
 }
 
 impl Actor {
@@ -466,6 +469,7 @@ impl Actor {
             mean,
             std,
             params: p,
+            distribution: ActionDistribution::Clipped,
         })
     }
 
@@ -568,6 +572,31 @@ fn gaussian_log_density(x: &Tensor, mean: &Tensor, std: &Tensor) -> Result<Tenso
     let z = ((x - mean)? / std)?;
     let log2pi = (2.0 * std::f64::consts::PI).ln();
     ((z.sqr()? * -0.5)? - std.log()?)?.affine(1.0, -0.5 * log2pi)
+}
+
+/// Log-probability of the action `low + (high − low)·(tanh(u) + 1)/2` that
+/// the pre-action sample `u` becomes under a tanh-squashed diagonal
+/// Gaussian (`towline_agent::policy::ActionDistribution::TanhSquashed`):
+/// the Gaussian's log-density of `u` less the log-determinant of the
+/// squash, Σ log((high − low)/2 · (1 − tanh²(u))), taken in its stable form
+/// log(1 − tanh²(u)) = 2·(ln 2 − u − softplus(−2u)). Summed over the last
+/// dim. The log-determinant does not depend on the actor's weights, so
+/// PPO's ratios and gradients are those of the Gaussian over `u`.
+pub fn squashed_gaussian_log_prob(
+    u: &Tensor,
+    mean: &Tensor,
+    std: &Tensor,
+    low: &[f32],
+    high: &[f32],
+) -> Result<Tensor> {
+    let half_width: Vec<f32> = low.iter().zip(high).map(|(l, h)| ((h - l) * 0.5).ln()).collect();
+    let log_half_width = Tensor::new(half_width.as_slice(), u.device())?.broadcast_as(u.shape())?;
+    let minus_2u = u.affine(-2.0, 0.0)?;
+    // softplus(x) = max(x, 0) + ln(1 + e^(−|x|)).
+    let softplus = (minus_2u.relu()? + minus_2u.abs()?.neg()?.exp()?.affine(1.0, 1.0)?.log()?)?;
+    let log_one_minus_tanh2 = (u + softplus)?.affine(-2.0, 2.0 * std::f64::consts::LN_2)?;
+    let log_det = (log_one_minus_tanh2 + log_half_width)?;
+    (gaussian_log_density(u, mean, std)? - log_det)?.sum(D::Minus1)
 }
 
 /// Log-probability of the command `x` really sent under a diagonal Gaussian
@@ -724,6 +753,50 @@ mod tests {
         let expect = 2f32.ln() + 1.25 / 2.0 - 0.5;
         let kl = gaussian_kl(&m, &s, &m2, &s2)?.to_vec1::<f32>()?[0];
         assert!((kl - expect).abs() < 1e-5, "{kl} vs {expect}");
+        Ok(())
+    }
+
+    #[test]
+    fn squashed_log_prob_is_the_density_of_the_executed_commands() -> Result<()> {
+        // The forward component: limits [−0.5, 1], a Gaussian over u that
+        // pushes most of its mass towards the upper limit.
+        let dev = Device::Cpu;
+        let (mean, std, low, high) = (0.8f32, 0.7f32, [-0.5f32], [1.0f32]);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        let squash = ActionDistribution::TanhSquashed;
+        let n = 400_000;
+        let bins = 30;
+        let width = (high[0] - low[0]) / bins as f32;
+        let mut counts = vec![0usize; bins];
+        for _ in 0..n {
+            let e: f32 = rng.sample(StandardNormal);
+            let a = squash.action(&[mean + std * e, 0.0, 0.0])[0];
+            counts[(((a - low[0]) / width) as usize).min(bins - 1)] += 1;
+        }
+        let mut mass = 0.0;
+        let t = |v: f32| Tensor::new(&[[v]], &dev);
+        let density_at = |a: f32| -> Result<f32> {
+            // The pre-action value whose command is `a`.
+            let u = (2.0 * (a - low[0]) / (high[0] - low[0]) - 1.0).atanh();
+            Ok(squashed_gaussian_log_prob(&t(u)?, &t(mean)?, &t(std)?, &low, &high)?.to_vec1::<f32>()?[0].exp())
+        };
+        for (b, &count) in counts.iter().enumerate() {
+            // The bin's mean density, from 16 points across it.
+            let sub = 16;
+            let mut density = 0.0;
+            for j in 0..sub {
+                density += density_at(low[0] + width * (b as f32 + (j as f32 + 0.5) / sub as f32))? / sub as f32;
+            }
+            let empirical = count as f32 / (n as f32 * width);
+            mass += density * width;
+            if empirical > 0.2 {
+                assert!(
+                    (density / empirical - 1.0).abs() < 0.03,
+                    "bin {b}: density {density} vs {empirical}"
+                );
+            }
+        }
+        assert!((mass - 1.0).abs() < 0.03, "the density integrates to {mass}");
         Ok(())
     }
 

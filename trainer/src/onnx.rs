@@ -1,7 +1,8 @@
 //! ONNX export of the actor in its deployment form (opset 17):
 //! inputs `vector [B, 10]`, `grids [B, 3·57·57]` (0/1 as float),
 //! `hidden [B, 128]`; outputs `mean [B, 3]`, `std [B, 3]`,
-//! `hidden_out [B, 128]` — the same computation as [`Actor::step`], op by
+//! `hidden_out [B, 128]`; metadata `towline.action_distribution` (how
+//! the Gaussian becomes commands) — the same computation as [`Actor::step`], op by
 //! op (Gather for im2col, MatMul/Add/Relu, the GRU from
 //! Sigmoid/Tanh/Mul/Add/Sub, LayerNormalization).
 //!
@@ -12,6 +13,8 @@ use std::path::Path;
 
 use candle_core::Tensor;
 use prost::Message;
+
+use towline_agent::policy::ActionDistribution;
 
 use crate::nets::{Actor, STD_MAX, STD_MIN};
 
@@ -25,6 +28,16 @@ struct ModelProto {
     graph: Option<GraphProto>,
     #[prost(message, repeated, tag = "8")]
     opset_import: Vec<OperatorSetIdProto>,
+    #[prost(message, repeated, tag = "14")]
+    metadata_props: Vec<StringStringEntryProto>,
+}
+
+#[derive(Clone, PartialEq, Message)]
+struct StringStringEntryProto {
+    #[prost(string, tag = "1")]
+    key: String,
+    #[prost(string, tag = "2")]
+    value: String,
 }
 
 #[derive(Clone, PartialEq, Message)]
@@ -342,6 +355,10 @@ pub fn actor_model(actor: &Actor) -> candle_core::Result<Vec<u8>> {
         opset_import: vec![OperatorSetIdProto {
             domain: String::new(),
             version: 17,
+        }],
+        metadata_props: vec![StringStringEntryProto {
+            key: ActionDistribution::METADATA_KEY.into(),
+            value: actor.distribution.name().into(),
         }],
     };
     Ok(model.encode_to_vec())

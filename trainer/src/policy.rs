@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use candle_core::{DType, Device, Tensor};
 use rand::SeedableRng;
-use towline_agent::policy::{choose_command, ActionSampler, Policy, PolicyOutput};
+use towline_agent::policy::{choose_command, ActionDistribution, ActionSampler, Policy, PolicyOutput};
 use towline_server::world::observe::{Observation, GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 
 use crate::mappo::TrainError;
@@ -24,11 +24,29 @@ pub fn load_checkpoint_tensors(dir: &Path) -> Result<HashMap<String, Tensor>, Tr
     })
 }
 
-/// Loads the actor of the checkpoint in `dir` (`checkpoint.safetensors`).
+/// The action distribution of the run whose checkpoint is in `dir`
+/// (`checkpoint.json`'s `config.action_distribution`; absent: clipped).
+fn checkpoint_distribution(dir: &Path) -> Result<ActionDistribution, TrainError> {
+    let path = dir.join("checkpoint.json");
+    let fail = |problem: String| TrainError::Checkpoint {
+        path: path.display().to_string(),
+        problem,
+    };
+    let text = std::fs::read_to_string(&path).map_err(|e| fail(e.to_string()))?;
+    let meta: serde_json::Value = serde_json::from_str(&text).map_err(|e| fail(e.to_string()))?;
+    match meta.pointer("/config/action_distribution") {
+        None => Ok(ActionDistribution::Clipped),
+        Some(v) => serde_json::from_value(v.clone()).map_err(|e| fail(format!("config.action_distribution: {e}"))),
+    }
+}
+
+/// Loads the actor of the checkpoint in `dir` (`checkpoint.safetensors`,
+/// its distribution from `checkpoint.json`).
 pub fn load_actor(dir: &Path) -> Result<Actor, TrainError> {
     let tensors = load_checkpoint_tensors(dir)?;
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0);
-    let actor = Actor::new(&mut rng, &Device::Cpu)?;
+    let mut actor = Actor::new(&mut rng, &Device::Cpu)?;
+    actor.distribution = checkpoint_distribution(dir)?;
     actor
         .params
         .restore(&tensors, "param/")
@@ -65,7 +83,7 @@ impl ActorPolicy {
         let mean: Vec<f32> = mean.flatten_all()?.to_vec1()?;
         let std: Vec<f32> = std.flatten_all()?.to_vec1()?;
         Ok(PolicyOutput {
-            command: choose_command(self.sampler.as_mut(), &mean, &std),
+            command: choose_command(self.sampler.as_mut(), self.actor.distribution, &mean, &std),
             std: [std[0], std[1], std[2]],
             hidden: next.flatten_all()?.to_vec1()?,
         })

@@ -8,14 +8,14 @@
 use candle_core::{Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
-use towline_agent::policy::{ACTION_HIGH, ACTION_LOW};
+use towline_agent::policy::{ActionDistribution, ACTION_HIGH, ACTION_LOW};
 use towline_agent::shield::ShieldConfig;
 use towline_proto::v1 as pb;
 use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 
 use crate::env::{Batch, BatchEnv, EnvError};
-use crate::mappo::{action_to_twist, TrainError};
-use crate::nets::{clipped_gaussian_log_prob, gaussian_log_prob, Actor, Critic};
+use crate::mappo::{PpoConfig, TrainError};
+use crate::nets::{clipped_gaussian_log_prob, gaussian_log_prob, squashed_gaussian_log_prob, Actor, Critic};
 
 /// Actor GRU width.
 pub(crate) const ACTOR_H: usize = 128;
@@ -103,21 +103,67 @@ pub(crate) struct RolloutShape {
     pub(crate) critic_vector: usize,
     /// Whether the critic sees the privileged values (else they are zeroed).
     pub(crate) critic_privileged: bool,
-    /// Log-probabilities of the commands as clipped ([`action_log_prob`]).
-    pub(crate) clipped_log_prob: bool,
+    /// The density of the sampled actions ([`action_log_prob`]).
+    pub(crate) density: ActionDensity,
     /// The safety shield each command passes before it is sent, if any.
     pub(crate) shield: Option<ShieldConfig>,
 }
 
-/// Log-probability of actions `x` (rows of [`ACTION`]) under the actor's
-/// Gaussian: with `clipped`, of the commands the robots were sent (the tail
-/// mass beyond a limit, [`clipped_gaussian_log_prob`]), else the plain
-/// density of the samples.
-pub(crate) fn action_log_prob(clipped: bool, x: &Tensor, mean: &Tensor, std: &Tensor) -> candle_core::Result<Tensor> {
-    if clipped {
-        clipped_gaussian_log_prob(x, mean, std, &ACTION_LOW, &ACTION_HIGH)
-    } else {
-        gaussian_log_prob(x, mean, std)
+/// The density the log-probabilities of sampled pre-action values are
+/// taken under, from the run's `action_distribution` and
+/// `clipped_log_prob`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum ActionDensity {
+    /// Clipped commands, the plain Gaussian density of the samples.
+    Gaussian,
+    /// Clipped commands, each with its tail's mass beyond a limit
+    /// ([`clipped_gaussian_log_prob`]).
+    ClippedTails,
+    /// Squashed commands ([`squashed_gaussian_log_prob`]).
+    Squashed,
+}
+
+impl ActionDensity {
+    /// The density of `config`'s run.
+    pub(crate) fn of(config: &PpoConfig) -> Self {
+        match (config.action_distribution, config.clipped_log_prob) {
+            (ActionDistribution::TanhSquashed, _) => Self::Squashed,
+            (ActionDistribution::Clipped, true) => Self::ClippedTails,
+            (ActionDistribution::Clipped, false) => Self::Gaussian,
+        }
+    }
+
+    /// How the samples become commands.
+    pub(crate) fn distribution(self) -> ActionDistribution {
+        match self {
+            Self::Squashed => ActionDistribution::TanhSquashed,
+            Self::Gaussian | Self::ClippedTails => ActionDistribution::Clipped,
+        }
+    }
+
+    /// Whether the action mean `m` of dimension `k` sits at a limit: beyond
+    /// it when clipped, squashed to within 1 % of the range's edge
+    /// (|m| > 2.3) when squashed.
+    fn saturated(self, k: usize, m: f32) -> bool {
+        match self {
+            Self::Squashed => m.abs() > 2.3,
+            Self::Gaussian | Self::ClippedTails => !(ACTION_LOW[k]..=ACTION_HIGH[k]).contains(&m),
+        }
+    }
+}
+
+/// Log-probability of pre-action values `x` (rows of [`ACTION`]) under the
+/// actor's Gaussian (`mean`, `std`), as `density` takes it.
+pub(crate) fn action_log_prob(
+    density: ActionDensity,
+    x: &Tensor,
+    mean: &Tensor,
+    std: &Tensor,
+) -> candle_core::Result<Tensor> {
+    match density {
+        ActionDensity::Gaussian => gaussian_log_prob(x, mean, std),
+        ActionDensity::ClippedTails => clipped_gaussian_log_prob(x, mean, std, &ACTION_LOW, &ACTION_HIGH),
+        ActionDensity::Squashed => squashed_gaussian_log_prob(x, mean, std, &ACTION_LOW, &ACTION_HIGH),
     }
 }
 
@@ -213,7 +259,7 @@ impl Collector {
             r.means_out_of_bounds += means
                 .iter()
                 .enumerate()
-                .filter(|(k, m)| !(ACTION_LOW[k % ACTION]..=ACTION_HIGH[k % ACTION]).contains(m))
+                .filter(|&(k, &m)| self.shape.density.saturated(k % ACTION, m))
                 .count();
             // The teachers follow the same observations to keep their own
             // states; their action distributions are the distillation
@@ -227,7 +273,7 @@ impl Collector {
             }
             let noise: Vec<f32> = (0..a * ACTION).map(|_| self.rng.sample(StandardNormal)).collect();
             let action = (&mean + (&std * Tensor::from_vec(noise, (a, ACTION), &self.dev)?)?)?;
-            let log_prob = action_log_prob(self.shape.clipped_log_prob, &action, &mean, &std)?;
+            let log_prob = action_log_prob(self.shape.density, &action, &mean, &std)?;
             let (value, ch_next) = self.critic_value(critic)?;
 
             let actions: Vec<f32> = action.flatten_all()?.to_vec1()?;
@@ -235,7 +281,7 @@ impl Collector {
                 .chunks(ACTION)
                 .zip(self.batch.grids.chunks(GRID))
                 .map(|(c, grids)| {
-                    let sent = action_to_twist(c);
+                    let sent = self.shape.density.distribution().command(c);
                     let t = match &self.shape.shield {
                         Some(shield) => shield.filter_grids(grids, sent),
                         None => sent,

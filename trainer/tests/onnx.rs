@@ -5,6 +5,7 @@
 
 use candle_core::{DType, Device, Tensor};
 use rand::SeedableRng;
+use towline_agent::policy::ActionDistribution;
 use towline_trainer::nets::Actor;
 
 #[test]
@@ -64,5 +65,14 @@ fn exported_actor_matches_the_trainer_within_1e_5() {
         println!("ort {name}: max diff {d:.3e}");
         assert!(d <= 1e-5, "{name}: ort differs from the trainer by {d}");
     }
+    assert_eq!(policy.distribution(), ActionDistribution::Clipped);
+
+    // A squashed actor says so in its metadata, and the agent squashes.
+    let mut squashed = actor;
+    squashed.distribution = ActionDistribution::TanhSquashed;
+    let model = dir.join("squashed.onnx");
+    towline_trainer::onnx::export_actor(&squashed, &model).expect("export");
+    let policy = towline_agent::onnx_policy::OnnxPolicy::load(&model).expect("ort session");
+    assert_eq!(policy.distribution(), ActionDistribution::TanhSquashed);
     let _ = std::fs::remove_dir_all(&dir);
 }
