@@ -2,6 +2,8 @@
 //! for every message and field with units and frames) and its tonic code.
 #![allow(missing_docs)]
 
+pub mod codec;
+
 /// Generated code of package `towline.v1`.
 pub mod v1 {
     tonic::include_proto!("towline.v1");

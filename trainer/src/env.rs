@@ -547,6 +547,7 @@ mod tests {
                     ..Default::default()
                 }),
                 steps_left: 37,
+                ..Default::default()
             }],
         }
     }

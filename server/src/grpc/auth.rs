@@ -1,6 +1,6 @@
 //! Credentials checked once per request, before any handler runs: the
 //! `authorization: Bearer <token>` metadata names a principal, which must be
-//! the one of the plane called. The principal goes into the request's
+//! the one of the plane called (the spec opens to any). The principal goes into the request's
 //! extensions for the handler.
 
 use std::sync::Arc;
@@ -20,6 +20,8 @@ pub enum Plane {
     Seat,
     /// Trainer credentials.
     Training,
+    /// Any credential of the server (the spec).
+    Spec,
 }
 
 /// The interceptor for one plane; bad credentials count against the
@@ -52,6 +54,7 @@ pub fn plane(
             (Plane::Control, Principal::Operator | Principal::Viewer)
                 | (Plane::Training, Principal::Trainer)
                 | (Plane::Seat, Principal::Seat(_))
+                | (Plane::Spec, _)
         );
         if !allowed {
             let who = match principal {

@@ -9,6 +9,7 @@ pub mod convert;
 pub mod grid_runs;
 pub mod limiter;
 pub mod seat;
+pub mod spec;
 pub mod training;
 
 use std::net::SocketAddr;
@@ -19,6 +20,7 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Server;
 use towline_proto::v1::control_server::ControlServer;
 use towline_proto::v1::seat_server::SeatServer;
+use towline_proto::v1::spec_server::SpecServer;
 use towline_proto::v1::training_server::TrainingServer;
 
 use crate::host::registry::Host;
@@ -95,6 +97,7 @@ pub async fn serve(
     let training = TrainingServer::new(training::TrainingService::new(Arc::clone(&host)))
         .max_decoding_message_size(max)
         .max_encoding_message_size(max);
+    let spec = SpecServer::new(spec::SpecService::new(Arc::clone(&host)));
     let (health, health_service) = tonic_health::server::health_reporter();
     health.set_serving::<ControlServer<control::ControlService>>().await;
     health.set_serving::<SeatServer<seat::SeatService>>().await;
@@ -151,6 +154,10 @@ pub async fn serve(
         .add_service(InterceptedService::new(
             training,
             auth::plane(Arc::clone(&host), auth::Plane::Training, Arc::clone(&limiter)),
+        ))
+        .add_service(InterceptedService::new(
+            spec,
+            auth::plane(Arc::clone(&host), auth::Plane::Spec, Arc::clone(&limiter)),
         ))
         .add_service(health_service);
     let router = match reflection {

@@ -140,8 +140,15 @@ impl Seat for SeatService {
                                     break;
                                 }
                             }
-                            // The agent closed its side or the connection broke.
-                            Some(Err(_)) | None => break,
+                            // A message that does not decode (INVALID_ARGUMENT)
+                            // or is too large (OUT_OF_RANGE) ends the stream
+                            // with that status; the robot stops.
+                            Some(Err(status)) => {
+                                let _ = tx.send(Err(status)).await;
+                                break;
+                            }
+                            // The agent closed its side.
+                            None => break,
                         }
                     }
                     _ = tx.closed() => break,

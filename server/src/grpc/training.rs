@@ -35,13 +35,40 @@ fn batch_id(s: &str) -> Result<BatchId, Status> {
     s.parse().map_err(to_status)
 }
 
-/// One episode's rows of a [`pb::BatchState`], built on the worker that
-/// stepped it.
-struct EpisodeRows {
+/// One episode's observations as rows of a [`pb::BatchState`].
+#[derive(Default)]
+struct ObservationRows {
     vectors: Vec<f32>,
     grid_runs: Vec<u8>,
     grid_run_counts: Vec<u32>,
     privileged: Vec<f32>,
+}
+
+impl ObservationRows {
+    fn of(e: &Episode) -> Self {
+        let observations = e.observations();
+        let mut vectors = Vec::with_capacity(observations.len() * VECTOR_DIM);
+        let mut runs = Vec::new();
+        let mut counts = Vec::with_capacity(observations.len());
+        for o in observations {
+            vectors.extend_from_slice(&o.vector);
+            counts.push(grid_runs::encode_into(&o.grids, &mut runs));
+        }
+        Self {
+            vectors,
+            grid_runs: runs,
+            grid_run_counts: counts,
+            privileged: e.privileged(),
+        }
+    }
+}
+
+/// One episode's rows of a [`pb::BatchState`], built on the worker that
+/// stepped it.
+struct EpisodeRows {
+    rows: ObservationRows,
+    /// The last state of the episode that ended at this step.
+    ended: Option<ObservationRows>,
     reward: f32,
     end: Option<EndCause>,
     final_metrics: Option<pb::Metrics>,
@@ -50,20 +77,10 @@ struct EpisodeRows {
     tick: u64,
 }
 
-fn episode_rows(e: &Episode, seed: u64, r: Option<&StepResult>) -> EpisodeRows {
-    let observations = e.observations();
-    let mut vectors = Vec::with_capacity(observations.len() * VECTOR_DIM);
-    let mut runs = Vec::new();
-    let mut counts = Vec::with_capacity(observations.len());
-    for o in observations {
-        vectors.extend_from_slice(&o.vector);
-        counts.push(grid_runs::encode_into(&o.grids, &mut runs));
-    }
+fn episode_rows(e: &Episode, seed: u64, r: Option<&StepResult>, ended: Option<&Episode>) -> EpisodeRows {
     EpisodeRows {
-        vectors,
-        grid_runs: runs,
-        grid_run_counts: counts,
-        privileged: e.privileged(),
+        rows: ObservationRows::of(e),
+        ended: ended.map(ObservationRows::of),
         reward: r.map_or(0.0, |r| r.reward),
         end: r.and_then(|r| r.end),
         final_metrics: r.and_then(|r| r.final_metrics.as_ref().map(convert::metrics)),
@@ -77,8 +94,8 @@ fn episode_rows(e: &Episode, seed: u64, r: Option<&StepResult>) -> EpisodeRows {
 /// episode order).
 fn batch_state(rows: Vec<EpisodeRows>, robots: usize) -> pb::BatchState {
     let n = rows.len();
-    let privileged_dim = rows.first().map_or(0, |r| r.privileged.len());
-    let mut runs = Vec::with_capacity(rows.iter().map(|r| r.grid_runs.len()).sum());
+    let privileged_dim = rows.first().map_or(0, |r| r.rows.privileged.len());
+    let mut runs = Vec::with_capacity(rows.iter().map(|r| r.rows.grid_runs.len()).sum());
     let mut out = pb::BatchState {
         episodes: n as u32,
         robots: robots as u32,
@@ -94,21 +111,26 @@ fn batch_state(rows: Vec<EpisodeRows>, robots: usize) -> pb::BatchState {
         ..Default::default()
     };
     for (k, r) in rows.into_iter().enumerate() {
-        out.vectors.extend_from_slice(&r.vectors);
-        runs.extend_from_slice(&r.grid_runs);
-        out.grid_run_counts.extend_from_slice(&r.grid_run_counts);
-        out.privileged.extend_from_slice(&r.privileged);
+        out.vectors.extend_from_slice(&r.rows.vectors);
+        runs.extend_from_slice(&r.rows.grid_runs);
+        out.grid_run_counts.extend_from_slice(&r.rows.grid_run_counts);
+        out.privileged.extend_from_slice(&r.rows.privileged);
         out.rewards.push(r.reward);
         out.terminated.push(r.end.is_some_and(|c| c != EndCause::Timeout));
         out.truncated.push(r.end == Some(EndCause::Timeout));
         out.seeds.push(r.seed);
         out.ticks.push(r.tick);
         if let Some(end) = &r.end {
+            let last = r.ended.unwrap_or_default();
             out.ended.push(pb::EndedEpisode {
                 episode: k as u32,
                 end: Some(convert::end_cause(end)),
                 final_metrics: r.final_metrics,
                 steps_left: r.steps_left,
+                final_vectors: last.vectors,
+                final_grid_runs: last.grid_runs.into(),
+                final_grid_run_counts: last.grid_run_counts,
+                final_privileged: last.privileged,
             });
         }
     }
@@ -119,7 +141,7 @@ fn batch_state(rows: Vec<EpisodeRows>, robots: usize) -> pb::BatchState {
 /// Every episode's state after a create or reset, built on the batch's
 /// threads.
 fn state(batch: &TrainingBatch) -> pb::BatchState {
-    batch_state(batch.map(|e, seed| episode_rows(e, seed, None)), batch.robots())
+    batch_state(batch.map(|e, seed| episode_rows(e, seed, None, None)), batch.robots())
 }
 
 /// Runs `f`, a batch's reset or step (milliseconds of CPU), so that the
@@ -220,7 +242,7 @@ impl Training for TrainingService {
         let out = off_the_runtime("step", move || {
             // Each episode's rows are built by the worker that stepped it.
             let rows = guard
-                .step_map(&actions, |e, seed, r| episode_rows(e, seed, Some(r)))
+                .step_map(&actions, |e, seed, r, ended| episode_rows(e, seed, Some(r), ended))
                 .map_err(to_status)?;
             Ok(batch_state(rows, guard.robots()))
         })

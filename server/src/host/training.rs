@@ -97,16 +97,17 @@ impl TrainingBatch {
     /// seed (in episode order). Every action is checked first: one bad value rejects the whole
     /// call, naming it, and no episode moves.
     pub fn step(&mut self, actions: &[Twist]) -> Result<Vec<StepResult>, HostError> {
-        self.step_map(actions, |_, _, r| r.clone())
+        self.step_map(actions, |_, _, r, _| r.clone())
     }
 
-    /// [`Self::step`], then `encode(episode, seed, result)` for every episode
-    /// on the batch's threads, after the ended ones were reset (so it sees
-    /// the state the caller's next actions answer).
+    /// [`Self::step`], then `encode(episode, seed, result, ended)` for every
+    /// episode on the batch's threads, after the ended ones were reset (so
+    /// `episode` is the state the caller's next actions answer, and `ended`
+    /// the episode that ended at this step, in its last state).
     pub fn step_map<T: Send>(
         &mut self,
         actions: &[Twist],
-        encode: impl Fn(&Episode, u64, &StepResult) -> T + Sync,
+        encode: impl Fn(&Episode, u64, &StepResult, Option<&Episode>) -> T + Sync,
     ) -> Result<Vec<T>, HostError> {
         let expect = self.sim.episodes.iter().map(|e| e.observations().len()).sum::<usize>();
         if actions.len() != expect {
@@ -167,15 +168,19 @@ impl TrainingBatch {
         let (template, seeds) = (&self.template, &self.seeds);
         let encoded = self.sim.map_mut(|i, e| {
             let mut r = results[i].clone();
-            if let Some(seed) = reseed[i] {
-                r.final_metrics = Some(e.metrics());
-                r.steps_left = e.steps_left();
-                *e = Episode::new(EpisodeConfig {
+            let Some(seed) = reseed[i] else {
+                return Ok(encode(e, seeds[i], &r, None));
+            };
+            r.final_metrics = Some(e.metrics());
+            r.steps_left = e.steps_left();
+            let ended = std::mem::replace(
+                e,
+                Episode::new(EpisodeConfig {
                     seed,
                     ..template.clone()
-                })?;
-            }
-            Ok(encode(e, seeds[i], &r))
+                })?,
+            );
+            Ok(encode(e, seeds[i], &r, Some(&ended)))
         });
         encoded
             .into_iter()

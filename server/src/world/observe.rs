@@ -50,6 +50,21 @@ pub const GRID_CHANNELS: usize = 3;
 pub const GRID_CELLS: usize = GRID_SIZE * GRID_SIZE;
 /// Length of the vector state.
 pub const VECTOR_DIM: usize = 10;
+/// The name of each vector-state value, in order (module docs).
+pub const VECTOR_FIELDS: [&str; VECTOR_DIM] = [
+    "own_x_minus_local_goal_m",
+    "own_y_minus_local_goal_m",
+    "sin_own_yaw",
+    "cos_own_yaw",
+    "load_x_minus_local_goal_m",
+    "load_y_minus_local_goal_m",
+    "sin_load_yaw",
+    "cos_load_yaw",
+    "attachment_x_minus_local_goal_m",
+    "attachment_y_minus_local_goal_m",
+];
+/// What each grid channel shows, in order.
+pub const GRID_CHANNEL_NAMES: [&str; GRID_CHANNELS] = ["load", "obstacles_and_walls", "teammates"];
 const CENTRE: f32 = (GRID_SIZE / 2) as f32;
 /// Distance (m) from the grid centre to its farthest cell corner.
 const VIEW_RADIUS: f32 = (CENTRE + 0.5) * GRID_RESOLUTION * std::f32::consts::SQRT_2;

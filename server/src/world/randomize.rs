@@ -109,6 +109,13 @@ pub const PRIVILEGED_PER_ROBOT: usize = 5;
 /// `[friction, load_mass, obs_noise, t / T_max]`.
 pub const PRIVILEGED_GLOBAL: usize = 4;
 
+/// The names of [`PRIVILEGED_GLOBAL`]'s values, in order.
+pub const PRIVILEGED_GLOBAL_FIELDS: [&str; PRIVILEGED_GLOBAL] =
+    ["friction", "load_mass_kg", "obs_noise_m", "time_over_t_max"];
+/// The names of [`PRIVILEGED_PER_ROBOT`]'s values, in order.
+pub const PRIVILEGED_PER_ROBOT_FIELDS: [&str; PRIVILEGED_PER_ROBOT] =
+    ["kp_linear", "kd_linear", "kp_yaw", "kd_yaw", "cable_length_m"];
+
 /// Size of the privileged part of the critic's state for a team of `n`.
 pub fn privileged_len(n: usize) -> usize {
     PRIVILEGED_GLOBAL + PRIVILEGED_PER_ROBOT * n
