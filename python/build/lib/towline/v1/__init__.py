@@ -1,0 +1,1 @@
+"""Generated towline.v1 messages and stubs."""

@@ -1,0 +1,58 @@
+"""Decoding the observation grids, vectorized in numpy.
+
+Two wire forms (docs/protocol.md): a seat's `Observation.grids` packs the
+3 × 57 × 57 cells 8 per byte, least significant bit first; the training
+plane's `BatchState.grid_runs` lists runs of set cells, 3 bytes a run:
+[channel · 57 + row, first column, length].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+CHANNELS = 3
+"""Grid channels: load, obstacles and walls, teammates."""
+SIZE = 57
+"""Cells per side; row 0 ahead of the robot, column 0 to its left."""
+CELLS = CHANNELS * SIZE * SIZE
+
+
+def unpack_bits(packed: bytes) -> np.ndarray:
+    """One robot's packed grids as a uint8 array of 0/1, shape (3, 57, 57)."""
+    bits = np.unpackbits(np.frombuffer(packed, dtype=np.uint8), bitorder="little")
+    if bits.size < CELLS:
+        raise ValueError(f"grids: {len(packed)} bytes hold fewer than {CELLS} cells")
+    return bits[:CELLS].reshape(CHANNELS, SIZE, SIZE)
+
+
+def decode_runs(runs: bytes, counts, out: np.ndarray | None = None) -> np.ndarray:
+    """Every robot's grids from grid runs: uint8 0/1 of shape (len(counts), 3, 57, 57).
+
+    `counts[i]` is how many runs are robot i's (`BatchState.grid_run_counts`).
+    A 1024 × 12 batch decodes in tens of milliseconds: one scatter of every
+    set cell, no Python loop. `out`, if given, is reused (and cleared).
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    robots = counts.size
+    if out is None:
+        out = np.zeros((robots, CHANNELS, SIZE, SIZE), dtype=np.uint8)
+    else:
+        out.fill(0)
+    r = np.frombuffer(runs, dtype=np.uint8)
+    if r.size % 3:
+        raise ValueError(f"grid_runs: {r.size} bytes is not a whole number of 3-byte runs")
+    r = r.reshape(-1, 3)
+    if r.shape[0] != counts.sum():
+        raise ValueError(f"grid_runs: {r.shape[0]} runs but the counts add up to {counts.sum()}")
+    if r.shape[0] == 0:
+        return out
+    row, col, length = r[:, 0].astype(np.int32), r[:, 1].astype(np.int32), r[:, 2].astype(np.int32)
+    if row.max() >= CHANNELS * SIZE or (col + length).max() > SIZE:
+        raise ValueError("grid_runs: a run lies outside the 3 × 57 × 57 grid")
+    owner = np.repeat(np.arange(robots, dtype=np.int32), counts)
+    start = owner * CELLS + row * SIZE + col
+    # The flat index of every set cell: each run's start, then +1 along it.
+    before = np.cumsum(length) - length
+    cells = np.arange(int(length.sum()), dtype=np.int32) + np.repeat(start - before.astype(np.int32), length)
+    out.reshape(-1)[cells] = 1
+    return out
