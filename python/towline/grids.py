@@ -8,6 +8,9 @@ plane's `BatchState.grid_runs` lists runs of set cells, 3 bytes a run:
 
 from __future__ import annotations
 
+import concurrent.futures
+import os
+
 import numpy as np
 
 CHANNELS = 3
@@ -25,12 +28,13 @@ def unpack_bits(packed: bytes) -> np.ndarray:
     return bits[:CELLS].reshape(CHANNELS, SIZE, SIZE)
 
 
-def decode_runs(runs: bytes, counts, out: np.ndarray | None = None) -> np.ndarray:
+def decode_runs(runs: bytes, counts, out: np.ndarray | None = None, threads: int | None = None) -> np.ndarray:
     """Every robot's grids from grid runs: uint8 0/1 of shape (len(counts), 3, 57, 57).
 
     `counts[i]` is how many runs are robot i's (`BatchState.grid_run_counts`).
-    A 1024 × 12 batch decodes in tens of milliseconds: one scatter of every
-    set cell, no Python loop. `out`, if given, is reused (and cleared).
+    One scatter of every set cell, no Python loop per run, split over
+    `threads` (default: the machine's cores; numpy releases the GIL).
+    `out`, if given, is reused (and cleared).
     """
     counts = np.asarray(counts, dtype=np.int64)
     robots = counts.size
@@ -46,13 +50,42 @@ def decode_runs(runs: bytes, counts, out: np.ndarray | None = None) -> np.ndarra
         raise ValueError(f"grid_runs: {r.shape[0]} runs but the counts add up to {counts.sum()}")
     if r.shape[0] == 0:
         return out
-    row, col, length = r[:, 0].astype(np.int32), r[:, 1].astype(np.int32), r[:, 2].astype(np.int32)
-    if row.max() >= CHANNELS * SIZE or (col + length).max() > SIZE:
+    if r[:, 0].max() >= CHANNELS * SIZE or (r[:, 1].astype(np.int32) + r[:, 2]).max() > SIZE:
         raise ValueError("grid_runs: a run lies outside the 3 × 57 × 57 grid")
-    owner = np.repeat(np.arange(robots, dtype=np.int32), counts)
+    threads = max(1, min(threads or os.cpu_count() or 1, robots))
+    bounds = np.linspace(0, robots, threads + 1).astype(np.int64)
+    first_run = np.concatenate(([0], np.cumsum(counts)))
+    flat = out.reshape(robots, -1)
+
+    def part(k: int) -> None:
+        lo, hi = bounds[k], bounds[k + 1]
+        mine = r[first_run[lo] : first_run[hi]]
+        _scatter(mine, counts[lo:hi], flat[lo:hi].reshape(-1))
+
+    if threads == 1:
+        part(0)
+    else:
+        list(_pool(threads).map(part, range(threads)))
+    return out
+
+
+def _scatter(r: np.ndarray, counts: np.ndarray, out: np.ndarray) -> None:
+    """Sets the cells of runs `r` (robots' runs in order, `counts` each) in
+    `out`, the robots' grids flattened one after another."""
+    row, col, length = r[:, 0].astype(np.int32), r[:, 1].astype(np.int32), r[:, 2].astype(np.int32)
+    owner = np.repeat(np.arange(counts.size, dtype=np.int32), counts)
     start = owner * CELLS + row * SIZE + col
     # The flat index of every set cell: each run's start, then +1 along it.
-    before = np.cumsum(length) - length
-    cells = np.arange(int(length.sum()), dtype=np.int32) + np.repeat(start - before.astype(np.int32), length)
-    out.reshape(-1)[cells] = 1
-    return out
+    start -= np.cumsum(length, dtype=np.int32) - length
+    cells = np.repeat(start, length)
+    cells += np.arange(cells.size, dtype=np.int32)
+    out[cells] = 1
+
+
+_POOLS: dict[int, concurrent.futures.ThreadPoolExecutor] = {}
+
+
+def _pool(threads: int) -> concurrent.futures.ThreadPoolExecutor:
+    if threads not in _POOLS:
+        _POOLS[threads] = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="towline-decode")
+    return _POOLS[threads]

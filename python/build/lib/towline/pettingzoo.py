@@ -110,6 +110,11 @@ class TowlineParallelEnv(ParallelEnv):
         self._privileged = np.zeros(p, np.float32)
         self._tick = 0
 
+    @property
+    def episode_id(self) -> str | None:
+        """The server's id of the running episode (None between episodes)."""
+        return self._episode_id
+
     # ------------------------------------------------------------ spaces
 
     def observation_space(self, agent: str) -> gymnasium.spaces.Dict:
@@ -146,7 +151,7 @@ class TowlineParallelEnv(ParallelEnv):
         self._tick = 0
         observations = {a: self._next_observation(a) for a in self.agents}
         self._frame(0)
-        info = {"tick": 0, "episode_id": self._episode_id, "seed": episode_seed}
+        info = {"tick": 0, "seed": episode_seed}
         return observations, {a: dict(info) for a in self.agents}
 
     def step(self, actions: dict[str, np.ndarray]):
