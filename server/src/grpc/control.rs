@@ -174,6 +174,10 @@ impl Control for ControlService {
         };
         let e = self.host.episode(id).map_err(to_status)?;
         let added = e.inject(event).map_err(to_status)?;
+        if let Event::RemoveRobot { robot } = event {
+            // Its seat token is revoked like a closed episode's.
+            self.host.remove_seat(id, robot);
+        }
         let added_seat = added.map(|(robot, token)| {
             self.host.add_seat(id, robot, token.clone());
             pb::SeatCredential {

@@ -249,6 +249,7 @@ pub fn frame(f: &Frame) -> pb::WatchFrame {
         end: f.end.as_ref().map(end),
         metrics: Some(metrics(&f.metrics)),
         events: f.events.iter().filter_map(|e| serde_json::to_string(e).ok()).collect(),
+        privileged: f.privileged.clone(),
     }
 }
 

@@ -10,6 +10,8 @@
 //! with a non-finite value ends the stream with INVALID_ARGUMENT naming the
 //! field; the robot then stops and the episode goes on. When the stream
 //! ends, for whatever reason, the seat is disconnected and its robot stops.
+//! When the episode ends, every seat gets the final tick's observation (if
+//! it has not already) and then the `end`, whatever the timing.
 
 use std::pin::Pin;
 use std::sync::Arc;
@@ -47,8 +49,23 @@ fn update(u: &SeatUpdate) -> pb::SeatUpdate {
                 time,
                 observation,
             } => Update::Observation(convert::observation(observation, *tick, *time)),
-            SeatUpdate::End(e) => Update::End(convert::end(e)),
+            SeatUpdate::End { end, .. } => Update::End(convert::end(end)),
         }),
+    }
+}
+
+/// The final tick's observation an end carries, unless the seat already
+/// sent the observation of that tick (`sent_tick`).
+fn unsent_final_observation(end: &SeatUpdate, sent_tick: Option<u64>) -> Option<pb::SeatUpdate> {
+    match end {
+        SeatUpdate::End {
+            final_observation: Some(last),
+            ..
+        } => match **last {
+            SeatUpdate::Observation { tick, .. } if sent_tick != Some(tick) => Some(update(last)),
+            _ => None,
+        },
+        _ => None,
     }
 }
 
@@ -85,15 +102,25 @@ impl Seat for SeatService {
         let idle = self.host.limits().seat_idle_timeout;
         tokio::spawn(async move {
             let mut send_current = true;
+            // The tick of the last observation sent.
+            let mut sent_tick: Option<u64> = None;
             // Since when an observation has waited for a command.
             let mut unanswered: Option<tokio::time::Instant> = None;
             loop {
                 if send_current {
                     let current = updates.borrow_and_update().clone();
                     if let Some(u) = current {
-                        let end = matches!(u, SeatUpdate::End(_));
+                        let end = matches!(u, SeatUpdate::End { .. });
+                        if end {
+                            if let Some(last) = unsent_final_observation(&u, sent_tick) {
+                                let _ = tx.send(Ok(last)).await;
+                            }
+                        }
                         if tx.send(Ok(update(&u))).await.is_err() || end {
                             break;
+                        }
+                        if let SeatUpdate::Observation { tick, .. } = u {
+                            sent_tick = Some(tick);
                         }
                         unanswered.get_or_insert_with(tokio::time::Instant::now);
                     }
@@ -114,7 +141,7 @@ impl Seat for SeatService {
                             // The seat is gone (its robot was removed): its last
                             // word is the end it left behind, if not yet sent.
                             let last = updates.borrow().clone();
-                            if let Some(u @ SeatUpdate::End(_)) = last {
+                            if let Some(u @ SeatUpdate::End { .. }) = last {
                                 let _ = tx.send(Ok(update(&u))).await;
                             }
                             break;
@@ -133,7 +160,12 @@ impl Seat for SeatService {
                                     // is the answer, not an error.
                                     let last = updates.borrow().clone();
                                     let reply = match last {
-                                        Some(u @ SeatUpdate::End(_)) => Ok(update(&u)),
+                                        Some(u @ SeatUpdate::End { .. }) => {
+                                            if let Some(o) = unsent_final_observation(&u, sent_tick) {
+                                                let _ = tx.send(Ok(o)).await;
+                                            }
+                                            Ok(update(&u))
+                                        }
                                         _ => Err(to_status(e)),
                                     };
                                     let _ = tx.send(reply).await;

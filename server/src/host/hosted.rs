@@ -97,8 +97,17 @@ pub enum SeatUpdate {
         /// The observation.
         observation: Arc<Observation>,
     },
-    /// The stream is over.
-    End(HostEnd),
+    /// The stream is over. The seat sends `final_observation` (its
+    /// robot's observation of the tick that ended the episode) first when
+    /// it has not sent it yet, so every seat gets that tick's observation,
+    /// then the end, whatever the timing.
+    End {
+        /// Why.
+        end: HostEnd,
+        /// `SeatUpdate::Observation` of the final tick, if the end came from
+        /// a step.
+        final_observation: Option<Box<SeatUpdate>>,
+    },
 }
 
 /// The global state after one tick.
@@ -120,6 +129,8 @@ pub struct Frame {
     pub metrics: EpisodeMetrics,
     /// Events applied since the previous frame.
     pub events: Vec<Event>,
+    /// The critic's privileged values after the tick (`Episode::privileged`).
+    pub privileged: Vec<f32>,
 }
 
 /// A read-only summary of a hosted episode.
@@ -409,7 +420,10 @@ impl HostedEpisode {
             (Event::RemoveRobot { robot }, _) => {
                 if let Some(k) = s.seats.iter().position(|x| x.robot == robot) {
                     let seat = s.seats.remove(k);
-                    seat.updates.send_replace(Some(SeatUpdate::End(HostEnd::RobotRemoved)));
+                    seat.updates.send_replace(Some(SeatUpdate::End {
+                        end: HostEnd::RobotRemoved,
+                        final_observation: None,
+                    }));
                 }
             }
             (_, EventOutcome::RobotAdded(robot)) => {
@@ -534,6 +548,7 @@ impl HostedEpisode {
             end: s.end.clone(),
             metrics: s.episode.metrics(),
             events,
+            privileged: s.episode.privileged(),
         }
     }
 
@@ -682,7 +697,15 @@ impl HostedEpisode {
         // Final: every seat gets the end, watchers the final frame, the
         // replay its final name.
         for seat in &s.seats {
-            seat.updates.send_replace(Some(SeatUpdate::End(end.clone())));
+            let current = seat.updates.borrow().clone();
+            let final_observation = match current {
+                Some(o @ SeatUpdate::Observation { .. }) => Some(Box::new(o)),
+                _ => None,
+            };
+            seat.updates.send_replace(Some(SeatUpdate::End {
+                end: end.clone(),
+                final_observation,
+            }));
         }
         let last = s.latest.as_ref().map(|f| f.end.is_some()).unwrap_or(false);
         if !last {

@@ -255,6 +255,14 @@ impl Host {
         self.lock().seats.insert(token, SeatIdentity { episode, robot });
     }
 
+    /// Revokes the seat token of `robot`, removed from `episode`: it then
+    /// answers UNAUTHENTICATED, like a closed episode's.
+    pub fn remove_seat(&self, episode: EpisodeId, robot: crate::world::RobotId) {
+        self.lock()
+            .seats
+            .retain(|_, s| !(s.episode == episode && s.robot == robot));
+    }
+
     /// Ends and forgets an episode; its seat tokens stop working.
     pub fn close_episode(&self, id: EpisodeId) -> Result<Arc<HostedEpisode>, HostError> {
         let mut inner = self.lock();
