@@ -47,3 +47,18 @@ def test_an_episode_gives_spaces_rewards_state_and_its_end(server):
         assert set(observations) == {"robot_0", "robot_1", "robot_2"}
     finally:
         env.close()
+
+
+def test_render_draws_the_episode_so_far_as_rgb(server):
+    env = towline.pettingzoo.parallel_env(server, robots=2, scenario="l-turn", seed=4, render_mode="rgb_array")
+    try:
+        env.reset(seed=4)
+        for _ in range(5):
+            env.step({a: np.array([0.3, 0.0, 0.0], np.float32) for a in env.agents})
+        picture = env.render()
+        assert picture.ndim == 3 and picture.shape[2] == 3 and picture.dtype == np.uint8
+        assert picture.shape[0] > 100 and picture.shape[1] > 100
+        # Not blank: the picture has several colours (walls, load, robots, path).
+        assert len(np.unique(picture.reshape(-1, 3), axis=0)) > 10
+    finally:
+        env.close()

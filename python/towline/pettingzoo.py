@@ -13,6 +13,9 @@ and seats"), and a create costs about a millisecond.
 
 from __future__ import annotations
 
+import pathlib
+import subprocess
+import tempfile
 from typing import Any
 
 import grpc
@@ -23,7 +26,7 @@ from pettingzoo import ParallelEnv
 from towline import grids
 from towline._streams import RequestQueue, StreamReader
 from towline.client import Client, Spec
-from towline.server import Server
+from towline.server import Server, find_binary
 from towline.v1 import towline_pb2 as pb
 
 END_CAUSES = {v.number: v.name.removeprefix("END_CAUSE_").lower() for v in pb.EndCause.DESCRIPTOR.values}
@@ -72,7 +75,7 @@ class TowlineParallelEnv(ParallelEnv):
     server's defaults.
     """
 
-    metadata = {"name": "towline_v1", "render_modes": [], "is_parallelizable": True}
+    metadata = {"name": "towline_v1", "render_modes": ["rgb_array"], "is_parallelizable": True}
 
     def __init__(
         self,
@@ -85,9 +88,10 @@ class TowlineParallelEnv(ParallelEnv):
         randomization: pb.Randomization | None = None,
         render_mode: str | None = None,
     ):
-        if render_mode is not None:
-            raise ValueError(f"render_mode: {render_mode!r} is not supported (watch with the web viewer)")
-        self.render_mode = None
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode: {render_mode!r} is not one of {self.metadata['render_modes']}")
+        self.render_mode = render_mode
+        self._replay_path: str | None = None
         self._client = Client(address, operator_token)
         self.spec_: Spec = self._client.spec()
         if not 1 <= robots <= self.spec_.max_robots:
@@ -135,11 +139,14 @@ class TowlineParallelEnv(ParallelEnv):
             robots=self._robots,
             seed=episode_seed,
             clock=pb.CLOCK_MODE_LOCKSTEP,
+            # render() draws the server's recording of the episode so far.
+            record=self.render_mode == "rgb_array",
         )
         if self._randomization is not None:
             request.randomization.CopyFrom(self._randomization)
         created = self._client.call("control", "CreateEpisode", request)
         self._episode_id = created.episode_id
+        self._replay_path = created.replay_path or None
         self._watch = StreamReader(
             self._client.call("control", "Watch", pb.WatchRequest(episode_id=created.episode_id))
         )
@@ -194,6 +201,19 @@ class TowlineParallelEnv(ParallelEnv):
         parts += [self._last[a]["grids"].reshape(-1).astype(np.float32) for a in self.possible_agents if a in self._last]
         return np.concatenate(parts).astype(np.float32)
 
+    def render(self) -> np.ndarray | None:
+        """With `render_mode="rgb_array"`: the episode so far as an RGB array
+        (H, W, 3), the picture `towline render --replay` draws of the
+        server's recording (the load's path, robots, cables, obstacles, the
+        A* path and the goal). Needs the server's files, as with a server
+        from `towline.launch()`."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() without render_mode='rgb_array' draws nothing")
+            return None
+        if self._replay_path is None:
+            raise RuntimeError("render(): no episode yet (call reset())")
+        return _render_replay(self._replay_path)
+
     def close(self) -> None:
         self._close_episode()
         self._client.close()
@@ -231,6 +251,30 @@ class TowlineParallelEnv(ParallelEnv):
             except grpc.RpcError:  # the server may be gone at interpreter exit
                 pass
             self._episode_id = None
+
+
+def _render_replay(path: str) -> np.ndarray:
+    """The recording at `path` (or its `.part` while the episode runs) drawn
+    by `towline render --replay`, as an RGB array."""
+    from PIL import Image
+
+    source = pathlib.Path(path)
+    if not source.exists():
+        source = source.with_suffix(".jsonl.part")
+    if not source.exists():
+        raise RuntimeError(f"render(): {path} is not on this machine (render needs a local server)")
+    text = source.read_text()
+    with tempfile.TemporaryDirectory(prefix="towline-render-") as tmp:
+        replay, picture = pathlib.Path(tmp) / "so-far.jsonl", pathlib.Path(tmp) / "so-far.png"
+        # Whole lines only: the server may be writing the next one.
+        replay.write_text(text[: text.rfind("\n") + 1])
+        done = subprocess.run(
+            [find_binary(), "render", "--replay", str(replay), "--out", str(picture)], capture_output=True, text=True
+        )
+        if done.returncode != 0:
+            raise RuntimeError(f"towline render failed: {done.stderr.strip()}")
+        with Image.open(picture) as image:
+            return np.asarray(image.convert("RGB"))
 
 
 def _body(b: pb.BodyRef) -> str:

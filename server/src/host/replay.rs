@@ -121,9 +121,14 @@ impl Recorder {
         writeln!(self.out, "{text}").map_err(io)
     }
 
-    /// Appends one tick.
+    /// Appends one tick, flushed, so that the file so far (`.part`) can be
+    /// read while the episode runs (the Python environment's `render()`).
     pub fn tick(&mut self, record: &TickRecord) -> Result<(), ReplayError> {
-        self.line(record)
+        self.line(record)?;
+        self.out.flush().map_err(|source| ReplayError::Io {
+            path: self.part.display().to_string(),
+            source,
+        })
     }
 
     /// Flushes and moves the file to its final name.
