@@ -80,6 +80,27 @@ pub enum BenchKind {
         #[arg(long, default_value_t = 3)]
         rounds: usize,
     },
+    /// The learner: agent-sample-epochs/s of PPO updates (actor and critic:
+    /// forward, backward, Adam) on the curriculum's update shapes, and the
+    /// whole cycle's agent-steps/s.
+    Learner {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Hyper-parameters (the shipped recipe by default: its envs, rollout
+        /// length, epochs and minibatches).
+        #[arg(long, default_value = "models/checkpoints/paper/curriculum-config.json")]
+        config: std::path::PathBuf,
+        /// Team sizes (stage 1, stage 4, twelve robots).
+        #[arg(long, value_delimiter = ',', default_value = "1,4,12")]
+        robots: Vec<usize>,
+        /// Learner thread counts.
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+        /// Updates per shape and thread count (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        updates: usize,
+    },
     /// World stepping, observations, map generation and batched stepping.
     World {
         /// Print JSON instead of a table.
@@ -232,6 +253,51 @@ pub fn run(args: BenchArgs) -> Result<()> {
             let png = out.join("inference.png");
             crate::curves::write_panels(&png, "robots", &panels)?;
             println!("written: {}, inference.md, inference.json", png.display());
+            Ok(())
+        }
+        BenchKind::Learner {
+            json,
+            config,
+            robots,
+            threads,
+            updates,
+        } => {
+            if updates == 0 {
+                anyhow::bail!("--updates: must be at least 1");
+            }
+            let text =
+                std::fs::read_to_string(&config).map_err(|e| anyhow::anyhow!("--config {}: {e}", config.display()))?;
+            let base: towline_trainer::mappo::PpoConfig =
+                serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("--config {}: {e}", config.display()))?;
+            let bar = indicatif::ProgressBar::new(robots.len() as u64 * threads.len() as u64 * updates as u64)
+                .with_style(
+                    indicatif::ProgressStyle::with_template("learner [{bar:30}] {pos}/{len} updates  eta {eta}")
+                        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+                );
+            let rows = towline_trainer::learner_bench::run(&base, &robots, &threads, updates, |done, _| {
+                bar.set_position(done as u64)
+            })?;
+            bar.finish_and_clear();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rows)?);
+                return Ok(());
+            }
+            println!("| robots | envs × steps | epochs | threads | learn (s) | agent-sample-epochs/s | collect (s) | cycle agent-steps/s |");
+            println!("|---|---|---|---|---|---|---|---|");
+            for r in &rows {
+                println!(
+                    "| {} | {} × {} | {} | {} | {:.2} | {:.0} | {:.2} | {:.0} |",
+                    r.robots,
+                    r.envs,
+                    r.rollout_steps,
+                    r.epochs,
+                    r.threads,
+                    r.learn_s,
+                    r.agent_sample_epochs_per_s,
+                    r.collect_s,
+                    r.cycle_agent_steps_per_s
+                );
+            }
             Ok(())
         }
         BenchKind::Viewer {

@@ -7,6 +7,7 @@
 pub mod adam;
 pub mod env;
 pub mod eval;
+pub mod learner_bench;
 pub mod mappo;
 pub mod nets;
 pub mod onnx;

@@ -236,9 +236,13 @@ pub fn run_curriculum(
             finished += 1;
             continue;
         }
+        // Teachers only where distillation uses them: each is stepped on
+        // every rollout step.
         let mut teachers = Vec::with_capacity(k);
-        for (j, &earlier) in stages[..k].iter().enumerate() {
-            teachers.push(load_actor(&stage_dir(dir, j, earlier))?);
+        if base.distill_coef > 0.0 {
+            for (j, &earlier) in stages[..k].iter().enumerate() {
+                teachers.push(load_actor(&stage_dir(dir, j, earlier))?);
+            }
         }
         let previous = (k > 0).then(|| (stages[k - 1].robots, stage_dir(dir, k - 1, stages[k - 1])));
         let init = previous.as_ref().map(|(_, d)| load_actor(d)).transpose()?;
