@@ -5,44 +5,15 @@
 //! and runs pytest with `TOWLINE_BIN` naming this build's binary. Every test
 //! must pass and none may be skipped.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-fn run(cmd: &mut Command, what: &str) -> String {
-    let out = cmd.output().unwrap_or_else(|e| panic!("{what}: {e}"));
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "{what} failed:\n{text}");
-    text
-}
-
-/// The virtual environment with the package installed (rebuilt from this
-/// checkout's python/ and proto/ on every run).
-fn environment(root: &Path) -> PathBuf {
-    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("python-venv");
-    let python = venv.join("bin/python");
-    if !python.exists() {
-        run(
-            Command::new("python3").args(["-m", "venv"]).arg(&venv),
-            "python3 -m venv",
-        );
-    }
-    run(
-        Command::new(&python)
-            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check"])
-            .arg(format!("{}[test,torch]", root.join("python").display())),
-        "pip install ./python[test,torch]",
-    );
-    python
-}
+use super::pyenv::{python_with, run};
 
 #[test]
 fn the_python_suite_passes_against_real_servers() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let python = environment(root);
+    let python = python_with(&[&format!("{}[test,torch]", root.join("python").display())]);
     // From a folder outside python/, so that the installed package (with its
     // generated stubs) is the one imported.
     let out = run(

@@ -317,7 +317,7 @@ fn an_independent_python_ros2_peer_drives_the_real_path() {
     let server = real_server(&dir, "real-python", &path);
     let (_, map, _, _) = towline_server::mocap::world::static_map(&config).expect("map");
     let pose_arg = |key: String, p: towline_server::world::geometry::Pose2| format!("{key}={},{},{}", p.x, p.y, p.yaw);
-    let mut python = std::process::Command::new("python3")
+    let mut python = std::process::Command::new(super::pyenv::python_with(&["eclipse-zenoh==1.10.2", "pycdr2"]))
         .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/interop/zenoh_ros2_peer.py"))
         .args(["--connect", &format!("tcp/127.0.0.1:{port}")])
         .args(["--pose", &pose_arg(config.load_pose_key(), map.load)])
@@ -326,7 +326,7 @@ fn an_independent_python_ros2_peer_drives_the_real_path() {
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
-        .expect("python3 with eclipse-zenoh and pycdr2 (.ci/run installs them)");
+        .expect("python with eclipse-zenoh and pycdr2");
     tokio::runtime::Runtime::new().expect("runtime").block_on(async {
         let created = create_when_tracked(&server.url, &server.operator, 1).await;
         // The server decoded pycdr2's PoseStamped: the robot is where Python put it.

@@ -4,6 +4,7 @@ mod cli;
 mod faults;
 mod grpc;
 mod hardening;
+mod pyenv;
 mod python;
 mod real_world;
 mod security;

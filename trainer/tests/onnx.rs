@@ -1,7 +1,10 @@
 //! The exported actor is valid ONNX (onnx.checker) and ONNX Runtime gives
 //! the trainer's outputs within 1e-5 on fresh random inputs, hidden state
-//! included. Needs python3 with onnx, onnxruntime and numpy (.ci/run
-//! installs them).
+//! included. Python's onnx, onnxruntime and numpy come from PyPI into the
+//! tests' virtual environment.
+
+#[path = "../../tests/pyenv.rs"]
+mod pyenv;
 
 use candle_core::{DType, Device, Tensor};
 use rand::SeedableRng;
@@ -36,7 +39,7 @@ fn exported_actor_matches_the_trainer_within_1e_5() {
     let data_path = dir.join("data.json");
     std::fs::write(&data_path, data.to_string()).expect("write");
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/onnx_check.py");
-    let out = std::process::Command::new("python3")
+    let out = std::process::Command::new(pyenv::python_with(&["onnx", "onnxruntime", "numpy"]))
         .arg(script)
         .arg(&model)
         .arg(&data_path)
