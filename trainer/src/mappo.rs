@@ -50,8 +50,8 @@ pub struct PpoConfig {
     pub robots: usize,
     /// Parallel episodes. Default 64 (6,400 samples per update at 100
     /// steps): resumed with 16 the stage-1 actor fell 47.9 → 38.2 % success
-    /// within 0.4 M steps, with 64 it rose to 57.2 % by 5.09 M (session 7,
-    /// `models/checkpoints/paper/trials/session7/`).
+    /// within 0.4 M steps, with 64 it rose to 57.2 % by 5.09 M
+    /// (`models/checkpoints/paper/trials/session7/`).
     pub envs: usize,
     /// Steps per episode per rollout (T). Default 100.
     pub rollout_steps: usize,
@@ -109,7 +109,7 @@ pub struct PpoConfig {
     /// sees actions clipped to the limits, so a mean far outside gives all
     /// its samples one behaviour and the policy gradient nothing to follow:
     /// the stage-1 actor's deterministic commands sat at a limit in 90–100 %
-    /// of steps forward and 70–94 % laterally (session 10). With it > 0 the
+    /// of steps forward and 70–94 % laterally. With it > 0 the
     /// distillation targets are the teachers' means clipped to the limits
     /// (the same behaviour), so the two losses do not pull apart. Default 0
     /// (the reference MAPPO has none).
@@ -133,7 +133,7 @@ pub struct PpoConfig {
     /// Updates at the start of a run (a fresh stage) in which only the
     /// critic learns and the actor is left as it came. A fresh critic's
     /// first advantages are noise: from the stage-2 actor, stage 3's first
-    /// update moved the actor by an approx-KL of 1.2–1.6 (session 11)
+    /// update moved the actor by an approx-KL of 1.2–1.6
     /// against 0.03–0.06 once the critic had learned. Default 0 (the paper).
     pub critic_warmup: u64,
     /// Updates after `critic_warmup` over which the actor's learning rate
@@ -143,14 +143,14 @@ pub struct PpoConfig {
     /// whatever its gradient's size; with `overlap` each such move also
     /// makes the next rollout stale by as much. From the stage-2 actor with
     /// `critic_warmup` 5 and `actor_lr` 1e-3, stage 3's first actor updates
-    /// read approx-KL 0.59, 11.6, 84.9 (session 11). Default 0: none.
+    /// read approx-KL 0.59, 11.6, 84.9. Default 0: none.
     pub actor_lr_warmup: u64,
     /// KL early stop for the actor (Schulman's OpenAI baselines and
     /// Stable-Baselines3's `target_kl`): before each minibatch step the
     /// minibatch's approx-KL from the update's start is measured, and once
     /// it exceeds 1.5 × `target_kl` the actor takes no more steps in this
     /// update (the critic finishes its epochs). Stage 3 with rehearsal
-    /// (session 12) ran away without it: approx-KL per update 0.05, 0.10,
+    /// ran away without it: approx-KL per update 0.05, 0.10,
     /// … 0.46 at `actor_lr` 5e-4 while the entropy fell 2.8 → 1.7, and at
     /// 1e-3 up to 10⁴. Default 0: off (the reference MAPPO has none).
     pub target_kl: f64,
@@ -159,8 +159,7 @@ pub struct PpoConfig {
     /// beyond an action limit counts with its tail's whole mass
     /// ([`crate::nets::clipped_gaussian_log_prob`]), in the ratio, the
     /// approx-KL and the rollout's log-probabilities alike. The actor's
-    /// means lie beyond a limit in ~75 % of components (stage 3, session
-    /// 12): under the plain density those components' samples, all the
+    /// means lie beyond a limit in ~75 % of components (stage 3): under the plain density those components' samples, all the
     /// same command, still move the ratio and the gradient. Default false
     /// (the reference MAPPO's plain density).
     pub clipped_log_prob: bool,

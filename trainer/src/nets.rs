@@ -403,11 +403,11 @@ pub const STD_MIN: f64 = 0.05;
 /// pushed past the bound by the entropy bonus gets no gradient back (the
 /// stage-1 actor after 1.28 M steps sat at exactly 1.0 for most inputs,
 /// its exploration stuck at the widest). 1.0, the bound the committed
-/// stage-1 checkpoint was trained with: session 5 set 0.5 (the reference
+/// stage-1 checkpoint was trained with: 0.5 (the reference
 /// MAPPO's `std_y_coef`; at 1.0 a third of each dimension's samples fall
 /// outside the limits), and every run resumed from that checkpoint with
 /// 0.5 lost success on 1,024 maps instead of gaining (40.0 % → 39.2 % and
-/// 37.0 %, session 5; → 37.5 % at 1.77 M and 35.4 % at 2.11 M, session 6).
+/// 37.0 %; → 37.5 % at 1.77 M and 35.4 % at 2.11 M).
 pub const STD_MAX: f64 = 1.0;
 
 /// One convolution's tensors, for export.

@@ -1,5 +1,5 @@
 //! Candle custom ops whose backward passes are cheaper than the generic ones
-//! they replace (profile of the learner, session 6):
+//! they replace (from a profile of the learner):
 //!
 //! * [`add_bias`]: `x [N, F] + b [F]`. As `broadcast_add`, the bias gradient
 //!   was a strided `sum_keepdim` over the broadcast rows, a tenth of the
