@@ -1,6 +1,5 @@
 //! gRPC clients for the tests: the real wire, real sockets.
 
-use tonic::metadata::MetadataValue;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 use tonic::{Request, Status};
@@ -9,22 +8,11 @@ use towline_proto::v1::control_client::ControlClient;
 use towline_proto::v1::seat_client::SeatClient;
 use towline_proto::v1::training_client::TrainingClient;
 
-/// Adds a bearer token.
-#[derive(Clone)]
-pub struct Bearer(pub Option<MetadataValue<tonic::metadata::Ascii>>);
-
-impl tonic::service::Interceptor for Bearer {
-    fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
-        if let Some(v) = &self.0 {
-            req.metadata_mut().insert("authorization", v.clone());
-        }
-        Ok(req)
-    }
-}
+pub use towline_proto::auth::Bearer;
 
 /// The interceptor that sends `token` (None: no credential).
 pub fn bearer(token: Option<&str>) -> Bearer {
-    Bearer(token.map(|t| format!("Bearer {t}").parse().expect("metadata")))
+    token.map_or_else(Bearer::none, |t| Bearer::new(t).expect("metadata"))
 }
 
 /// A plaintext channel to `url`.

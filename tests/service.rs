@@ -754,7 +754,7 @@ fn tls_only_server_refuses_plaintext_and_serves_tls_agents() {
             .connect()
             .await
             .expect("tls connect");
-        let auth = crate::grpc::Bearer(Some(format!("Bearer {}", server.operator).parse().expect("md")));
+        let auth = crate::grpc::bearer(Some(&server.operator));
         let mut c = towline_proto::v1::control_client::ControlClient::with_interceptor(ch, auth);
         let created = c
             .create_episode(create("random", 1, 2, pb::ClockMode::Lockstep))

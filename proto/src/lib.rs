@@ -2,6 +2,7 @@
 //! for every message and field with units and frames) and its tonic code.
 #![allow(missing_docs)]
 
+pub mod auth;
 pub mod codec;
 
 /// Generated code of package `towline.v1`.

@@ -11,6 +11,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use tonic::transport::Channel;
 use towline_agent::policy::ActionSampler;
+use towline_proto::auth::Bearer;
 use towline_proto::v1 as pb;
 use towline_proto::v1::control_client::ControlClient;
 use towline_server::grpc::convert;
@@ -116,29 +117,7 @@ fn parse_event(s: &str) -> Result<Scheduled> {
     })
 }
 
-type Operator = ControlClient<tonic::service::interceptor::InterceptedService<Channel, BearerAuth>>;
-
-/// Adds `authorization: Bearer <token>` to every request.
-#[derive(Clone)]
-pub struct BearerAuth(tonic::metadata::MetadataValue<tonic::metadata::Ascii>);
-
-impl tonic::service::Interceptor for BearerAuth {
-    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        req.metadata_mut().insert("authorization", self.0.clone());
-        Ok(req)
-    }
-}
-
-impl BearerAuth {
-    /// For `token`.
-    pub fn new(token: &str) -> Result<Self> {
-        Ok(Self(
-            format!("Bearer {token}")
-                .parse()
-                .context("token is not valid metadata")?,
-        ))
-    }
-}
+type Operator = ControlClient<tonic::service::interceptor::InterceptedService<Channel, Bearer>>;
 
 /// Runs the demo.
 /// When every agent process has exited, how each did (`robot 0: exit
@@ -177,7 +156,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
             .connect()
             .await
             .context("connecting to the demo server")?;
-        let mut control: Operator = ControlClient::with_interceptor(channel, BearerAuth::new(&tokens.operator)?);
+        let mut control: Operator =
+            ControlClient::with_interceptor(channel, Bearer::new(&tokens.operator).context("operator token")?);
 
         // 2. The episode.
         let scenario = if towline_server::world::scenario::NAMED.contains(&args.episode.scenario.as_str()) {

@@ -13,6 +13,7 @@ use std::sync::Arc;
 
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
+use towline_proto::auth::Bearer;
 use towline_proto::v1 as pb;
 use towline_proto::v1::training_client::TrainingClient;
 use towline_server::grpc;
@@ -22,17 +23,6 @@ use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 use towline_server::world::params::{ForceLimit, RandomizationParams};
 
 type Client = TrainingClient<InterceptedService<Channel, Bearer>>;
-
-/// Adds the trainer's bearer token.
-#[derive(Clone)]
-pub struct Bearer(tonic::metadata::MetadataValue<tonic::metadata::Ascii>);
-
-impl tonic::service::Interceptor for Bearer {
-    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        req.metadata_mut().insert("authorization", self.0.clone());
-        Ok(req)
-    }
-}
 
 /// An environment failure.
 #[derive(Debug, thiserror::Error)]
@@ -221,11 +211,8 @@ impl BatchEnv {
                     url: spec.url.clone(),
                     source,
                 })?;
-            let auth = Bearer(
-                format!("Bearer {}", spec.token)
-                    .parse()
-                    .map_err(|_| EnvError::Other(format!("{}: the trainer token is not valid metadata", spec.url)))?,
-            );
+            let auth =
+                Bearer::new(&spec.token).map_err(|e| EnvError::Other(format!("{}: trainer token: {e}", spec.url)))?;
             let client = TrainingClient::with_interceptor(channel, auth)
                 .max_decoding_message_size(256 << 20)
                 .max_encoding_message_size(256 << 20);
