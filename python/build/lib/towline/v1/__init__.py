@@ -1,1 +1,0 @@
-"""Generated towline.v1 messages and stubs."""
