@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 
 mod cmd;
 mod curves;
+mod files;
 mod picture;
 
 /// mimalloc keeps freed memory for reuse: the learner's tensors are

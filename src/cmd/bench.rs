@@ -164,7 +164,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 .map_err(|e| anyhow::anyhow!(e))?;
             bar.finish_and_clear();
             std::fs::create_dir_all(&out)?;
-            crate::cmd::eval::write_atomic(&out.join("soak.json"), serde_json::to_string_pretty(&r)?.as_bytes())?;
+            crate::files::write_atomic(&out.join("soak.json"), serde_json::to_string_pretty(&r)?.as_bytes())?;
             let png = out.join("soak.png");
             let panels = [crate::curves::Panel {
                 title: format!("resident memory (MiB), {} real-time episodes", r.episodes),

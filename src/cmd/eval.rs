@@ -17,6 +17,7 @@ use towline_server::world::scenario::Scenario;
 use towline_trainer::eval::{self, MapSet, TableRow};
 
 use super::embedded::{run_with_agents, Embedded};
+use crate::files::write_atomic;
 
 /// Arguments of `towline eval`.
 #[derive(Args, Debug, Clone)]
@@ -387,11 +388,4 @@ fn decentralized(
         server.stop().await;
         Ok(metrics.into_iter().flatten().collect())
     })
-}
-
-/// Writes `bytes` to `path` through a temporary file and a rename.
-pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))
 }

@@ -291,8 +291,8 @@ fn markdown(args: &RobustnessArgs, axis: &str, table: &[LevelResult]) -> String 
 fn report(args: &RobustnessArgs, axis: &str, table: &[LevelResult]) -> Result<()> {
     let md = markdown(args, axis, table);
     print!("{md}");
-    super::eval::write_atomic(&args.out.join("robustness.md"), md.as_bytes())?;
-    super::eval::write_atomic(
+    crate::files::write_atomic(&args.out.join("robustness.md"), md.as_bytes())?;
+    crate::files::write_atomic(
         &args.out.join("robustness.json"),
         serde_json::to_string_pretty(
             &serde_json::json!({ "axis": axis, "policy": args.policy, "robots": args.robots, "levels": table }),

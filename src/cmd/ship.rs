@@ -14,7 +14,8 @@ use towline_trainer::eval::{TableRow, EVAL_SEED_BASE};
 
 use towline_agent::shield::ShieldConfig;
 
-use super::eval::{evaluate, write, write_atomic, EvalArgs};
+use super::eval::{evaluate, write, EvalArgs};
+use crate::files::write_atomic;
 
 /// The paper's success rates (Table I, 1024 maps) for 1–4 robots.
 pub const PAPER_SUCCESS: [f64; 4] = [0.8098, 0.7146, 0.7190, 0.6894];
