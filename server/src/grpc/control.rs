@@ -53,20 +53,7 @@ impl Control for ControlService {
     ) -> Result<Response<pb::CreateEpisodeResponse>, Status> {
         auth::require_operator(&req)?;
         let r = req.into_inner();
-        let (name, json) = match &r.scenario {
-            Some(pb::create_episode_request::Scenario::ScenarioName(n)) => (Some(n.as_str()), None),
-            Some(pb::create_episode_request::Scenario::ScenarioJson(j)) => (None, Some(j.as_str())),
-            None => (None, None),
-        };
-        let config = convert::episode_config(convert::EpisodeRequest {
-            name,
-            json,
-            robots: r.robots,
-            seed: r.seed,
-            randomization: r.randomization.as_ref(),
-            min_robot_gap: r.min_robot_gap,
-            force_limit: r.force_limit,
-        })?;
+        let config = convert::episode_config(convert::EpisodeRequest::from(&r))?;
         let clock = match pb::ClockMode::try_from(r.clock) {
             Ok(pb::ClockMode::RealTime) => ClockMode::RealTime,
             Ok(_) => ClockMode::Lockstep,

@@ -283,6 +283,43 @@ pub struct EpisodeRequest<'a> {
     pub force_limit: i32,
 }
 
+/// `From<&$message>` for [`EpisodeRequest`]: the two create requests carry
+/// the same fields (a batch's template has seed 0: each episode gets its own).
+macro_rules! episode_request_from {
+    ($message:ty, $oneof:ident, $seed:expr) => {
+        impl<'a> From<&'a $message> for EpisodeRequest<'a> {
+            fn from(r: &'a $message) -> Self {
+                use pb::$oneof::Scenario;
+                let (name, json) = match &r.scenario {
+                    Some(Scenario::ScenarioName(n)) => (Some(n.as_str()), None),
+                    Some(Scenario::ScenarioJson(j)) => (None, Some(j.as_str())),
+                    None => (None, None),
+                };
+                Self {
+                    name,
+                    json,
+                    robots: r.robots,
+                    seed: $seed(r),
+                    randomization: r.randomization.as_ref(),
+                    min_robot_gap: r.min_robot_gap,
+                    force_limit: r.force_limit,
+                }
+            }
+        }
+    };
+}
+
+episode_request_from!(
+    pb::CreateEpisodeRequest,
+    create_episode_request,
+    |r: &pb::CreateEpisodeRequest| r.seed
+);
+episode_request_from!(
+    pb::CreateBatchRequest,
+    create_batch_request,
+    |_: &pb::CreateBatchRequest| 0
+);
+
 /// The episode configuration a create request names: scenario by name or
 /// inline JSON, team size (1..=12), seed, randomization overrides and the
 /// robots' safety buffer and force limit.

@@ -178,20 +178,7 @@ impl Training for TrainingService {
         req: Request<pb::CreateBatchRequest>,
     ) -> Result<Response<pb::CreateBatchResponse>, Status> {
         let r = req.into_inner();
-        let (name, json) = match &r.scenario {
-            Some(pb::create_batch_request::Scenario::ScenarioName(n)) => (Some(n.as_str()), None),
-            Some(pb::create_batch_request::Scenario::ScenarioJson(j)) => (None, Some(j.as_str())),
-            None => (None, None),
-        };
-        let template = convert::episode_config(convert::EpisodeRequest {
-            name,
-            json,
-            robots: r.robots,
-            seed: 0,
-            randomization: r.randomization.as_ref(),
-            min_robot_gap: r.min_robot_gap,
-            force_limit: r.force_limit,
-        })?;
+        let template = convert::episode_config(convert::EpisodeRequest::from(&r))?;
         let max = self.host.limits().max_batch_episodes;
         if r.episodes == 0 {
             return Err(Status::invalid_argument("episodes: must be at least 1"));
