@@ -78,8 +78,23 @@ def _scatter(r: np.ndarray, counts: np.ndarray, out: np.ndarray) -> None:
     # The flat index of every set cell: each run's start, then +1 along it.
     start -= np.cumsum(length, dtype=np.int32) - length
     cells = np.repeat(start, length)
-    cells += np.arange(cells.size, dtype=np.int32)
+    cells += _counting(cells.size)
     out[cells] = 1
+
+
+_COUNTING = np.arange(0, dtype=np.int32)
+
+
+def _counting(n: int) -> np.ndarray:
+    """0, 1, …, n − 1 as int32 (read-only), from one array kept and grown as
+    needed: a fresh one per call cost more in page faults than the count."""
+    global _COUNTING
+    counting = _COUNTING
+    if counting.size < n:
+        counting = np.arange(max(n, 2 * counting.size), dtype=np.int32)
+        counting.flags.writeable = False
+        _COUNTING = counting
+    return counting[:n]
 
 
 _POOLS: dict[int, concurrent.futures.ThreadPoolExecutor] = {}
