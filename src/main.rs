@@ -13,13 +13,6 @@ mod curves;
 mod files;
 mod picture;
 
-/// mimalloc keeps freed memory for reuse: the learner's tensors are
-/// allocated and freed by the thousand per update, and under glibc's
-/// allocator the large ones went back to the kernel and came back as fresh
-/// zeroed pages (page faults were ~16 % of a stage-4 update's profile).
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
 /// Decentralized multi-robot cable towing: simulation, agents and training.
 #[derive(Parser, Debug)]
 #[command(name = "towline", version, about)]

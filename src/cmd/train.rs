@@ -62,7 +62,7 @@ pub const LEARNER_MALLOC: &str =
 /// set already (a user's own settings are kept). Returns only if that
 /// cannot be done; training then goes on with the defaults.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
-fn rerun_with_learner_malloc() {
+pub(crate) fn rerun_with_learner_malloc() {
     use std::os::unix::process::CommandExt;
     if std::env::var_os("GLIBC_TUNABLES").is_some() {
         return;
