@@ -39,9 +39,12 @@ pub struct TrainArgs {
     /// --curriculum, whose stages run to their budgets.
     #[arg(long, conflicts_with = "curriculum")]
     pub updates: Option<u64>,
-    /// A team-size curriculum ROBOTS:AGENT_STEPS,... run stage by stage in
+    /// A team-size curriculum ROBOTS:ENV_STEPS,... run stage by stage in
     /// --out (stage k starts from stage k−1's actor, distils against every
-    /// earlier stage's); `paper` is 1:15000000,2:10000000,3:10000000,4:15000000.
+    /// earlier stage's); budgets count environment steps (one step of the
+    /// whole team, as the paper); `paper` is
+    /// 1:15000000,2:10000000,3:10000000,4:15000000. A resumed stage takes its
+    /// budget from this line.
     #[arg(long)]
     pub curriculum: Option<String>,
 }
@@ -129,7 +132,14 @@ pub fn run(args: TrainArgs) -> Result<()> {
         };
         let plan: Vec<String> = stages
             .iter()
-            .map(|s| format!("{} robot(s) for {} M", s.robots, s.agent_steps as f64 / 1e6))
+            .map(|s| {
+                format!(
+                    "{} robot(s) for {} M environment steps ({} M agent-steps)",
+                    s.robots,
+                    s.env_steps as f64 / 1e6,
+                    s.agent_steps() as f64 / 1e6
+                )
+            })
             .collect();
         println!(
             "training the curriculum {} on {} into {} (a finished stage is skipped)",
@@ -137,13 +147,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
             config.scenario,
             args.out.display()
         );
-        let total: u64 = stages.iter().map(|s| s.agent_steps).sum();
+        let total: u64 = stages.iter().map(|s| s.agent_steps()).sum();
         bar.set_length(total);
         let offsets: Vec<u64> = stages
             .iter()
             .scan(0, |acc, s| {
                 let o = *acc;
-                *acc += s.agent_steps;
+                *acc += s.agent_steps();
                 Some(o)
             })
             .collect();

@@ -61,6 +61,9 @@ pub struct StageStart {
     /// The previous stage's checkpoint tensors and team size, to start the
     /// critic from (the "no critic reset" ablation); `None` for a fresh one.
     pub critic: Option<(usize, std::collections::HashMap<String, candle_core::Tensor>)>,
+    /// The agent-step budget that holds even when the stage resumes from a
+    /// checkpoint (a curriculum line's budget); `None` keeps the checkpoint's.
+    pub budget: Option<u64>,
 }
 
 /// Runs (or resumes) training in `dir` until the config's agent-step budget,
@@ -83,6 +86,9 @@ pub fn run(
     let mut trainer = if dir.join("checkpoint.json").exists() {
         let mut t = Trainer::resume(dir, servers)?;
         t.set_curriculum(None, start.teachers)?;
+        if let Some(budget) = start.budget {
+            t.config.total_agent_steps = budget;
+        }
         t
     } else {
         let text = serde_json::to_string_pretty(&config).map_err(|e| TrainError::Config(e.to_string()))?;
@@ -158,47 +164,57 @@ fn save_run(dir: &Path, trainer: &Trainer, rehearsal: &Rehearsal) -> Result<(), 
     })
 }
 
-/// One curriculum stage: a team size and its agent-step budget.
+/// One curriculum stage: a team size and its budget in environment steps
+/// (one step of the whole team, as MAPPO and the paper count them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Stage {
     /// Team size.
     pub robots: usize,
-    /// Agent-steps of this stage.
-    pub agent_steps: u64,
+    /// Environment steps of this stage.
+    pub env_steps: u64,
 }
 
-/// The paper's pipeline: 15 M / 10 M / 10 M / 15 M agent-steps for 1–4 robots.
+impl Stage {
+    /// The stage's budget in agent-steps (one robot's step): environment
+    /// steps times the team size, what the trainer counts.
+    pub fn agent_steps(&self) -> u64 {
+        self.env_steps * self.robots as u64
+    }
+}
+
+/// The paper's pipeline: 15 M / 10 M / 10 M / 15 M environment steps for 1–4
+/// robots (15 / 20 / 30 / 60 M agent-steps).
 pub const PAPER_STAGES: [Stage; 4] = [
     Stage {
         robots: 1,
-        agent_steps: 15_000_000,
+        env_steps: 15_000_000,
     },
     Stage {
         robots: 2,
-        agent_steps: 10_000_000,
+        env_steps: 10_000_000,
     },
     Stage {
         robots: 3,
-        agent_steps: 10_000_000,
+        env_steps: 10_000_000,
     },
     Stage {
         robots: 4,
-        agent_steps: 15_000_000,
+        env_steps: 15_000_000,
     },
 ];
 
-/// Parses `1:15000000,2:10000000,...` (robots:agent-steps).
+/// Parses `1:15000000,2:10000000,...` (robots:environment steps).
 pub fn parse_stages(s: &str) -> Result<Vec<Stage>, String> {
     s.split(',')
         .map(|part| {
             let (r, n) = part
                 .split_once(':')
-                .ok_or(format!("--curriculum: {part:?} is not ROBOTS:AGENT_STEPS"))?;
+                .ok_or(format!("--curriculum: {part:?} is not ROBOTS:ENV_STEPS"))?;
             let robots = r
                 .trim()
                 .parse()
                 .map_err(|_| format!("--curriculum: {r:?} is not a team size"))?;
-            let agent_steps = n
+            let env_steps = n
                 .trim()
                 .replace('_', "")
                 .parse()
@@ -206,7 +222,7 @@ pub fn parse_stages(s: &str) -> Result<Vec<Stage>, String> {
             if !(1..=12).contains(&robots) {
                 return Err(format!("--curriculum: team size {robots} is outside 1..=12"));
             }
-            Ok(Stage { robots, agent_steps })
+            Ok(Stage { robots, env_steps })
         })
         .collect()
 }
@@ -252,7 +268,7 @@ pub fn run_curriculum(
         };
         let config = PpoConfig {
             robots: stage.robots,
-            total_agent_steps: stage.agent_steps,
+            total_agent_steps: stage.agent_steps(),
             ..base.clone()
         };
         let trainer = run(
@@ -261,10 +277,15 @@ pub fn run_curriculum(
             servers,
             None,
             stop,
-            StageStart { init, teachers, critic },
+            StageStart {
+                init,
+                teachers,
+                critic,
+                budget: Some(stage.agent_steps()),
+            },
             |t, l| on_update(k, t, l),
         )?;
-        if trainer.progress.agent_steps < stage.agent_steps {
+        if trainer.progress.agent_steps < stage.agent_steps() {
             break; // stopped from outside
         }
         std::fs::write(sdir.join("done"), format!("{}\n", trainer.progress.agent_steps)).map_err(|e| {

@@ -179,6 +179,66 @@ fn bad_configs_name_the_field() {
 }
 
 #[test]
+fn curriculum_budgets_count_environment_steps() {
+    use towline_trainer::run::{parse_stages, PAPER_STAGES};
+    let paper: Vec<(u64, u64)> = PAPER_STAGES.iter().map(|s| (s.env_steps, s.agent_steps())).collect();
+    assert_eq!(
+        paper,
+        vec![
+            (15_000_000, 15_000_000),
+            (10_000_000, 20_000_000),
+            (10_000_000, 30_000_000),
+            (15_000_000, 60_000_000)
+        ]
+    );
+    let stages = parse_stages("1:2_000,3:1000").expect("valid");
+    assert_eq!(
+        stages.iter().map(|s| s.agent_steps()).collect::<Vec<_>>(),
+        vec![2_000, 3_000]
+    );
+    assert!(parse_stages("3").unwrap_err().contains("ROBOTS:ENV_STEPS"));
+}
+
+#[test]
+fn a_resumed_stage_takes_its_budget_from_the_curriculum_line() {
+    use std::sync::atomic::AtomicBool;
+    use towline_trainer::run::{run_curriculum, stage_dir, Stage};
+    let dir = std::env::temp_dir().join(format!("towline-curriculum-budget-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let base = PpoConfig {
+        envs: 2,
+        rollout_steps: 10,
+        chunk_len: 5,
+        ppo_epochs: 1,
+        ..PpoConfig::default()
+    };
+    let stop = AtomicBool::new(false);
+    let short = [Stage {
+        robots: 1,
+        env_steps: 20,
+    }];
+    let mut steps = Vec::new();
+    run_curriculum(&dir, base.clone(), &short, &[], &stop, |_, t, _| {
+        steps.push(t.progress.agent_steps)
+    })
+    .expect("short");
+    assert_eq!(steps, vec![20]);
+    // The budget grows: the finished stage's marker goes and the stage resumes
+    // from its checkpoint to the longer line's budget.
+    std::fs::remove_file(stage_dir(&dir, 0, short[0]).join("done")).expect("marker");
+    let long = [Stage {
+        robots: 1,
+        env_steps: 60,
+    }];
+    run_curriculum(&dir, base, &long, &[], &stop, |_, t, _| {
+        steps.push(t.progress.agent_steps)
+    })
+    .expect("long");
+    assert_eq!(steps, vec![20, 40, 60]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn two_stage_curriculum_starts_from_the_previous_actor_and_distils() {
     use std::sync::atomic::AtomicBool;
     use towline_trainer::run::{run_curriculum, stage_dir, Stage};
@@ -187,11 +247,11 @@ fn two_stage_curriculum_starts_from_the_previous_actor_and_distils() {
     let stages = [
         Stage {
             robots: 1,
-            agent_steps: 40,
+            env_steps: 40,
         },
         Stage {
             robots: 2,
-            agent_steps: 80,
+            env_steps: 40,
         },
     ];
     let base = PpoConfig {
