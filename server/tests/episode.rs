@@ -62,6 +62,42 @@ fn same_seed_and_commands_give_bit_identical_trajectories() {
 }
 
 #[test]
+fn a_copy_steps_bit_for_bit_as_the_original_and_stays_independent() {
+    for (name, n) in [("random", 3), ("u-turn", 8)] {
+        let mut original = episode(name, n, 7);
+        for _ in 0..15 {
+            let c = wiggle(&original);
+            original.step(&c).expect("step");
+        }
+        let mut copy = original.try_clone().expect("a simulated episode copies");
+        assert_eq!(copy.snapshot(), original.snapshot(), "{name}: the copy starts equal");
+        let mut steps = 0;
+        while original.end().is_none() && steps < 45 {
+            let c = wiggle(&original);
+            let a = original.step(&c).expect("step");
+            let b = copy.step(&c).expect("step");
+            assert_eq!(a, b, "{name}: step {steps} outcome");
+            assert_eq!(original.snapshot(), copy.snapshot(), "{name}: step {steps} state");
+            assert_eq!(
+                original.observations(),
+                copy.observations(),
+                "{name}: step {steps} observations"
+            );
+            steps += 1;
+        }
+        assert!(steps >= 10, "{name}: only {steps} steps compared");
+        // Independent: stepping the copy alone leaves the original where it was.
+        if copy.end().is_none() {
+            let before = original.snapshot();
+            let c = wiggle(&copy);
+            copy.step(&c).expect("step");
+            assert_eq!(original.snapshot(), before, "{name}: the original moved with its copy");
+            assert_ne!(copy.snapshot(), before, "{name}: the copy did not move");
+        }
+    }
+}
+
+#[test]
 fn random_maps_are_always_feasible_over_1000_seeds() {
     let scenario = Scenario::named("random").expect("random");
     for seed in 0..1000u64 {

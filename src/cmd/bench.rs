@@ -101,6 +101,36 @@ pub enum BenchKind {
         #[arg(long, default_value_t = 3)]
         updates: usize,
     },
+    /// Planning time per replanning step against team size: the centralized
+    /// MPPI planner at each sample budget against the learned actor's
+    /// per-robot inference (the paper's Fig. 11 comparison).
+    Centralized {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Planner config (fields of MppiConfig; defaults otherwise); its
+        /// `samples` is replaced by each of --samples.
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        /// Sample budgets to measure, one curve each.
+        #[arg(long, value_delimiter = ',', default_value = "64")]
+        samples: Vec<usize>,
+        /// Team sizes.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4,6,8,12")]
+        robots: Vec<usize>,
+        /// Replanning steps measured per team size (the median is reported).
+        #[arg(long, default_value_t = 10)]
+        steps: usize,
+        /// Scenario of the episodes (the paper's Fig. 11 and 12 use the U-turn).
+        #[arg(long, default_value = "u-turn")]
+        scenario: String,
+        /// The exported actor whose per-robot inference is the other curve.
+        #[arg(long, default_value = "models/stage4-policy/actor.onnx")]
+        policy: std::path::PathBuf,
+        /// Folder for planning-time.{md,json,png}.
+        #[arg(long, default_value = "out/bench")]
+        out: std::path::PathBuf,
+    },
     /// World stepping, observations, map generation and batched stepping.
     World {
         /// Print JSON instead of a table.
@@ -339,6 +369,34 @@ pub fn run(args: BenchArgs) -> Result<()> {
             println!(
                 "watchers add {:.1} % to the server's CPU (medians); each received {:.1} frames/s",
                 b.added_cpu_percent, b.frames_per_watcher_s
+            );
+            Ok(())
+        }
+        BenchKind::Centralized {
+            json,
+            config,
+            samples,
+            robots,
+            steps,
+            scenario,
+            policy,
+            out,
+        } => {
+            let base = crate::cmd::eval::centralized_config(&match &config {
+                Some(path) => format!("centralized:{}", path.display()),
+                None => "centralized".into(),
+            })?
+            .unwrap_or_default();
+            let b = crate::cmd::planning_time::run(&base, &samples, &robots, steps, &scenario, &policy)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&b)?);
+            } else {
+                print!("{}", b.markdown());
+            }
+            b.write(&out)?;
+            eprintln!(
+                "written: {}, planning-time.md, planning-time.json",
+                out.join("planning-time.png").display()
             );
             Ok(())
         }

@@ -14,6 +14,7 @@ use towline_server::host::hosted::{ClockMode, EpisodeOptions};
 use towline_server::world::metrics::EpisodeMetrics;
 use towline_server::world::params::{ForceLimit, RandomizationParams};
 use towline_server::world::scenario::Scenario;
+use towline_trainer::centralized::{Mppi, MppiConfig};
 use towline_trainer::eval::{self, MapSet, TableRow};
 
 use super::embedded::{run_with_agents, Embedded};
@@ -23,8 +24,11 @@ use crate::files::write_atomic;
 #[derive(Args, Debug, Clone)]
 pub struct EvalArgs {
     /// Policy: `baseline` (the non-learned controller), a training run
-    /// folder (its checkpoint's actor in candle, deterministic) or an
-    /// exported `FILE.onnx` (run by ONNX Runtime, as the agents run it).
+    /// folder (its checkpoint's actor in candle, deterministic), an
+    /// exported `FILE.onnx` (run by ONNX Runtime, as the agents run it), or
+    /// `centralized[:CONFIG.json]`: the centralized MPPI planner over the
+    /// joint commands, seeing the global state (not decentralized; the
+    /// paper's comparison; CONFIG sets its sample budget, docs/centralized.md).
     #[arg(long, default_value = "baseline")]
     pub policy: String,
     /// Team sizes, comma separated.
@@ -116,13 +120,26 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         // Fail early, naming the file, rather than once per robot.
         towline_agent::onnx_policy::OnnxPolicy::load(path).map_err(|e| anyhow::anyhow!("--policy: {e}"))?;
     }
-    super::check_sample(args.sample, &args.policy)?;
+    let mppi = centralized_config(&args.policy)?;
+    if mppi.is_some() {
+        for (set, flag) in [
+            (args.shield, "--shield"),
+            (args.sample, "--sample"),
+            (args.decentralized, "--decentralized"),
+        ] {
+            if set {
+                bail!("{flag}: the centralized planner has no per-robot policy to shield, sample or run as agents");
+            }
+        }
+    } else {
+        super::check_sample(args.sample, &args.policy)?;
+    }
     if args.decentralized && args.policy != "baseline" && onnx.is_none() {
         bail!(
             "--decentralized runs `towline agent` processes, which take `baseline` or an ONNX file; for a run folder pass its actor.onnx"
         );
     }
-    let learned = if args.policy == "baseline" || onnx.is_some() {
+    let learned = if args.policy == "baseline" || onnx.is_some() || mppi.is_some() {
         None
     } else {
         let dir = std::path::Path::new(&args.policy);
@@ -190,7 +207,9 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
                     .context("progress style")?,
             );
             bar.set_message(format!("{label}, {n} robot(s)"));
-            let metrics = if args.decentralized {
+            let metrics = if let (Some(config), false) = (&mppi, label == "baseline") {
+                centralized(config, set, args.maps, &|| bar.inc(1))?
+            } else if args.decentralized {
                 // The agents run the policy named on the command line.
                 decentralized(args, label == "baseline", set, &exe, &|| bar.inc(1))?
             } else {
@@ -221,8 +240,15 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         Some(rows)
     };
     let mut table = format!(
-        "`{}`{}{} on {} unseen `{}` maps per team size{}\n\n",
+        "`{}`{}{}{} on {} unseen `{}` maps per team size{}\n\n",
         args.policy,
+        match &mppi {
+            Some(c) => format!(
+                " ({}; centralized, not decentralized: one planner sees the global state and commands every robot)",
+                c.label()
+            ),
+            None => String::new(),
+        },
         if args.sample {
             " (commands sampled from its Gaussian)"
         } else {
@@ -273,6 +299,45 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
     })
 }
 
+/// The planner's config when `policy` is `centralized` or
+/// `centralized:CONFIG.json` (fields of [`MppiConfig`], the rest default).
+pub fn centralized_config(policy: &str) -> Result<Option<MppiConfig>> {
+    let Some(rest) = policy.strip_prefix("centralized") else {
+        return Ok(None);
+    };
+    let config = match rest.strip_prefix(':') {
+        None if rest.is_empty() => MppiConfig::default(),
+        None => return Ok(None),
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("--policy: reading {path}"))?;
+            serde_json::from_str(&text).with_context(|| format!("--policy: {path}"))?
+        }
+    };
+    config.validate().map_err(|e| anyhow::anyhow!("--policy: {e}"))?;
+    Ok(Some(config))
+}
+
+/// The maps of `set` under the centralized planner, one at a time (each
+/// replanning step's rollouts use every core); metrics in map order.
+fn centralized(
+    config: &MppiConfig,
+    set: &MapSet,
+    maps: usize,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<EpisodeMetrics>> {
+    (0..maps)
+        .map(|k| {
+            let episode_config = set.config(k);
+            let seed = episode_config.seed;
+            let mut episode = towline_server::world::Episode::new(episode_config)?;
+            let mut planner = Mppi::new(config.clone(), seed).map_err(|e| anyhow::anyhow!("--policy: {e}"))?;
+            let metrics = towline_trainer::centralized::run_episode(&mut episode, &mut planner, |_| {})?;
+            progress();
+            Ok(metrics)
+        })
+        .collect()
+}
+
 /// Writes table.md, table.json, table.png and episodes.csv into
 /// `args.out`, atomically.
 pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
@@ -282,6 +347,7 @@ pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
     write_atomic(&args.out.join("episodes.csv"), e.episodes_csv.as_bytes())?;
     let json = serde_json::json!({
         "policy": args.policy,
+        "centralized": centralized_config(&args.policy)?,
         "scenario": args.scenario,
         "sampled": args.sample,
         "force_limit": args.force_limit.name(),

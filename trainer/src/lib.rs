@@ -1,10 +1,12 @@
 //! towline-trainer: learning and evaluating decentralized towing policies:
 //! MAPPO ([`mappo`]) over rollouts of the training plane ([`rollout`],
 //! [`env`]), the curriculum ([`run`], with [`rehearsal`] of smaller teams), ONNX export ([`onnx`]) and the
-//! evaluation that reproduces the paper's Table I ([`eval`]).
+//! evaluation that reproduces the paper's Table I ([`eval`]), and the
+//! centralized planner it is compared with ([`centralized`]).
 #![warn(missing_docs)]
 
 pub mod adam;
+pub mod centralized;
 pub mod env;
 pub mod eval;
 pub mod learner_bench;

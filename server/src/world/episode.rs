@@ -424,6 +424,32 @@ impl Episode {
         }
     }
 
+    /// An independent copy of the episode (its world, clock, random streams,
+    /// metrics and observations) that steps exactly as this one would under
+    /// the same commands: the model a planner rolls out on. `None` when the
+    /// world cannot be copied (the real world).
+    pub fn try_clone(&self) -> Option<Episode> {
+        Some(Episode {
+            config: self.config.clone(),
+            map: self.map.clone(),
+            world: self.world.try_clone()?,
+            load_dynamics: self.load_dynamics,
+            noise_rng: self.noise_rng.clone(),
+            event_rng: self.event_rng.clone(),
+            time: self.time,
+            time_limit: self.time_limit,
+            path_s: self.path_s,
+            local_goal: self.local_goal,
+            metrics: self.metrics.clone(),
+            end: self.end,
+            fault: self.fault.clone(),
+            observations: self.observations.clone(),
+            scene_robots: Vec::new(),
+            fixed: self.fixed.clone(),
+            stage_times: StageTimes::default(),
+        })
+    }
+
     /// Applies a runtime event. Errors leave the episode unchanged.
     pub fn apply(&mut self, event: Event) -> Result<EventOutcome, EventError> {
         if self.end.is_some() {

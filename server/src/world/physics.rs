@@ -133,6 +133,42 @@ pub struct Physics {
     load_mass: f32,
 }
 
+impl Clone for Physics {
+    /// Every set the step reads (bodies, colliders, joints, contacts,
+    /// islands, the broad phase) and every robot's PD memory and push;
+    /// the pipelines are fresh, as they hold only per-step workspace.
+    fn clone(&self) -> Self {
+        let w = &self.world;
+        let world = PhysicsWorld {
+            gravity: w.gravity,
+            integration_parameters: w.integration_parameters,
+            physics_pipeline: PhysicsPipeline::new(),
+            collision_pipeline: CollisionPipeline::new(),
+            islands: w.islands.clone(),
+            broad_phase: w.broad_phase.clone(),
+            narrow_phase: w.narrow_phase.clone(),
+            bodies: w.bodies.clone(),
+            colliders: w.colliders.clone(),
+            impulse_joints: w.impulse_joints.clone(),
+            multibody_joints: w.multibody_joints.clone(),
+            soft_bodies: w.soft_bodies.clone(),
+            ccd_solver: w.ccd_solver.clone(),
+        };
+        Self {
+            world,
+            sim: self.sim.clone(),
+            load: self.load,
+            friction_joint: self.friction_joint,
+            robots: self.robots.clone(),
+            obstacles: self.obstacles.clone(),
+            walls: self.walls.clone(),
+            next_id: self.next_id,
+            friction: self.friction,
+            load_mass: self.load_mass,
+        }
+    }
+}
+
 impl Physics {
     /// Builds the bodies, colliders and cables of `map`.
     pub fn new(map: &MapInstance, robots: &[RobotDynamics], load: LoadDynamics, sim: &SimParams) -> Self {
@@ -518,6 +554,10 @@ impl super::worlds::World for Physics {
 
     fn step(&mut self) -> Result<Option<Contact>, super::worlds::WorldFault> {
         Ok(Physics::step(self))
+    }
+
+    fn try_clone(&self) -> Option<Box<dyn super::worlds::World>> {
+        Some(Box::new(self.clone()))
     }
 
     fn friction(&self) -> f32 {

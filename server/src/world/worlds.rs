@@ -52,6 +52,13 @@ pub trait World: Send + Sync {
     fn step(&mut self) -> Result<Option<Contact>, WorldFault>;
     /// Stops every robot at once (episode over, operator stop).
     fn halt(&mut self) {}
+    /// An independent copy of this world's whole state that steps exactly as
+    /// the original would under the same commands (for planners that roll
+    /// out on copies); `None` where the world cannot be copied, as the real
+    /// world cannot.
+    fn try_clone(&self) -> Option<Box<dyn World>> {
+        None
+    }
     /// Load–ground friction coefficient (privileged state).
     fn friction(&self) -> f32;
     /// Load mass (kg, privileged state).

@@ -1,0 +1,169 @@
+//! `towline bench centralized`: the paper's Fig. 11 comparison, planning
+//! time per replanning step against team size, for the centralized MPPI
+//! planner (one process for the whole team) and the learned actor (each
+//! robot decides for itself, so its time per step is one robot's inference).
+
+use std::path::Path;
+
+use anyhow::{bail, Result};
+use serde::Serialize;
+use towline_server::world::scenario::Scenario;
+use towline_server::world::EpisodeConfig;
+use towline_trainer::centralized::{planning_times, MppiConfig};
+
+use crate::files::write_atomic;
+
+/// One team size's figures.
+#[derive(Clone, Debug, Serialize)]
+pub struct PlanningRow {
+    /// Team size.
+    pub robots: usize,
+    /// Median planning time per replanning step (ms), one per sample budget
+    /// in [`PlanningTime::samples`] order.
+    pub centralized_ms: Vec<f64>,
+    /// The learned actor's median decision time per robot, batch 1 (ms):
+    /// the decentralized team's time per step, each robot on its own computer.
+    pub learned_per_robot_ms: f64,
+}
+
+/// What the benchmark measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct PlanningTime {
+    /// The planner's config apart from its sample budget.
+    pub config: MppiConfig,
+    /// The sample budgets measured.
+    pub samples: Vec<usize>,
+    /// Scenario of the episodes.
+    pub scenario: String,
+    /// Replanning steps measured per team size and budget.
+    pub steps: usize,
+    /// Threads the planner's rollouts ran on.
+    pub threads: usize,
+    /// One row per team size.
+    pub rows: Vec<PlanningRow>,
+}
+
+/// Measures every team size of `robots` at every budget of `samples`
+/// (episodes of `scenario`, seed 1) and the actor `policy`'s inference.
+pub fn run(
+    base: &MppiConfig,
+    samples: &[usize],
+    robots: &[usize],
+    steps: usize,
+    scenario: &str,
+    policy: &Path,
+) -> Result<PlanningTime> {
+    if steps == 0 {
+        bail!("--steps: must be at least 1");
+    }
+    let resolved = Scenario::resolve(scenario)?;
+    let inference =
+        towline_agent::inference_bench::run(policy, robots, 200).map_err(|e| anyhow::anyhow!("--policy: {e}"))?;
+    let bar = indicatif::ProgressBar::new((robots.len() * samples.len()) as u64).with_style(
+        indicatif::ProgressStyle::with_template("planning time [{bar:30}] {pos}/{len}  eta {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut rows = Vec::with_capacity(robots.len());
+    for (&n, learned) in robots.iter().zip(&inference) {
+        let mut centralized_ms = Vec::with_capacity(samples.len());
+        for &s in samples {
+            let config = MppiConfig {
+                samples: s,
+                ..base.clone()
+            };
+            config.validate().map_err(|e| anyhow::anyhow!("--samples: {e}"))?;
+            let times = planning_times(EpisodeConfig::new(resolved.clone(), n, 1), &config, steps)?;
+            centralized_ms.push(1e3 * median(times));
+            bar.inc(1);
+        }
+        rows.push(PlanningRow {
+            robots: n,
+            centralized_ms,
+            learned_per_robot_ms: learned.per_robot_us / 1e3,
+        });
+    }
+    bar.finish_and_clear();
+    Ok(PlanningTime {
+        config: base.clone(),
+        samples: samples.to_vec(),
+        scenario: scenario.to_string(),
+        steps,
+        threads: rayon::current_num_threads(),
+        rows,
+    })
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+impl PlanningTime {
+    /// The table as markdown, under a caption naming the budgets.
+    pub fn markdown(&self) -> String {
+        let heads: Vec<String> = self
+            .samples
+            .iter()
+            .map(|s| format!("centralized MPPI, {s} samples (ms)"))
+            .collect();
+        let mut md = format!(
+            "planning time per replanning step, `{}`, median of {} steps; MPPI {} iteration(s) × {} steps horizon on {} threads; the learned actor per robot at batch 1 (ONNX Runtime, 1 thread)\n\n| robots | {} | learned, per robot (ms) | ratio |\n|---|{}---|---|\n",
+            self.scenario,
+            self.steps,
+            self.config.iterations,
+            self.config.horizon,
+            self.threads,
+            heads.join(" | "),
+            "---|".repeat(heads.len())
+        );
+        for r in &self.rows {
+            let cells: Vec<String> = r.centralized_ms.iter().map(|t| format!("{t:.1}")).collect();
+            let ratio = r.centralized_ms.first().copied().unwrap_or(f64::NAN) / r.learned_per_robot_ms;
+            md += &format!(
+                "| {} | {} | {:.3} | {:.0}× |\n",
+                r.robots,
+                cells.join(" | "),
+                r.learned_per_robot_ms,
+                ratio
+            );
+        }
+        md
+    }
+
+    /// Writes planning-time.md, planning-time.json and planning-time.png
+    /// into `out`.
+    pub fn write(&self, out: &Path) -> Result<()> {
+        std::fs::create_dir_all(out)?;
+        write_atomic(&out.join("planning-time.md"), self.markdown().as_bytes())?;
+        write_atomic(
+            &out.join("planning-time.json"),
+            serde_json::to_string_pretty(self)?.as_bytes(),
+        )?;
+        let mut series: Vec<(String, Vec<(f64, f64)>)> = self
+            .samples
+            .iter()
+            .enumerate()
+            .map(|(k, s)| {
+                (
+                    format!("centralized MPPI, {s} samples"),
+                    self.rows
+                        .iter()
+                        .map(|r| (r.robots as f64, r.centralized_ms[k].max(1e-3).log10()))
+                        .collect(),
+                )
+            })
+            .collect();
+        series.push((
+            "learned, per robot (decentralized)".into(),
+            self.rows
+                .iter()
+                .map(|r| (r.robots as f64, r.learned_per_robot_ms.max(1e-3).log10()))
+                .collect(),
+        ));
+        let panels = [crate::curves::Panel {
+            title: "planning time per replanning step, log10 ms".into(),
+            series,
+        }];
+        crate::curves::write_panels(&out.join("planning-time.png"), "robots", &panels)
+    }
+}
