@@ -559,7 +559,7 @@ fn training_plane_steps_batches_and_rejects_bad_actions() {
             (err.code(), err.message()),
             (
                 Code::InvalidArgument,
-                "force_limit: 7 is not a ForceLimit (0 unspecified, 1 body axes, 2 norm)"
+                "force_limit: 7 is not a ForceLimit (0 unspecified, 1 body axes, 2 norm, 3 traction)"
             )
         );
     });
@@ -834,7 +834,7 @@ fn over_limit_episode_creation_is_resource_exhausted() {
             (err.code(), err.message()),
             (
                 Code::InvalidArgument,
-                "force_limit: -3 is not a ForceLimit (0 unspecified, 1 body axes, 2 norm)"
+                "force_limit: -3 is not a ForceLimit (0 unspecified, 1 body axes, 2 norm, 3 traction)"
             )
         );
         let bad = pb::CreateEpisodeRequest {

@@ -356,8 +356,9 @@ pub fn force_limit(value: i32) -> Result<ForceLimit, Status> {
         Ok(pb::ForceLimit::Unspecified) => Ok(ForceLimit::default()),
         Ok(pb::ForceLimit::BodyAxes) => Ok(ForceLimit::BodyAxes),
         Ok(pb::ForceLimit::Norm) => Ok(ForceLimit::Norm),
+        Ok(pb::ForceLimit::Traction) => Ok(ForceLimit::Traction),
         Err(_) => Err(Status::invalid_argument(format!(
-            "force_limit: {value} is not a ForceLimit (0 unspecified, 1 body axes, 2 norm)"
+            "force_limit: {value} is not a ForceLimit (0 unspecified, 1 body axes, 2 norm, 3 traction)"
         ))),
     }
 }
@@ -367,6 +368,7 @@ pub fn force_limit_to_pb(limit: ForceLimit) -> pb::ForceLimit {
     match limit {
         ForceLimit::BodyAxes => pb::ForceLimit::BodyAxes,
         ForceLimit::Norm => pb::ForceLimit::Norm,
+        ForceLimit::Traction => pb::ForceLimit::Traction,
     }
 }
 

@@ -28,6 +28,11 @@ pub struct SimParams {
     /// How `robot_max_force` limits the PD output. Default
     /// [`ForceLimit::BodyAxes`].
     pub force_limit: ForceLimit,
+    /// Largest horizontal force a robot's locomotion puts on its own body
+    /// (N) under [`ForceLimit::Traction`]: how fast it tracks a velocity
+    /// command while it does not pull. Default 24 (2 m/s² for 12 kg, 0.3 s
+    /// from standing to 0.6 m/s). The other force limits ignore it.
+    pub robot_body_force: f32,
     /// Largest yaw torque a robot can exert (N·m). Default 3.
     pub robot_max_torque: f32,
     /// Top forward speed command (m/s); also the reward weight α. Default 0.6.
@@ -70,6 +75,7 @@ impl Default for SimParams {
             robot_mass: 12.0,
             robot_max_force: 10.0,
             force_limit: ForceLimit::default(),
+            robot_body_force: 24.0,
             robot_max_torque: 3.0,
             max_forward_speed: 0.6,
             max_backward_speed: 0.3,
@@ -99,20 +105,45 @@ pub enum ForceLimit {
     /// frame reaches √2 × the limit.
     #[default]
     BodyAxes,
-    /// The force's norm is clipped to the limit (the physics of sessions
-    /// 1–22): whatever a robot spends resisting its cable sideways it
+    /// The force's norm is clipped to the limit (the former default
+    /// physics): whatever a robot spends resisting its cable sideways it
     /// lacks for pulling.
     Norm,
+    /// Body tracking and towing limited apart: the force's norm is clipped
+    /// to `robot_body_force` (how fast a quadruped's locomotion tracks a
+    /// velocity command), and while its cable is taut the force's component
+    /// along the cable, away from the load, to `robot_max_force` less the
+    /// tension its swing about the attachment puts on the cable (what its
+    /// feet's traction can pull with). No heading and no command pulls
+    /// steadily harder than the limit, so the towing calibration holds for
+    /// every command a policy can send.
+    Traction,
 }
 
 impl ForceLimit {
     /// Every variant, by its name on the command line and in JSON.
-    pub const ALL: [(&'static str, ForceLimit); 2] = [("body-axes", Self::BodyAxes), ("norm", Self::Norm)];
+    pub const ALL: [(&'static str, ForceLimit); 3] = [
+        ("body-axes", Self::BodyAxes),
+        ("norm", Self::Norm),
+        ("traction", Self::Traction),
+    ];
 
     /// The horizontal force `force` (world frame, N) of a robot whose
     /// forward axis is the unit vector `heading` (cos yaw, sin yaw), after
-    /// the limit `max` (N).
-    pub fn apply(self, force: Vec2, heading: Vec2, max: f32) -> Vec2 {
+    /// the limit `max` (N); `taut_cable` is, while its cable is taut, the
+    /// unit vector from its attachment point to the robot and the tension
+    /// its swing about the attachment already puts on the cable (m·v²/ℓ of
+    /// its velocity across the cable, N), and `body_max` its body-tracking
+    /// limit (both read by [`ForceLimit::Traction`] only).
+    pub fn apply(self, force: Vec2, heading: Vec2, taut_cable: Option<(Vec2, f32)>, max: f32, body_max: f32) -> Vec2 {
+        let clip_norm = |f: Vec2, max: f32| {
+            let norm = f.length();
+            if norm > max {
+                f * (max / norm)
+            } else {
+                f
+            }
+        };
         match self {
             Self::BodyAxes => {
                 let (c, s) = (heading.x, heading.y);
@@ -120,22 +151,23 @@ impl ForceLimit {
                 let lateral = (c * force.y - s * force.x).clamp(-max, max);
                 Vec2::new(c * forward - s * lateral, s * forward + c * lateral)
             }
-            Self::Norm => {
-                let norm = force.length();
-                if norm > max {
-                    force * (max / norm)
-                } else {
-                    force
+            Self::Norm => clip_norm(force, max),
+            Self::Traction => {
+                let f = clip_norm(force, body_max);
+                match taut_cable {
+                    Some((u, swing)) if f.dot(u) > max - swing => f - u * (f.dot(u) - (max - swing)),
+                    _ => f,
                 }
             }
         }
     }
 
-    /// This variant's name (`body-axes` or `norm`).
+    /// This variant's name (`body-axes`, `norm` or `traction`).
     pub fn name(self) -> &'static str {
         match self {
             Self::BodyAxes => "body-axes",
             Self::Norm => "norm",
+            Self::Traction => "traction",
         }
     }
 }
@@ -172,6 +204,7 @@ impl SimParams {
             ("robot_width", self.robot_width),
             ("robot_mass", self.robot_mass),
             ("robot_max_force", self.robot_max_force),
+            ("robot_body_force", self.robot_body_force),
             ("robot_max_torque", self.robot_max_torque),
             ("max_forward_speed", self.max_forward_speed),
             ("load_size", self.load_size),
@@ -471,31 +504,64 @@ mod tests {
         // 20 N forward and 20 N to the left of a robot facing +x.
         let f = Vec2::new(20.0, 20.0);
         assert!(close(
-            ForceLimit::BodyAxes.apply(f, facing(0.0), 10.0),
+            ForceLimit::BodyAxes.apply(f, facing(0.0), None, 10.0, 24.0),
             Vec2::new(10.0, 10.0)
         ));
         let n = 10.0 / 2f32.sqrt();
-        assert!(close(ForceLimit::Norm.apply(f, facing(0.0), 10.0), Vec2::new(n, n)));
+        assert!(close(
+            ForceLimit::Norm.apply(f, facing(0.0), None, 10.0, 24.0),
+            Vec2::new(n, n)
+        ));
         // Facing +y, the same world force is 20 N forward and 20 N to its
         // right: still each clipped to 10 N.
         assert!(close(
-            ForceLimit::BodyAxes.apply(f, facing(half_pi), 10.0),
+            ForceLimit::BodyAxes.apply(f, facing(half_pi), None, 10.0, 24.0),
             Vec2::new(10.0, 10.0)
         ));
         // 30 N straight ahead of a robot facing +y, 3 N sideways: the
         // sideways part is kept whole, the forward part clipped.
         let ahead = Vec2::new(3.0, 30.0);
         assert!(close(
-            ForceLimit::BodyAxes.apply(ahead, facing(half_pi), 10.0),
+            ForceLimit::BodyAxes.apply(ahead, facing(half_pi), None, 10.0, 24.0),
             Vec2::new(3.0, 10.0)
         ));
-        let norm = ForceLimit::Norm.apply(ahead, facing(half_pi), 10.0);
+        let norm = ForceLimit::Norm.apply(ahead, facing(half_pi), None, 10.0, 24.0);
         assert!((norm.length() - 10.0).abs() < 1e-4 && norm.x < 1.0, "{norm:?}");
-        // Within the limit both leave the force as it is.
+        // Within the limit every mode leaves the force as it is.
         let small = Vec2::new(-4.0, 5.0);
-        for limit in [ForceLimit::BodyAxes, ForceLimit::Norm] {
-            assert!(close(limit.apply(small, facing(0.7), 10.0), small), "{limit:?}");
+        for (_, limit) in ForceLimit::ALL {
+            assert!(
+                close(limit.apply(small, facing(0.7), None, 10.0, 24.0), small),
+                "{limit:?}"
+            );
         }
+    }
+
+    #[test]
+    fn traction_limits_the_body_by_norm_and_the_pull_along_a_taut_cable() {
+        // 30 N toward +x: clipped to the 24 N body limit while slack.
+        let f = Vec2::new(30.0, 0.0);
+        assert!(close(
+            ForceLimit::Traction.apply(f, facing(0.3), None, 10.0, 24.0),
+            Vec2::new(24.0, 0.0)
+        ));
+        // With the cable taut along +x only 10 N pulls along it, for any
+        // heading; a sideways part stays whole.
+        let along = Vec2::new(1.0, 0.0);
+        for yaw in [0.0, 0.8, 2.0, -2.5] {
+            let g = ForceLimit::Traction.apply(Vec2::new(20.0, 12.0), facing(yaw), Some((along, 0.0)), 10.0, 24.0);
+            assert!(close(g, Vec2::new(10.0, 12.0)), "{yaw}: {g:?}");
+        }
+        // A robot swinging about its attachment already pulls with its
+        // swing: 4 N of it leaves 6 N to pull with.
+        let g = ForceLimit::Traction.apply(Vec2::new(20.0, 0.0), facing(0.0), Some((along, 4.0)), 10.0, 24.0);
+        assert!(close(g, Vec2::new(6.0, 0.0)), "{g:?}");
+        // Toward the load (against the cable) nothing is taken away.
+        let back = Vec2::new(-15.0, 0.0);
+        assert!(close(
+            ForceLimit::Traction.apply(back, facing(0.0), Some((along, 0.0)), 10.0, 24.0),
+            back
+        ));
     }
 
     #[test]
@@ -508,7 +574,7 @@ mod tests {
         assert_eq!(ForceLimit::default(), ForceLimit::BodyAxes);
         assert_eq!(
             "sideways".parse::<ForceLimit>(),
-            Err("\"sideways\" is not one of `body-axes`, `norm`".to_string())
+            Err("\"sideways\" is not one of `body-axes`, `norm`, `traction`".to_string())
         );
         let e = parse_json::<SimParams>(r#"{"force_limit": "sideways"}"#, "sim.json").expect_err("unknown");
         assert_eq!(e.field, "force_limit");

@@ -2,9 +2,10 @@
 //! plane).
 //!
 //! * Robots: dynamic boxes. Each physics substep a PD law tracks the commanded
-//!   (forward, lateral, yaw-rate) velocity in the robot frame; the force norm
-//!   and the torque are clipped to the robot's limits — this is what makes the
-//!   number of robots a load needs depend on its mass and friction.
+//!   (forward, lateral, yaw-rate) velocity in the robot frame; the force is
+//!   limited as `SimParams::force_limit` says and the torque clipped — this
+//!   is what makes the number of robots a load needs depend on its mass and
+//!   friction.
 //! * Load: a dynamic square box. Coulomb ground friction is a free joint to the
 //!   ground whose velocity motors target zero velocity with their force capped
 //!   at μ·m·g (and the yaw torque at μ·m·g·r̄, r̄ ≈ 0.383·edge the mean lever arm
@@ -26,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use super::geometry::{Pose2, Rect, Vec2};
 use super::ids::RobotId;
 use super::map::{Attachment, MapInstance};
-use super::params::SimParams;
+use super::params::{ForceLimit, SimParams};
 use super::randomize::{LoadDynamics, RobotDynamics};
 
 /// A velocity command in the robot frame, already checked and clipped.
@@ -356,12 +357,19 @@ impl Physics {
     /// PD velocity tracking with limited force (`SimParams::force_limit`) and
     /// clipped torque, as impulses.
     fn apply_robot_control(&mut self, dt: f32) {
-        let (max_f, max_t, limit) = (
+        let (max_f, body_f, max_t, limit) = (
             self.sim.robot_max_force,
+            self.sim.robot_body_force,
             self.sim.robot_max_torque,
             self.sim.force_limit,
         );
-        for r in &mut self.robots {
+        // Each robot's taut cable direction (attachment → robot), for the
+        // traction limit.
+        let cables: Vec<Option<(Vec2, f32)>> = match limit {
+            ForceLimit::Traction => self.robots.iter().map(|r| self.taut_direction(r)).collect(),
+            _ => vec![None; self.robots.len()],
+        };
+        for (r, cable) in self.robots.iter_mut().zip(cables) {
             let Some(rb) = self.world.bodies.get_mut(r.body) else {
                 continue;
             };
@@ -378,7 +386,13 @@ impl Physics {
             let dew = (ew - r.prev_error[2]) / dt;
             r.prev_error = [e.x, e.y, ew];
             let d = r.dynamics;
-            let force = limit.apply((e * d.kp_linear + de * d.kd_linear) * rb.mass(), Vec2::new(c, s), max_f);
+            let force = limit.apply(
+                (e * d.kp_linear + de * d.kd_linear) * rb.mass(),
+                Vec2::new(c, s),
+                cable,
+                max_f,
+                body_f,
+            );
             let inertia = rb.mass_properties().local_mprops.principal_inertia();
             let torque = ((ew * d.kp_yaw + dew * d.kd_yaw) * inertia).clamp(-max_t, max_t);
             rb.apply_impulse(force * dt, true);
@@ -484,6 +498,26 @@ impl Physics {
     pub fn cable_taut(&self, r: &RobotBody) -> bool {
         let p = self.pose_of(r.body).position();
         (p - self.attachment_point(r)).length() >= r.dynamics.cable_length - TAUT_TOLERANCE
+    }
+
+    /// While robot `r`'s cable is taut: the unit vector from its attachment
+    /// point to the robot, and the tension its swing about the attachment
+    /// puts on the cable (m·v²/ℓ of its velocity across the cable relative to
+    /// the attachment point, N); `None` while slack.
+    fn taut_direction(&self, r: &RobotBody) -> Option<(Vec2, f32)> {
+        let d = self.pose_of(r.body).position() - self.attachment_point(r);
+        let length = d.length();
+        if !self.cable_taut(r) || length <= 0.0 {
+            return None;
+        }
+        let u = d / length;
+        let load = &self.world.bodies[self.load];
+        let lever = self.attachment_point(r) - load.translation();
+        let attachment_velocity = load.linvel() + Vec2::new(-lever.y, lever.x) * load.angvel();
+        let body = &self.world.bodies[r.body];
+        let relative = body.linvel() - attachment_velocity;
+        let across = relative - u * relative.dot(u);
+        Some((u, body.mass() * across.length_squared() / length))
     }
 
     /// The next id a robot added to this episode would get.
@@ -599,7 +633,6 @@ impl super::worlds::World for Physics {
 mod tests {
     use super::*;
     use crate::world::map::attachment_layout;
-    use crate::world::params::ForceLimit;
     use crate::world::planner::Path;
     use crate::world::scenario::ArenaSpec;
 
@@ -712,10 +745,19 @@ mod tests {
 
     #[test]
     fn one_robot_tows_1kg_but_not_4_6kg_three_robots_tow_4_6kg() {
-        let mut light = {
-            let (r, a) = pullers(1);
-            scene_with(&r, a, 1.0)
+        for (_, limit) in ForceLimit::ALL {
+            tows_1kg_alone_and_4_6kg_with_three(limit);
+        }
+    }
+
+    fn tows_1kg_alone_and_4_6kg_with_three(limit: ForceLimit) {
+        let fan = |n: usize, mass: f32| {
+            let (r, a) = pullers(n);
+            let mut p = scene_with(&r, a, mass);
+            p.sim.force_limit = limit;
+            p
         };
+        let mut light = fan(1, 1.0);
         run(&mut light, 100, FORWARD);
         let d_light = light.load_pose().x - 10.0;
         assert!(d_light > 2.0, "one robot moved 1 kg only {d_light} m in 10 s");
@@ -723,25 +765,106 @@ mod tests {
         // Below the friction threshold the load may give a little when the cable
         // snaps taut, then stays put: it is held, not creeping.
         for n in [1, 2] {
-            let mut heavy = {
-                let (r, a) = pullers(n);
-                scene_with(&r, a, 4.6)
-            };
+            let mut heavy = fan(n, 4.6);
             run(&mut heavy, 20, FORWARD);
             let settled = heavy.load_pose().position();
             run(&mut heavy, 80, FORWARD);
             let d = (heavy.load_pose().position() - settled).length();
             let total = (heavy.load_pose().position() - Vec2::new(10.0, 10.0)).length();
-            assert!(d < 2e-3, "{n} robot(s) kept moving 4.6 kg: {d} m in 8 s");
-            assert!(total < 0.05, "{n} robot(s) moved 4.6 kg by {total} m");
+            assert!(d < 2e-3, "{limit:?}: {n} robot(s) kept moving 4.6 kg: {d} m in 8 s");
+            assert!(total < 0.05, "{limit:?}: {n} robot(s) moved 4.6 kg by {total} m");
         }
-        let mut three = {
-            let (r, a) = pullers(3);
-            scene_with(&r, a, 4.6)
-        };
+        let mut three = fan(3, 4.6);
         run(&mut three, 100, FORWARD);
         let d3 = three.load_pose().x - 10.0;
-        assert!(d3 > 0.5, "three robots moved 4.6 kg only {d3} m in 10 s");
+        assert!(d3 > 0.5, "{limit:?}: three robots moved 4.6 kg only {d3} m in 10 s");
+    }
+
+    /// The farthest (m) `n` robots of a fan keep moving a load of `mass` kg
+    /// by steady pulling: between 6 and 10 s with every cable taut
+    /// throughout (a robot whose cable goes slack and snaps taut again
+    /// yanks the load with its momentum, which is not a pull), over every
+    /// start heading (12, each robot turned the same from its cable) and
+    /// every steady command they can send together (forward and lateral at
+    /// their limits and zero), under `limit`.
+    fn worst_steady_drag(limit: ForceLimit, n: usize, mass: f32) -> f32 {
+        let mut worst = 0.0f32;
+        for k in 0..12 {
+            let turn = k as f32 * std::f32::consts::TAU / 12.0;
+            for forward in [-0.3, 0.0, 0.6] {
+                for lateral in [-0.3, 0.0, 0.3] {
+                    let (mut robots, a) = pullers(n);
+                    for r in &mut robots {
+                        r.yaw += turn;
+                    }
+                    let mut p = scene_with(&robots, a, mass);
+                    p.sim.force_limit = limit;
+                    let twist = Twist {
+                        forward,
+                        lateral,
+                        yaw_rate: 0.0,
+                    };
+                    let cmds: Vec<_> = p.robots().iter().map(|r| (r.id, twist)).collect();
+                    p.set_commands(&cmds);
+                    let mut settled = None;
+                    let mut steady = true;
+                    for t in 0..100 {
+                        if t == 60 {
+                            settled = Some(p.load_pose().position());
+                        }
+                        if p.step().is_some() {
+                            steady = false;
+                            break;
+                        }
+                        steady &= t < 60 || p.robots().iter().all(|r| p.cable_taut(r));
+                    }
+                    if let (Some(s), true) = (settled, steady) {
+                        worst = worst.max((p.load_pose().position() - s).length());
+                    }
+                }
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn under_traction_no_heading_and_no_command_keeps_pulling_harder_than_the_limit() {
+        // 2.2 kg needs 10.8 N, over one robot's 10: one robot cannot keep
+        // it moving and two cannot keep 4.6 kg (22.6 N) moving, whatever
+        // their heading and command.
+        // (Within 5 cm: swinging about its attachment a robot turns the
+        // load a little, which moves its centre by a few centimetres.)
+        let one = worst_steady_drag(ForceLimit::Traction, 1, 2.2);
+        assert!(one < 0.05, "one robot kept moving 2.2 kg: {one} m in 4 s");
+        let two = worst_steady_drag(ForceLimit::Traction, 2, 4.6);
+        assert!(two < 0.05, "two robots kept moving 4.6 kg: {two} m in 4 s");
+        // Per body axis a robot pulling along a diagonal of its own frame
+        // gets up to √2 × the limit and keeps dragging the same 2.2 kg.
+        let body_axes = worst_steady_drag(ForceLimit::BodyAxes, 1, 2.2);
+        assert!(
+            body_axes > 0.5,
+            "per body axis one robot kept moving 2.2 kg only {body_axes} m in 4 s"
+        );
+    }
+
+    #[test]
+    fn under_traction_a_robot_tracks_its_command_faster_than_it_can_pull() {
+        // Seconds for a robot on a slack cable to reach 0.5 m/s from rest.
+        let rise = |limit: ForceLimit| {
+            let mut p = scene(&[Pose2::new(10.6, 10.0, 0.0)], 1.0);
+            p.sim.force_limit = limit;
+            p.set_commands(&[(RobotId(0), FORWARD)]);
+            (1..=20)
+                .find(|_| {
+                    assert_eq!(p.step(), None);
+                    let v = p.robot_velocity(RobotId(0)).unwrap_or_default().length();
+                    v >= 0.5
+                })
+                .map(|k| k as f32 * 0.1)
+        };
+        let (traction, body_axes) = (rise(ForceLimit::Traction), rise(ForceLimit::BodyAxes));
+        assert!(traction.is_some_and(|t| t <= 0.4), "traction: {traction:?} s");
+        assert!(body_axes.is_some_and(|t| t >= 0.6), "body axes: {body_axes:?} s");
     }
 
     /// How far (m) one robot drags a load of `mass` kg in 10 s on the
