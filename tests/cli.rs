@@ -569,3 +569,85 @@ fn a_demo_the_scenario_cannot_host_says_what_is_wrong_in_plain_words() {
     );
     assert!(!err.contains("code:"), "the gRPC wrapper leaks: {err}");
 }
+
+#[test]
+fn the_centralized_planner_drives_every_seat_of_a_demo_and_is_labelled_as_such() {
+    let dir = fresh_dir("demo-centralized");
+    let out = towline(
+        &dir,
+        &[
+            "demo",
+            "--policy",
+            "centralized",
+            "--scenario",
+            "open",
+            "--robots",
+            "2",
+            "--seed",
+            "3",
+            "--no-http",
+            "--out",
+            "demo",
+        ],
+    );
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("centralized, NOT decentralized"), "{stdout}");
+    assert!(stdout.contains("the centralized planner holds all 2 seats"), "{stdout}");
+    assert!(!stdout.contains("spawned"), "no agent processes: {stdout}");
+    assert!(stdout.contains("lockstep"), "{stdout}");
+    assert!(stdout.contains("outcome: success (END_CAUSE_GOAL)"), "{stdout}");
+    // What it cannot do is refused by name.
+    let sampled = towline(&dir, &["demo", "--policy", "centralized", "--sample", "--no-http"]);
+    assert_eq!(sampled.status.code(), Some(1));
+    assert!(text(&sampled).1.contains("--sample"), "{:?}", text(&sampled));
+}
+
+#[test]
+fn the_centralized_planner_is_evaluated_on_the_same_maps_and_refuses_what_it_cannot_do() {
+    let dir = fresh_dir("eval-centralized");
+    std::fs::write(dir.join("mppi.json"), r#"{"samples": 8, "horizon": 10}"#).expect("write");
+    let run = towline(
+        &dir,
+        &[
+            "eval",
+            "--policy",
+            "centralized:mppi.json",
+            "--scenario",
+            "open",
+            "--robots",
+            "1",
+            "--maps",
+            "2",
+            "--out",
+            "c",
+        ],
+    );
+    assert!(run.status.success(), "{:?}", text(&run));
+    let md = std::fs::read_to_string(dir.join("c/table.md")).expect("md");
+    assert!(
+        md.contains("MPPI 8 samples × 1 iteration(s) × 10 steps; centralized, not decentralized"),
+        "{md}"
+    );
+    assert!(md.contains("the baseline controller on the same maps"), "{md}");
+    let csv = std::fs::read_to_string(dir.join("c/episodes.csv")).expect("csv");
+    assert_eq!(
+        csv.lines()
+            .filter(|l| l.starts_with("centralized:mppi.json,1,"))
+            .count(),
+        2,
+        "{csv}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("c/table.json")).expect("json")).expect("parse");
+    assert_eq!(json["centralized"]["samples"], 8);
+    for flag in ["--shield", "--sample", "--decentralized"] {
+        let run = towline(&dir, &["eval", "--policy", "centralized", "--maps", "1", flag]);
+        assert_eq!(run.status.code(), Some(1), "{flag}");
+        assert!(text(&run).1.contains(flag), "{flag}: {:?}", text(&run));
+    }
+    std::fs::write(dir.join("bad.json"), r#"{"samples": 0}"#).expect("write");
+    let run = towline(&dir, &["eval", "--policy", "centralized:bad.json", "--maps", "1"]);
+    assert_eq!(run.status.code(), Some(1));
+    assert!(text(&run).1.contains("samples: must be positive"), "{:?}", text(&run));
+}

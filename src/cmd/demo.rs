@@ -27,6 +27,9 @@ pub struct DemoArgs {
     pub episode: super::EpisodeArgs,
     /// Policy every agent runs: `baseline` or an exported actor (`.onnx`);
     /// by default the shipped one (this checkout's `models/stage4-policy`).
+    /// `centralized[:CONFIG.json]` instead drives every seat from this one
+    /// process with the centralized MPPI planner (not decentralized: the
+    /// paper's comparison, docs/centralized.md; lockstep, no events).
     #[arg(long, default_value = super::SHIPPED_POLICY)]
     pub policy: String,
     /// Each agent sends a draw from the policy's Gaussian, as the paper
@@ -137,7 +140,19 @@ fn all_agents_gone(agents: &mut [(u32, Child)]) -> Option<String> {
 pub fn run(args: DemoArgs) -> Result<()> {
     let schedule = args.events.iter().map(|e| parse_event(e)).collect::<Result<Vec<_>>>()?;
     let config = args.episode.config()?;
-    super::check_sample(args.sample, &args.policy)?;
+    let mppi = super::eval::centralized_config(&args.policy)?;
+    if mppi.is_some() {
+        if args.sample {
+            bail!("--sample: the centralized planner has no Gaussian to sample");
+        }
+        if !args.events.is_empty() {
+            bail!("--event: the centralized planner models the episode as created, with no events");
+        }
+    } else {
+        super::check_sample(args.sample, &args.policy)?;
+    }
+    // The planner mirrors the episode step by step: lockstep only.
+    let lockstep = args.fast || mppi.is_some();
     // Robot r's `--sample-seed`, when commands are sampled.
     let (sample, episode_seed) = (args.sample, config.seed);
     let sample_seed = move |robot: u32| sample.then(|| ActionSampler::seed_for(episode_seed, RobotId(robot)));
@@ -156,8 +171,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
             .connect()
             .await
             .context("connecting to the demo server")?;
-        let mut control: Operator =
-            ControlClient::with_interceptor(channel, Bearer::new(&tokens.operator).context("operator token")?);
+        let mut control: Operator = ControlClient::with_interceptor(
+            channel.clone(),
+            Bearer::new(&tokens.operator).context("operator token")?,
+        );
 
         // 2. The episode.
         let scenario = if towline_server::world::scenario::NAMED.contains(&args.episode.scenario.as_str()) {
@@ -165,7 +182,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         } else {
             pb::create_episode_request::Scenario::ScenarioJson(std::fs::read_to_string(&args.episode.scenario)?)
         };
-        let clock = if args.fast {
+        let clock = if lockstep {
             pb::ClockMode::Lockstep
         } else {
             pb::ClockMode::RealTime
@@ -189,12 +206,15 @@ pub fn run(args: DemoArgs) -> Result<()> {
             args.episode.scenario,
             config.robots,
             config.seed,
-            if args.fast { "lockstep" } else { "real-time 10 Hz" },
+            if lockstep { "lockstep" } else { "real-time 10 Hz" },
             args.policy,
-            if args.no_shield {
-                ""
-            } else {
-                " behind the safety shield"
+            match &mppi {
+                Some(c) => format!(
+                    " ({}; centralized, NOT decentralized: this one process sees the global state and drives every seat)",
+                    c.label()
+                ),
+                None if args.no_shield => String::new(),
+                None => " behind the safety shield".into(),
             }
         );
         if args.sample {
@@ -230,14 +250,22 @@ pub fn run(args: DemoArgs) -> Result<()> {
             Ok((seat.robot_id, child))
         };
         let mut agents: Vec<(u32, Child)> = Vec::new();
-        for seat in &created.seats {
-            agents.push(spawn_seat(seat)?);
+        let mut driver = None;
+        if let Some(mppi) = mppi {
+            let seats = created.seats.clone();
+            let mirror = config.clone();
+            driver = Some(tokio::spawn(super::centralized_seats::drive(channel, seats, mirror, mppi)));
+            println!("the centralized planner holds all {} seats", created.seats.len());
+        } else {
+            for seat in &created.seats {
+                agents.push(spawn_seat(seat)?);
+            }
+            println!(
+                "spawned {} agent processes: {:?}",
+                agents.len(),
+                agents.iter().map(|(_, c)| c.id()).collect::<Vec<_>>()
+            );
         }
-        println!(
-            "spawned {} agent processes: {:?}",
-            agents.len(),
-            agents.iter().map(|(_, c)| c.id()).collect::<Vec<_>>()
-        );
 
         // 4. Watch to the end, firing scheduled events on time.
         let mut pending = schedule;
@@ -252,7 +280,18 @@ pub fn run(args: DemoArgs) -> Result<()> {
                     None => break,
                 },
                 _ = tokio::time::sleep(Duration::from_millis(250)) => {
-                    // With every agent gone nothing drives a lockstep episode.
+                    // With the planner or every agent gone nothing drives a
+                    // lockstep episode.
+                    if let Some(task) = driver.take_if(|t| t.is_finished()) {
+                        if let Err(e) = task.await? {
+                            server.stop().await;
+                            return Err(e.context("the centralized planner stopped"));
+                        }
+                        continue;
+                    }
+                    if driver.is_some() {
+                        continue;
+                    }
                     if let Some(gone) = all_agents_gone(&mut agents) {
                         server.stop().await;
                         bail!(
@@ -287,7 +326,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
         }
         let last = last.context("the watch stream ended before the first frame")?;
 
-        // 5. Agents exit by themselves when the episode ends.
+        // 5. Agents (or the planner) stop by themselves when the episode ends.
+        if let Some(task) = driver {
+            let steps = task.await??;
+            println!("the centralized planner planned {steps} steps");
+        }
         let mut failed = Vec::new();
         for (robot, mut child) in agents {
             let status = super::wait_child(&mut child, Duration::from_secs(10));

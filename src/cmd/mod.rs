@@ -2,6 +2,7 @@
 //! `--help`) and a `run` that calls into the libraries.
 
 pub mod bench;
+pub mod centralized_seats;
 pub mod chaos;
 pub mod demo;
 pub mod embedded;

@@ -107,7 +107,7 @@ impl PlanningTime {
             .map(|s| format!("centralized MPPI, {s} samples (ms)"))
             .collect();
         let mut md = format!(
-            "planning time per replanning step, `{}`, median of {} steps; MPPI {} iteration(s) × {} steps horizon on {} threads; the learned actor per robot at batch 1 (ONNX Runtime, 1 thread)\n\n| robots | {} | learned, per robot (ms) | ratio |\n|---|{}---|---|\n",
+            "planning time per replanning step, `{}`, median of {} steps; MPPI {} iteration(s) × {} steps horizon on {} threads; the learned actor per robot at batch 1 (ONNX Runtime, 1 thread); in brackets the centralized time over the learned one\n\n| robots | {} | learned, per robot (ms) |\n|---|{}---|\n",
             self.scenario,
             self.steps,
             self.config.iterations,
@@ -117,14 +117,16 @@ impl PlanningTime {
             "---|".repeat(heads.len())
         );
         for r in &self.rows {
-            let cells: Vec<String> = r.centralized_ms.iter().map(|t| format!("{t:.1}")).collect();
-            let ratio = r.centralized_ms.first().copied().unwrap_or(f64::NAN) / r.learned_per_robot_ms;
+            let cells: Vec<String> = r
+                .centralized_ms
+                .iter()
+                .map(|t| format!("{t:.1} ({:.0}×)", t / r.learned_per_robot_ms))
+                .collect();
             md += &format!(
-                "| {} | {} | {:.3} | {:.0}× |\n",
+                "| {} | {} | {:.3} |\n",
                 r.robots,
                 cells.join(" | "),
-                r.learned_per_robot_ms,
-                ratio
+                r.learned_per_robot_ms
             );
         }
         md
