@@ -75,6 +75,12 @@ pub fn write(csv: &Path, out: &Path) -> Result<()> {
     write_runs(&[(String::new(), csv)], out)
 }
 
+/// Whether the run whose CSV is `csv` has logged an update (a run stopped
+/// before its first has only the header, and no curves to draw).
+pub fn has_updates(csv: &Path) -> Result<bool> {
+    Ok(!Progress::read(csv)?.column("agent_steps")?.is_empty())
+}
+
 /// Writes one picture of the runs whose CSVs are `runs` (label, path): for
 /// one run as [`write`], for several (the arms of an experiment) each run's
 /// rolling mean labelled by its name.

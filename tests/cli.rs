@@ -225,6 +225,18 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
     ] {
         assert!(dir.join("run").join(f).exists(), "{f} missing");
     }
+    // Stopped before its first update, a run saves its start and exits 0.
+    let none = towline(
+        &dir,
+        &["train", "--out", "run0", "--config", "tiny.json", "--updates", "0"],
+    );
+    assert!(none.status.success(), "{:?}", text(&none));
+    assert!(
+        text(&none).0.contains("stopped after 0 updates, 0 agent-steps"),
+        "{:?}",
+        text(&none)
+    );
+    assert!(dir.join("run0/checkpoint.json").exists() && !dir.join("run0/curves.png").exists());
     let out = towline(
         &dir,
         &["eval", "--policy", "run", "--robots", "1", "--maps", "3", "--out", "ev"],

@@ -171,8 +171,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
         bar.finish_and_clear();
         for (k, s) in stages.iter().enumerate() {
             let dir = towline_trainer::run::stage_dir(&args.out, k, *s);
-            if dir.join("progress.csv").exists() {
-                crate::curves::write(&dir.join("progress.csv"), &dir.join("curves.png"))?;
+            let csv = dir.join("progress.csv");
+            if csv.exists() && crate::curves::has_updates(&csv)? {
+                crate::curves::write(&csv, &dir.join("curves.png"))?;
             }
         }
         println!(
@@ -206,8 +207,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
         ));
     })?;
     bar.finish_and_clear();
-    crate::curves::write(&csv, &curves)?;
-    println!("curves: {}", curves.display());
+    if crate::curves::has_updates(&csv)? {
+        crate::curves::write(&csv, &curves)?;
+        println!("curves: {}", curves.display());
+    }
     println!(
         "stopped after {} updates, {} agent-steps, {} episodes; checkpoint in {}",
         trainer.progress.updates,
