@@ -256,6 +256,15 @@ impl Scenario {
                 format!("{} must be a positive length", self.obstacle_size),
             );
         }
+        if self.random_obstacles > 0 && self.obstacle_size >= self.arena.width.min(self.arena.height) {
+            return err(
+                "obstacle_size",
+                format!(
+                    "{} m does not fit the {} x {} m arena it is placed in at random",
+                    self.obstacle_size, self.arena.width, self.arena.height
+                ),
+            );
+        }
         if self.random_obstacles > 200 {
             return err(
                 "random_obstacles",
@@ -426,6 +435,11 @@ mod tests {
                 r#"{"name": "t", "arena": {"width": 10, "height": 10}, "obstacles": [{"x": 11, "y": 1, "length": 1, "width": 1}]}"#,
                 "obstacles[0]",
                 "outside the 10 x 10 m arena",
+            ),
+            (
+                r#"{"name": "t", "arena": {"width": 10, "height": 6}, "random_obstacles": 2, "obstacle_size": 6}"#,
+                "obstacle_size",
+                "6 m does not fit the 10 x 6 m arena",
             ),
             (
                 r#"{"name": "t", "arena": {"width": 10, "height": 10}, "obstacles": [{"x": 5, "y": 5, "length": 1, "width": 1}], "load": {"x": 5.2, "y": 5}}"#,
