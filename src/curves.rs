@@ -184,7 +184,14 @@ pub fn write_panels(out: &Path, x_label: &str, panels: &[Panel]) -> Result<()> {
     std::fs::rename(&tmp, out).with_context(|| format!("writing {}", out.display()))
 }
 
-const COLORS: [RGBColor; 4] = [BLUE, RED, RGBColor(0, 140, 0), RGBColor(200, 120, 0)];
+const COLORS: [RGBColor; 6] = [
+    BLUE,
+    RED,
+    RGBColor(0, 140, 0),
+    RGBColor(200, 120, 0),
+    RGBColor(120, 0, 160),
+    RGBColor(0, 150, 160),
+];
 
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,

@@ -109,12 +109,12 @@ pub enum BenchKind {
         #[arg(long)]
         json: bool,
         /// Planner config (fields of MppiConfig; defaults otherwise); its
-        /// `samples` is replaced by each of --samples.
+        /// `samples` and `horizon` are replaced by each of --budgets.
         #[arg(long)]
         config: Option<std::path::PathBuf>,
-        /// Sample budgets to measure, one curve each.
-        #[arg(long, value_delimiter = ',', default_value = "64")]
-        samples: Vec<usize>,
+        /// Sample budgets to measure, SAMPLESxHORIZON each, one curve each.
+        #[arg(long, value_delimiter = ',', default_value = "16x15,64x15,256x15,16x30")]
+        budgets: Vec<crate::cmd::planning_time::Budget>,
         /// Team sizes.
         #[arg(long, value_delimiter = ',', default_value = "1,2,4,6,8,12")]
         robots: Vec<usize>,
@@ -375,7 +375,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         BenchKind::Centralized {
             json,
             config,
-            samples,
+            budgets,
             robots,
             steps,
             scenario,
@@ -387,7 +387,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 None => "centralized".into(),
             })?
             .unwrap_or_default();
-            let b = crate::cmd::planning_time::run(&base, &samples, &robots, steps, &scenario, &policy)?;
+            let b = crate::cmd::planning_time::run(&base, &budgets, &robots, steps, &scenario, &policy)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&b)?);
             } else {

@@ -19,7 +19,7 @@ pub struct PlanningRow {
     /// Team size.
     pub robots: usize,
     /// Median planning time per replanning step (ms), one per sample budget
-    /// in [`PlanningTime::samples`] order.
+    /// in [`PlanningTime::budgets`] order.
     pub centralized_ms: Vec<f64>,
     /// The learned actor's median decision time per robot, batch 1 (ms):
     /// the decentralized team's time per step, each robot on its own computer.
@@ -29,10 +29,10 @@ pub struct PlanningRow {
 /// What the benchmark measured.
 #[derive(Clone, Debug, Serialize)]
 pub struct PlanningTime {
-    /// The planner's config apart from its sample budget.
+    /// The planner's config apart from its sample budgets.
     pub config: MppiConfig,
     /// The sample budgets measured.
-    pub samples: Vec<usize>,
+    pub budgets: Vec<Budget>,
     /// Scenario of the episodes.
     pub scenario: String,
     /// Replanning steps measured per team size and budget.
@@ -43,11 +43,39 @@ pub struct PlanningTime {
     pub rows: Vec<PlanningRow>,
 }
 
-/// Measures every team size of `robots` at every budget of `samples`
+/// A sample budget: samples per iteration and the horizon in control steps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct Budget {
+    /// Sampled joint sequences per iteration.
+    pub samples: usize,
+    /// Control steps each rollout looks ahead.
+    pub horizon: usize,
+}
+
+impl std::str::FromStr for Budget {
+    type Err = String;
+
+    /// `SAMPLESxHORIZON`, e.g. `64x15`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let parse = |v: &str| v.trim().parse::<usize>().ok().filter(|n| *n > 0);
+        match s.split_once('x').map(|(a, b)| (parse(a), parse(b))) {
+            Some((Some(samples), Some(horizon))) => Ok(Self { samples, horizon }),
+            _ => Err(format!("{s:?} is not SAMPLESxHORIZON with both positive, e.g. 64x15")),
+        }
+    }
+}
+
+impl std::fmt::Display for Budget {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} samples × {} steps", self.samples, self.horizon)
+    }
+}
+
+/// Measures every team size of `robots` at every budget of `budgets`
 /// (episodes of `scenario`, seed 1) and the actor `policy`'s inference.
 pub fn run(
     base: &MppiConfig,
-    samples: &[usize],
+    budgets: &[Budget],
     robots: &[usize],
     steps: usize,
     scenario: &str,
@@ -59,19 +87,20 @@ pub fn run(
     let resolved = Scenario::resolve(scenario)?;
     let inference =
         towline_agent::inference_bench::run(policy, robots, 200).map_err(|e| anyhow::anyhow!("--policy: {e}"))?;
-    let bar = indicatif::ProgressBar::new((robots.len() * samples.len()) as u64).with_style(
+    let bar = indicatif::ProgressBar::new((robots.len() * budgets.len()) as u64).with_style(
         indicatif::ProgressStyle::with_template("planning time [{bar:30}] {pos}/{len}  eta {eta}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let mut rows = Vec::with_capacity(robots.len());
     for (&n, learned) in robots.iter().zip(&inference) {
-        let mut centralized_ms = Vec::with_capacity(samples.len());
-        for &s in samples {
+        let mut centralized_ms = Vec::with_capacity(budgets.len());
+        for b in budgets {
             let config = MppiConfig {
-                samples: s,
+                samples: b.samples,
+                horizon: b.horizon,
                 ..base.clone()
             };
-            config.validate().map_err(|e| anyhow::anyhow!("--samples: {e}"))?;
+            config.validate().map_err(|e| anyhow::anyhow!("--budgets: {e}"))?;
             let times = planning_times(EpisodeConfig::new(resolved.clone(), n, 1), &config, steps)?;
             centralized_ms.push(1e3 * median(times));
             bar.inc(1);
@@ -85,7 +114,7 @@ pub fn run(
     bar.finish_and_clear();
     Ok(PlanningTime {
         config: base.clone(),
-        samples: samples.to_vec(),
+        budgets: budgets.to_vec(),
         scenario: scenario.to_string(),
         steps,
         threads: rayon::current_num_threads(),
@@ -102,16 +131,15 @@ impl PlanningTime {
     /// The table as markdown, under a caption naming the budgets.
     pub fn markdown(&self) -> String {
         let heads: Vec<String> = self
-            .samples
+            .budgets
             .iter()
-            .map(|s| format!("centralized MPPI, {s} samples (ms)"))
+            .map(|b| format!("centralized MPPI, {b} (ms)"))
             .collect();
         let mut md = format!(
-            "planning time per replanning step, `{}`, median of {} steps; MPPI {} iteration(s) × {} steps horizon on {} threads; the learned actor per robot at batch 1 (ONNX Runtime, 1 thread); in brackets the centralized time over the learned one\n\n| robots | {} | learned, per robot (ms) |\n|---|{}---|\n",
+            "planning time per replanning step, `{}`, median of {} steps; MPPI {} iteration(s) on {} threads; the learned actor per robot at batch 1 (ONNX Runtime, 1 thread); in brackets the centralized time over the learned one\n\n| robots | {} | learned, per robot (ms) |\n|---|{}---|\n",
             self.scenario,
             self.steps,
             self.config.iterations,
-            self.config.horizon,
             self.threads,
             heads.join(" | "),
             "---|".repeat(heads.len())
@@ -142,12 +170,12 @@ impl PlanningTime {
             serde_json::to_string_pretty(self)?.as_bytes(),
         )?;
         let mut series: Vec<(String, Vec<(f64, f64)>)> = self
-            .samples
+            .budgets
             .iter()
             .enumerate()
-            .map(|(k, s)| {
+            .map(|(k, b)| {
                 (
-                    format!("centralized MPPI, {s} samples"),
+                    format!("centralized MPPI, {b}"),
                     self.rows
                         .iter()
                         .map(|r| (r.robots as f64, r.centralized_ms[k].max(1e-3).log10()))
@@ -167,5 +195,29 @@ impl PlanningTime {
             series,
         }];
         crate::curves::write_panels(&out.join("planning-time.png"), "robots", &panels)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_budget_reads_as_samples_x_horizon_and_names_what_is_wrong() {
+        assert_eq!(
+            "64x15".parse::<Budget>(),
+            Ok(Budget {
+                samples: 64,
+                horizon: 15
+            })
+        );
+        assert_eq!(
+            "16x30".parse::<Budget>().map(|b| b.to_string()),
+            Ok("16 samples × 30 steps".into())
+        );
+        for bad in ["64", "0x15", "64x", "ax15"] {
+            let e = bad.parse::<Budget>().unwrap_err();
+            assert!(e.contains("SAMPLESxHORIZON"), "{bad}: {e}");
+        }
     }
 }
