@@ -214,7 +214,7 @@ pub struct PpoConfig {
     /// that margin; the evaluation always uses 0 (contact). Default 0.
     pub min_robot_gap: f32,
     /// How the robots' force limit applies in the training episodes
-    /// (`SimParams::force_limit`: `body-axes` or `norm`). Default
+    /// (`SimParams::force_limit`: `body-axes`, `norm` or `traction`). Default
     /// `body-axes`, the server's default.
     pub force_limit: ForceLimit,
     /// The safety shield the training episodes' commands pass through
