@@ -250,7 +250,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
             Ok((seat.robot_id, child))
         };
         let mut agents: Vec<(u32, Child)> = Vec::new();
-        let mut driver = None;
+        let (mut driver, mut planned) = (None, None);
         if let Some(mppi) = mppi {
             let seats = created.seats.clone();
             let mirror = config.clone();
@@ -283,14 +283,16 @@ pub fn run(args: DemoArgs) -> Result<()> {
                     // With the planner or every agent gone nothing drives a
                     // lockstep episode.
                     if let Some(task) = driver.take_if(|t| t.is_finished()) {
-                        if let Err(e) = task.await? {
-                            server.stop().await;
-                            return Err(e.context("the centralized planner stopped"));
+                        match task.await? {
+                            Ok(steps) => planned = Some(steps),
+                            Err(e) => {
+                                server.stop().await;
+                                return Err(e.context("the centralized planner stopped"));
+                            }
                         }
-                        continue;
                     }
-                    if driver.is_some() {
-                        continue;
+                    if driver.is_some() || planned.is_some() {
+                        continue; // the planner drives (or drove) it; its end frame follows
                     }
                     if let Some(gone) = all_agents_gone(&mut agents) {
                         server.stop().await;
@@ -328,7 +330,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
 
         // 5. Agents (or the planner) stop by themselves when the episode ends.
         if let Some(task) = driver {
-            let steps = task.await??;
+            planned = Some(task.await??);
+        }
+        if let Some(steps) = planned {
             println!("the centralized planner planned {steps} steps");
         }
         let mut failed = Vec::new();
