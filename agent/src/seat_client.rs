@@ -124,6 +124,24 @@ pub async fn run_seat(config: &SeatConfig, policy: &mut dyn Policy) -> Result<Se
     }
 }
 
+/// Opens the seat stream of the credential `auth` (`Bearer TOKEN`) on
+/// `channel`: the sender of its commands and the stream of its updates.
+pub async fn open_seat(
+    channel: Channel,
+    auth: MetadataValue<tonic::metadata::Ascii>,
+) -> Result<
+    (
+        tokio::sync::mpsc::Sender<pb::SeatCommand>,
+        tonic::Streaming<pb::SeatUpdate>,
+    ),
+    tonic::Status,
+> {
+    let (tx, rx) = tokio::sync::mpsc::channel::<pb::SeatCommand>(4);
+    let mut req = Request::new(ReceiverStream::new(rx));
+    req.metadata_mut().insert("authorization", auth);
+    Ok((tx, SeatClient::new(channel).drive(req).await?.into_inner()))
+}
+
 async fn drive(
     channel: Channel,
     auth: MetadataValue<tonic::metadata::Ascii>,
@@ -131,11 +149,8 @@ async fn drive(
     hidden: &mut Vec<f32>,
     steps: &mut u64,
 ) -> Result<Attempt, AgentError> {
-    let (tx, rx) = tokio::sync::mpsc::channel::<pb::SeatCommand>(4);
-    let mut req = Request::new(ReceiverStream::new(rx));
-    req.metadata_mut().insert("authorization", auth);
-    let mut inbound = match SeatClient::new(channel).drive(req).await {
-        Ok(r) => r.into_inner(),
+    let (tx, mut inbound) = match open_seat(channel, auth).await {
+        Ok(opened) => opened,
         Err(s) if s.code() == Code::Unavailable || s.code() == Code::Unknown => {
             return Ok(Attempt::Dropped(s.to_string()))
         }

@@ -10,12 +10,10 @@
 //! robot and tick.
 
 use anyhow::{bail, Context, Result};
-use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::MetadataValue;
 use tonic::transport::Channel;
-use tonic::Request;
+use towline_agent::seat_client::open_seat;
 use towline_proto::v1 as pb;
-use towline_proto::v1::seat_client::SeatClient;
 use towline_server::grpc::convert;
 use towline_server::world::{Command, Episode, EpisodeConfig, RobotId};
 use towline_trainer::centralized::{Mppi, MppiConfig};
@@ -38,17 +36,12 @@ pub async fn drive(
 ) -> Result<u64> {
     let mut open = Vec::with_capacity(seats.len());
     for s in &seats {
-        let (tx, rx) = tokio::sync::mpsc::channel::<pb::SeatCommand>(4);
-        let mut req = Request::new(ReceiverStream::new(rx));
         let auth: MetadataValue<_> = format!("Bearer {}", s.token)
             .parse()
             .context("a seat token is not valid metadata")?;
-        req.metadata_mut().insert("authorization", auth);
-        let inbound = SeatClient::new(channel.clone())
-            .drive(req)
+        let (tx, inbound) = open_seat(channel.clone(), auth)
             .await
-            .map_err(|status| anyhow::anyhow!("opening robot {}'s seat: {}", s.robot_id, status.message()))?
-            .into_inner();
+            .map_err(|status| anyhow::anyhow!("opening robot {}'s seat: {}", s.robot_id, status.message()))?;
         open.push(Seat {
             robot: RobotId(s.robot_id),
             outbound: tx,

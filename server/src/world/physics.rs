@@ -505,14 +505,16 @@ impl Physics {
     /// puts on the cable (m·v²/ℓ of its velocity across the cable relative to
     /// the attachment point, N); `None` while slack.
     fn taut_direction(&self, r: &RobotBody) -> Option<(Vec2, f32)> {
-        let d = self.pose_of(r.body).position() - self.attachment_point(r);
+        let attachment = self.attachment_point(r);
+        let d = self.pose_of(r.body).position() - attachment;
         let length = d.length();
-        if !self.cable_taut(r) || length <= 0.0 {
+        // Taut as `cable_taut` says, from the distance already at hand.
+        if length < r.dynamics.cable_length - TAUT_TOLERANCE || length <= 0.0 {
             return None;
         }
         let u = d / length;
         let load = &self.world.bodies[self.load];
-        let lever = self.attachment_point(r) - load.translation();
+        let lever = attachment - load.translation();
         let attachment_velocity = load.linvel() + Vec2::new(-lever.y, lever.x) * load.angvel();
         let body = &self.world.bodies[r.body];
         let relative = body.linvel() - attachment_velocity;
