@@ -9,10 +9,10 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use tonic::Code;
+use towline_core::twist::Twist;
 use towline_proto::v1 as pb;
 use towline_server::mocap::config::RealConfig;
 use towline_server::mocap::wire;
-use towline_server::world::physics::Twist;
 
 use crate::grpc::{self, create, open_seat};
 use crate::util::{assert_exits_ok, fresh_dir, spawn_agent, wait_for, ServerProcess};

@@ -8,13 +8,13 @@ use std::time::Duration;
 
 use tonic::Code;
 use towline_agent::baseline::Baseline;
-use towline_agent::rollout::run_episode;
 use towline_proto::v1 as pb;
 use towline_server::grpc::grid_runs;
 use towline_server::host::replay;
 use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS};
 use towline_server::world::scenario::Scenario;
 use towline_server::world::{Episode, EpisodeConfig};
+use towline_trainer::decentralized::run_episode;
 
 use crate::grpc::{self, create, open_seat};
 use crate::util::{assert_exits_ok, spawn_agent, wait_for, ServerProcess};

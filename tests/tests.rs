@@ -1,6 +1,7 @@
 //! Cross-process tests of the `towline` binary, by topic.
 
 mod cli;
+mod containment;
 mod faults;
 mod grpc;
 mod hardening;

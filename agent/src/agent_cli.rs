@@ -5,9 +5,9 @@ use std::time::Duration;
 use clap::Args;
 
 use crate::baseline::Baseline;
-use crate::policy::{ActionSampler, Policy};
 use crate::seat_client::{run_seat, SeatConfig};
 use crate::shield::{ShieldConfig, Shielded};
+use towline_core::policy::{ActionSampler, Policy};
 
 /// Arguments of `towline agent`.
 #[derive(Args, Debug, Clone)]

@@ -5,11 +5,11 @@
 //! cell of its own ego grids. It uses nothing but the robot's observation, so
 //! it runs decentralized exactly like a learned policy.
 
-use towline_server::world::geometry::{rotate, wrap_angle, Vec2};
-use towline_server::world::observe::{Channel, Observation, GRID_RESOLUTION, GRID_SIZE};
-use towline_server::world::physics::Twist;
+use towline_core::geometry::{rotate, wrap_angle, Vec2};
+use towline_core::observation::{Channel, Observation, GRID_RESOLUTION, GRID_SIZE};
+use towline_core::twist::Twist;
 
-use crate::policy::{Policy, PolicyOutput};
+use towline_core::policy::{Policy, PolicyOutput};
 
 /// Tuning of the baseline controller.
 #[derive(Clone, Debug, PartialEq)]

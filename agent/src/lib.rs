@@ -5,11 +5,7 @@
 
 pub mod agent_cli;
 pub mod baseline;
-pub mod inference_bench;
 pub mod lateness;
 pub mod onnx_policy;
-pub mod policy;
-pub mod rollout;
 pub mod seat_client;
-pub mod service_bench;
 pub mod shield;

@@ -12,10 +12,10 @@ use std::sync::OnceLock;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
 use ort::value::Tensor;
-use towline_server::world::observe::{Observation, GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
-use towline_server::world::physics::Twist;
+use towline_core::observation::{Observation, GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
+use towline_core::twist::Twist;
 
-use crate::policy::{choose_command, ActionDistribution, ActionSampler, Policy, PolicyOutput};
+use towline_core::policy::{choose_command, ActionDistribution, ActionSampler, Policy, PolicyOutput};
 
 /// The ONNX Runtime release fetched.
 pub const ORT_VERSION: &str = "1.31.1";

@@ -12,11 +12,11 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::MetadataValue;
 use tonic::transport::{Channel, Endpoint};
 use tonic::{Code, Request};
+use towline_core::seat_plane;
 use towline_proto::v1 as pb;
 use towline_proto::v1::seat_client::SeatClient;
-use towline_server::grpc::convert;
 
-use crate::policy::Policy;
+use towline_core::policy::Policy;
 
 /// How to reach the seat.
 #[derive(Clone, Debug, PartialEq)]
@@ -167,13 +167,13 @@ async fn drive(
         };
         match msg.update {
             Some(pb::seat_update::Update::Observation(o)) => {
-                let obs = convert::observation_from(&o).map_err(AgentError::Protocol)?;
+                let obs = seat_plane::observation_from(&o).map_err(AgentError::Protocol)?;
                 let out = policy.act(&obs, hidden);
                 *hidden = out.hidden;
                 *steps += 1;
                 let cmd = pb::SeatCommand {
                     tick: o.tick,
-                    twist: Some(convert::twist(&out.command)),
+                    twist: Some(seat_plane::twist(&out.command)),
                 };
                 // A closed outbound side means the server is ending the
                 // call: keep reading, its end (if any) is still on the way.

@@ -9,10 +9,10 @@
 //! same shield runs in an agent process and in in-process evaluation.
 
 use serde::{Deserialize, Serialize};
-use towline_server::world::observe::{Channel, Observation, GRID_CELLS, GRID_RESOLUTION, GRID_SIZE};
-use towline_server::world::physics::Twist;
+use towline_core::observation::{Channel, Observation, GRID_CELLS, GRID_RESOLUTION, GRID_SIZE};
+use towline_core::twist::Twist;
 
-use crate::policy::{Policy, PolicyOutput};
+use towline_core::policy::{Policy, PolicyOutput};
 
 /// How the shield judges a command.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -221,8 +221,8 @@ impl Policy for Shielded {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use towline_server::world::ids::RobotId;
-    use towline_server::world::observe::{GRID_CHANNELS, VECTOR_DIM};
+    use towline_core::ids::RobotId;
+    use towline_core::observation::{GRID_CHANNELS, VECTOR_DIM};
 
     /// An observation whose `channel` shows a 3 × 3-cell block centred on
     /// the robot-frame point `forward`, `left` (m).

@@ -6,9 +6,9 @@
 
 use crate::host::replay::{self, Header, TickRecord};
 use crate::world::params::RandomizationParams;
-use crate::world::physics::Twist;
 use crate::world::scenario::Scenario;
 use crate::world::{Command, Episode, EpisodeConfig};
+use towline_core::twist::Twist;
 
 fn text(data: &[u8]) -> Result<&str, String> {
     std::str::from_utf8(data).map_err(|e| format!("(document): not UTF-8: {e}"))

@@ -10,7 +10,6 @@
 //! ([`world::episode`]), plus a batched stepper for trainers ([`world::batch`]).
 #![warn(missing_docs)]
 
-pub mod bench;
 pub mod fuzzing;
 pub mod grpc;
 pub mod host;

@@ -73,9 +73,9 @@ fn real_world_config_never_panics() {
 
 #[test]
 fn cdr_messages_never_panic() {
+    use towline_core::twist::Twist;
     use towline_server::mocap::wire;
     use towline_server::world::geometry::Pose2;
-    use towline_server::world::physics::Twist;
     let pose = wire::encode_pose(Pose2::new(1.0, 2.0, 0.5), "world", 3.25);
     let (n, ok) = fuzz("pose", &[pose], 20_000, fuzzing::cdr_pose);
     println!("CDR PoseStamped: {n} inputs, {ok} accepted");

@@ -1,11 +1,11 @@
 //! Episode-level behaviour through the public API: determinism, feasibility
 //! of random maps, reward and local goal, commands, events, batching.
 
+use towline_core::twist::Twist;
 use towline_server::world::batch::BatchSim;
 use towline_server::world::episode::Snapshot;
 use towline_server::world::events::{Event, EventError, EventOutcome};
 use towline_server::world::geometry::{Rect, Vec2};
-use towline_server::world::physics::Twist;
 use towline_server::world::planner::{inflation_for, OccupancyGrid, GRID_RESOLUTION};
 use towline_server::world::scenario::Scenario;
 use towline_server::world::{Command, EndCause, Episode, EpisodeConfig, EpisodeError, RobotId};

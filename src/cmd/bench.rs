@@ -114,7 +114,7 @@ pub enum BenchKind {
         config: Option<std::path::PathBuf>,
         /// Sample budgets to measure, SAMPLESxHORIZON each, one curve each.
         #[arg(long, value_delimiter = ',', default_value = "16x15,64x15,256x15,16x30")]
-        budgets: Vec<crate::cmd::planning_time::Budget>,
+        budgets: Vec<crate::bench::planning_time::Budget>,
         /// Team sizes.
         #[arg(long, value_delimiter = ',', default_value = "1,2,4,6,8,12")]
         robots: Vec<usize>,
@@ -150,7 +150,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             seconds,
             episodes,
         } => {
-            let b = towline_agent::service_bench::run(seconds, &episodes).map_err(|e| anyhow::anyhow!(e))?;
+            let b = crate::bench::service::run(seconds, &episodes).map_err(|e| anyhow::anyhow!(e))?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&b)?);
                 return Ok(());
@@ -190,7 +190,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 indicatif::ProgressStyle::with_template("soak [{bar:30}] {percent} %  eta {eta}")
                     .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
             );
-            let r = towline_agent::service_bench::soak(episodes, minutes, |f| bar.set_position((f * 1000.0) as u64))
+            let r = crate::bench::service::soak(episodes, minutes, |f| bar.set_position((f * 1000.0) as u64))
                 .map_err(|e| anyhow::anyhow!(e))?;
             bar.finish_and_clear();
             std::fs::create_dir_all(&out)?;
@@ -230,7 +230,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         BenchKind::Real { json, config, rounds } => {
             let config = towline_server::mocap::config::RealConfig::load(&config)?;
             let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-            let b = towline_server::mocap::bench::run(config, rounds, port).map_err(|e| anyhow::anyhow!(e))?;
+            let b = crate::bench::mocap::run(config, rounds, port).map_err(|e| anyhow::anyhow!(e))?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&b)?);
                 return Ok(());
@@ -253,7 +253,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         }
         BenchKind::Inference { policy, reps, out } => {
             let sizes: Vec<usize> = (1..=12).collect();
-            let rows = towline_agent::inference_bench::run(&policy, &sizes, reps).map_err(|e| anyhow::anyhow!(e))?;
+            let rows = crate::bench::inference::run(&policy, &sizes, reps).map_err(|e| anyhow::anyhow!(e))?;
             let mut md = format!(
                 "ONNX Runtime inference of {} (1 thread, median of {reps})\n\n| robots | per robot, batch 1 (µs) | team step, slowest robot (µs) | whole team as one batch (µs) | safety shield, per robot (µs) |\n|---|---|---|---|---|\n",
                 policy.display()
@@ -268,7 +268,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             std::fs::create_dir_all(&out)?;
             std::fs::write(out.join("inference.md"), &md)?;
             std::fs::write(out.join("inference.json"), serde_json::to_string_pretty(&rows)?)?;
-            let line = |f: fn(&towline_agent::inference_bench::InferenceRow) -> f64| {
+            let line = |f: fn(&crate::bench::inference::InferenceRow) -> f64| {
                 rows.iter().map(|r| (r.robots as f64, f(r))).collect::<Vec<_>>()
             };
             let panels = [crate::curves::Panel {
@@ -307,7 +307,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     indicatif::ProgressStyle::with_template("learner [{bar:30}] {pos}/{len} updates  eta {eta}")
                         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
                 );
-            let rows = towline_trainer::learner_bench::run(&base, &robots, &threads, updates, |done, _| {
+            let rows = crate::bench::learner::run(&base, &robots, &threads, updates, |done, _| {
                 bar.set_position(done as u64)
             })?;
             bar.finish_and_clear();
@@ -339,7 +339,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             seconds,
             rounds,
         } => {
-            let b = towline_agent::service_bench::viewer(episodes, seconds, rounds).map_err(|e| anyhow::anyhow!(e))?;
+            let b = crate::bench::service::viewer(episodes, seconds, rounds).map_err(|e| anyhow::anyhow!(e))?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&b)?);
                 return Ok(());
@@ -387,7 +387,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 None => "centralized".into(),
             })?
             .unwrap_or_default();
-            let b = crate::cmd::planning_time::run(&base, &budgets, &robots, steps, &scenario, &policy)?;
+            let b = crate::bench::planning_time::run(&base, &budgets, &robots, steps, &scenario, &policy)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&b)?);
             } else {
@@ -401,7 +401,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             Ok(())
         }
         BenchKind::World { json, seconds } => {
-            let b = towline_server::bench::world(seconds)?;
+            let b = crate::bench::world::world(seconds)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&b)?);
                 return Ok(());

@@ -10,7 +10,7 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use tonic::transport::Channel;
-use towline_agent::policy::ActionSampler;
+use towline_core::policy::ActionSampler;
 use towline_proto::auth::Bearer;
 use towline_proto::v1 as pb;
 use towline_proto::v1::control_client::ControlClient;

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use towline_agent::policy::ActionSampler;
+use towline_core::policy::ActionSampler;
 use towline_server::grpc;
 use towline_server::host::hosted::EpisodeInfo;
 use towline_server::host::registry::{CreatedEpisode, Host, Limits, ServerTokens};

@@ -8,8 +8,8 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use towline_agent::baseline::Baseline;
-use towline_agent::policy::ActionSampler;
 use towline_agent::shield::{ShieldConfig, Shielded};
+use towline_core::policy::ActionSampler;
 use towline_server::host::hosted::{ClockMode, EpisodeOptions};
 use towline_server::world::metrics::EpisodeMetrics;
 use towline_server::world::params::{ForceLimit, RandomizationParams};
@@ -153,7 +153,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
     };
     let make = |learned: &Option<std::sync::Arc<towline_trainer::nets::Actor>>,
                 sample_seed: u64|
-     -> Box<dyn towline_agent::policy::Policy> {
+     -> Box<dyn towline_core::policy::Policy> {
         let sampler = args.sample.then(|| ActionSampler::new(sample_seed));
         if let Some(path) = &onnx {
             return match towline_agent::onnx_policy::OnnxPolicy::load(path) {
@@ -162,7 +162,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
                 // made stands still rather than silently running another policy.
                 Err(e) => {
                     eprintln!("towline: warning: {e}: this robot stands still");
-                    Box::new(towline_agent::policy::Idle)
+                    Box::new(towline_core::policy::Idle)
                 }
             };
         }
@@ -197,7 +197,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         .collect::<Result<Vec<_>, _>>()?;
     // Each table's rows, and its episodes as lines of episodes.csv.
     let table_of = |label: &str,
-                    make: &(dyn Fn(u64) -> Box<dyn towline_agent::policy::Policy> + Sync)|
+                    make: &(dyn Fn(u64) -> Box<dyn towline_core::policy::Policy> + Sync)|
      -> Result<(Vec<TableRow>, String)> {
         let (mut rows, mut csv) = (Vec::new(), String::new());
         for (set, loads) in sets.iter().zip(&loads) {

@@ -8,7 +8,6 @@ pub mod demo;
 pub mod embedded;
 pub mod eval;
 pub mod fake_robots;
-pub mod planning_time;
 pub mod render;
 pub mod replay;
 pub mod robustness;

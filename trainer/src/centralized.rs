@@ -20,7 +20,7 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use towline_agent::policy::{action_to_twist, ACTION_HIGH, ACTION_LOW};
+use towline_core::policy::{action_to_twist, ACTION_HIGH, ACTION_LOW};
 use towline_server::world::metrics::EpisodeMetrics;
 use towline_server::world::randomize::WorldRng;
 use towline_server::world::{Command, EndCause, Episode, EpisodeError, RobotId};

@@ -7,9 +7,9 @@
 
 use std::collections::BTreeMap;
 
+use crate::decentralized::run_episode;
 use serde::{Deserialize, Serialize};
-use towline_agent::policy::Policy;
-use towline_agent::rollout::run_episode;
+use towline_core::policy::Policy;
 use towline_server::world::metrics::EpisodeMetrics;
 use towline_server::world::params::{ForceLimit, RandomizationParams};
 use towline_server::world::scenario::Scenario;
@@ -355,7 +355,7 @@ mod tests {
 
     #[test]
     fn collisions_are_counted_by_what_touched_what() {
-        use towline_server::world::physics::{BodyRef, Contact};
+        use towline_core::contact::{BodyRef, Contact};
         use towline_server::world::RobotId;
         let ended = |end: EndCause| EpisodeMetrics {
             success: matches!(end, EndCause::Goal),

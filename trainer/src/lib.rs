@@ -7,9 +7,9 @@
 
 pub mod adam;
 pub mod centralized;
+pub mod decentralized;
 pub mod env;
 pub mod eval;
-pub mod learner_bench;
 pub mod mappo;
 pub mod nets;
 pub mod onnx;

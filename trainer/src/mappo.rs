@@ -23,8 +23,8 @@ use candle_core::{Device, Tensor};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
-use towline_agent::policy::{ActionDistribution, ACTION_HIGH, ACTION_LOW};
 use towline_agent::shield::ShieldConfig;
+use towline_core::policy::{ActionDistribution, ACTION_HIGH, ACTION_LOW};
 use towline_server::world::observe::VECTOR_DIM;
 use towline_server::world::params::{check_min_robot_gap, ForceLimit, RandomizationParams, SimParams};
 
@@ -104,7 +104,7 @@ pub struct PpoConfig {
     /// ending there costs nothing. Default 0 (the paper).
     pub collision_value: f32,
     /// Weight of the action-bound loss: the mean squared distance of the
-    /// actor's means beyond the action limits (`towline_agent::policy::
+    /// actor's means beyond the action limits (`towline_core::policy::
     /// ACTION_LOW`/`ACTION_HIGH`), summed over dimensions. The robot only
     /// sees actions clipped to the limits, so a mean far outside gives all
     /// its samples one behaviour and the policy gradient nothing to follow:
@@ -224,7 +224,7 @@ pub struct PpoConfig {
     /// environment. Default `null`: no shield.
     pub shield: Option<ShieldConfig>,
     /// How the actor's Gaussian becomes commands
-    /// (`towline_agent::policy::ActionDistribution`): `clipped`, each
+    /// (`towline_core::policy::ActionDistribution`): `clipped`, each
     /// sample clipped to the action limits, or `tanh_squashed`, each sample
     /// squashed into them so that every sample is a command the robot
     /// executes, the log-probability that of the squashed density

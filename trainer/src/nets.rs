@@ -12,7 +12,7 @@ use candle_core::{DType, Device, Result, Tensor, Var, D};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
-use towline_agent::policy::ActionDistribution;
+use towline_core::policy::ActionDistribution;
 use towline_server::world::observe::{GRID_CHANNELS, GRID_SIZE};
 
 use crate::ops::{add_bias, relu, ConvGeometry, Im2col};
@@ -576,7 +576,7 @@ fn gaussian_log_density(x: &Tensor, mean: &Tensor, std: &Tensor) -> Result<Tenso
 
 /// Log-probability of the action `low + (high − low)·(tanh(u) + 1)/2` that
 /// the pre-action sample `u` becomes under a tanh-squashed diagonal
-/// Gaussian (`towline_agent::policy::ActionDistribution::TanhSquashed`):
+/// Gaussian (`towline_core::policy::ActionDistribution::TanhSquashed`):
 /// the Gaussian's log-density of `u` less the log-determinant of the
 /// squash, Σ log((high − low)/2 · (1 − tanh²(u))), taken in its stable form
 /// log(1 − tanh²(u)) = 2·(ln 2 − u − softplus(−2u)). Summed over the last

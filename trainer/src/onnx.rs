@@ -14,7 +14,7 @@ use std::path::Path;
 use candle_core::Tensor;
 use prost::Message;
 
-use towline_agent::policy::ActionDistribution;
+use towline_core::policy::ActionDistribution;
 
 use crate::nets::{Actor, STD_MAX, STD_MIN};
 

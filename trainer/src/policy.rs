@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use candle_core::{DType, Device, Tensor};
 use rand::SeedableRng;
-use towline_agent::policy::{choose_command, ActionDistribution, ActionSampler, Policy, PolicyOutput};
+use towline_core::policy::{choose_command, ActionDistribution, ActionSampler, Policy, PolicyOutput};
 use towline_server::world::observe::{Observation, GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 
 use crate::mappo::TrainError;

@@ -8,8 +8,8 @@
 use candle_core::{Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
-use towline_agent::policy::{ActionDistribution, ACTION_HIGH, ACTION_LOW};
 use towline_agent::shield::ShieldConfig;
+use towline_core::policy::{ActionDistribution, ACTION_HIGH, ACTION_LOW};
 use towline_proto::v1 as pb;
 use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 

@@ -8,7 +8,7 @@ mod pyenv;
 
 use candle_core::{DType, Device, Tensor};
 use rand::SeedableRng;
-use towline_agent::policy::ActionDistribution;
+use towline_core::policy::ActionDistribution;
 use towline_trainer::nets::Actor;
 
 #[test]

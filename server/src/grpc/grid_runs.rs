@@ -5,8 +5,8 @@
 //! ~42 KB instead of 312 KB as bits, and decoding is a fill per run
 //! (docs/protocol.md, "Training plane").
 
-use super::convert::pack8;
 use crate::world::observe::{GRID_CELLS, GRID_CHANNELS, GRID_SIZE};
+use towline_core::seat_plane::pack8;
 
 /// Bytes of one run on the wire.
 pub const RUN_BYTES: usize = 3;

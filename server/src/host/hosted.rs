@@ -30,8 +30,8 @@ use crate::world::episode::{checked_twist, Snapshot};
 use crate::world::events::{Event, EventOutcome};
 use crate::world::metrics::EpisodeMetrics;
 use crate::world::observe::Observation;
-use crate::world::physics::Twist;
 use crate::world::{Command, EndCause, Episode, RobotId};
+use towline_core::twist::Twist;
 
 /// How a hosted episode advances.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

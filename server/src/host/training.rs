@@ -3,8 +3,8 @@
 
 use crate::world::batch::BatchSim;
 use crate::world::metrics::EpisodeMetrics;
-use crate::world::physics::Twist;
 use crate::world::{Command, EndCause, Episode, EpisodeConfig, EpisodeError};
+use towline_core::twist::Twist;
 
 use super::HostError;
 

@@ -14,8 +14,9 @@ use super::config::{RealConfig, ZenohConfig};
 use super::link::zenoh_config;
 use super::wire;
 use crate::world::geometry::Pose2;
-use crate::world::physics::{Physics, Twist};
+use crate::world::physics::Physics;
 use crate::world::RobotId;
+use towline_core::twist::Twist;
 
 /// A robot's latest command and when it came.
 type LatestCommand = Option<(Twist, Instant)>;

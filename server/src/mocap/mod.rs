@@ -13,7 +13,6 @@
 //! * [`fake`]: `towline fake-robots`, a zenoh peer that plays robots and
 //!   mocap with the simulated physics, so the real path runs on one machine.
 
-pub mod bench;
 pub mod config;
 pub mod fake;
 pub mod link;

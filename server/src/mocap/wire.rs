@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::world::geometry::Pose2;
-use crate::world::physics::Twist;
+use towline_core::twist::Twist;
 
 /// geometry_msgs/msg/Vector3.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]

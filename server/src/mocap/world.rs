@@ -12,11 +12,13 @@ use crate::world::geometry::{Pose2, Rect, Vec2};
 use crate::world::ids::RobotId;
 use crate::world::map::{self, Attachment, MapInstance};
 use crate::world::params::SimParams;
-use crate::world::physics::{Contact, Twist, TAUT_TOLERANCE};
+use crate::world::physics::TAUT_TOLERANCE;
 use crate::world::randomize::{self, LoadDynamics, RobotDynamics, Stream};
 use crate::world::scenario::Scenario;
 use crate::world::worlds::{first_contact, World, WorldFault, WorldRobot};
 use crate::world::{Episode, EpisodeConfig, EpisodeError};
+use towline_core::contact::Contact;
+use towline_core::twist::Twist;
 
 /// One real robot.
 #[derive(Clone, Copy, Debug)]

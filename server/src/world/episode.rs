@@ -22,12 +22,13 @@ use super::map::{self, Attachment, MapError, MapInstance};
 use super::metrics::{EpisodeMetrics, MetricsAccumulator};
 use super::observe::{self, Observation, Scene, GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 use super::params::{RandomizationParams, SimParams};
-use super::physics::{Physics, Twist};
+use super::physics::Physics;
 use super::randomize::{self, LoadDynamics, RobotDynamics, Stream, WorldRng};
 use super::reward;
 pub use super::reward::EndCause;
 use super::scenario::{Scenario, MAX_TEAM};
 use super::worlds::{World, WorldFault};
+use towline_core::twist::Twist;
 
 /// Everything that determines an episode (with the commands sent to it).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -9,8 +9,6 @@
 pub mod batch;
 pub mod episode;
 pub mod events;
-pub mod geometry;
-pub mod ids;
 pub mod map;
 pub mod metrics;
 pub mod observe;
@@ -21,6 +19,8 @@ pub mod randomize;
 pub mod reward;
 pub mod scenario;
 pub mod worlds;
+
+pub use towline_core::{geometry, ids};
 
 pub use episode::{Command, EndCause, Episode, EpisodeConfig, EpisodeError, StepOutcome};
 pub use ids::RobotId;

@@ -22,72 +22,14 @@
 //! [`Contact`] naming both bodies; the episode ends on it.
 
 use rapier2d::prelude::*;
-use serde::{Deserialize, Serialize};
+use towline_core::contact::Contact;
+use towline_core::twist::Twist;
 
 use super::geometry::{Pose2, Rect, Vec2};
 use super::ids::RobotId;
 use super::map::{Attachment, MapInstance};
 use super::params::{ForceLimit, SimParams};
 use super::randomize::{LoadDynamics, RobotDynamics};
-
-/// A velocity command in the robot frame, already checked and clipped.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Twist {
-    /// Forward speed (m/s), robot x axis.
-    pub forward: f32,
-    /// Lateral speed (m/s), robot y axis (left positive).
-    pub lateral: f32,
-    /// Yaw rate (rad/s), counter-clockwise positive.
-    pub yaw_rate: f32,
-}
-
-/// A body taking part in a contact. Ordered by kind (robots, load,
-/// obstacles, walls), then index.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(tag = "kind", content = "index", rename_all = "snake_case")]
-pub enum BodyRef {
-    /// A robot.
-    Robot(RobotId),
-    /// The load.
-    Load,
-    /// Obstacle number i of the map.
-    Obstacle(u32),
-    /// Boundary wall number i (bottom, top, left, right).
-    Wall(u32),
-}
-
-/// Two bodies touching: `a` sorts before `b` (robots, then load, obstacles, walls).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Contact {
-    /// First body.
-    pub a: BodyRef,
-    /// Second body.
-    pub b: BodyRef,
-}
-
-impl Contact {
-    /// What touched what, by kind of body: `robot-robot`, `robot-load`,
-    /// `robot-obstacle`, `robot-wall`, `load-obstacle`, `load-wall` (or
-    /// `obstacle-obstacle` and the like, which the task never reports).
-    pub fn kind(&self) -> String {
-        let name = |b: BodyRef| match b {
-            BodyRef::Robot(_) => "robot",
-            BodyRef::Load => "load",
-            BodyRef::Obstacle(_) => "obstacle",
-            BodyRef::Wall(_) => "wall",
-        };
-        format!("{}-{}", name(self.a), name(self.b))
-    }
-
-    /// The contact of `x` and `y`, in canonical order.
-    pub fn new(x: BodyRef, y: BodyRef) -> Self {
-        if x <= y {
-            Contact { a: x, b: y }
-        } else {
-            Contact { a: y, b: x }
-        }
-    }
-}
 
 /// Mean distance from the centre of a unit square to its points: the lever
 /// arm of uniformly distributed Coulomb friction against yaw.
@@ -637,6 +579,7 @@ mod tests {
     use crate::world::map::attachment_layout;
     use crate::world::planner::Path;
     use crate::world::scenario::ArenaSpec;
+    use towline_core::contact::BodyRef;
 
     /// A 20 x 20 m empty arena, load at (10, 10) facing +x, the given robots
     /// on the standard attachment layout.

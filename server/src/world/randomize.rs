@@ -6,9 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::params::{RandomizationParams, Range};
 
-/// The random generator used everywhere in the world: small, fast and stable
-/// across platforms and crate versions of `rand`.
-pub type WorldRng = rand_pcg::Pcg64Mcg;
+pub use towline_core::rng::WorldRng;
 
 /// Independent random streams of one episode, derived from its seed, so that
 /// e.g. drawing observation noise never changes the map of the same seed.

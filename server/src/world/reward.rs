@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::geometry::Vec2;
 use super::params::SimParams;
-use super::physics::Contact;
+use towline_core::contact::Contact;
 
 /// Why an episode ended.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -7,8 +7,9 @@ use super::events::EventError;
 use super::geometry::{Pose2, Rect, Vec2};
 use super::ids::RobotId;
 use super::map::Attachment;
-use super::physics::{BodyRef, Contact, Twist};
 use super::randomize::RobotDynamics;
+use towline_core::contact::{BodyRef, Contact};
+use towline_core::twist::Twist;
 
 /// One robot as the episode sees it.
 #[derive(Clone, Copy, Debug, PartialEq)]

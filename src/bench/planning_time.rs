@@ -11,6 +11,7 @@ use towline_server::world::scenario::Scenario;
 use towline_server::world::EpisodeConfig;
 use towline_trainer::centralized::{planning_times, MppiConfig};
 
+use super::median;
 use crate::files::write_atomic;
 
 /// One team size's figures.
@@ -85,8 +86,7 @@ pub fn run(
         bail!("--steps: must be at least 1");
     }
     let resolved = Scenario::resolve(scenario)?;
-    let inference =
-        towline_agent::inference_bench::run(policy, robots, 200).map_err(|e| anyhow::anyhow!("--policy: {e}"))?;
+    let inference = super::inference::run(policy, robots, 200).map_err(|e| anyhow::anyhow!("--policy: {e}"))?;
     let bar = indicatif::ProgressBar::new((robots.len() * budgets.len()) as u64).with_style(
         indicatif::ProgressStyle::with_template("planning time [{bar:30}] {pos}/{len}  eta {eta}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
@@ -120,11 +120,6 @@ pub fn run(
         threads: rayon::current_num_threads(),
         rows,
     })
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 impl PlanningTime {

@@ -5,8 +5,9 @@
 
 use serde::{Deserialize, Serialize};
 
-/// A 2-D vector (metres unless said otherwise). Same type as rapier's.
-pub type Vec2 = rapier2d::math::Vector;
+/// A 2-D vector (metres unless said otherwise); the same type as rapier's
+/// (glam's), so the physics takes it as it is.
+pub type Vec2 = glam::Vec2;
 
 /// A planar pose: position (m) and heading (rad) in the world frame.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]

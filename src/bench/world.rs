@@ -8,13 +8,15 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use crate::world::batch::BatchSim;
-use crate::world::map;
-use crate::world::params::SimParams;
-use crate::world::physics::Twist;
-use crate::world::randomize::{self, RobotDynamics, Stream};
-use crate::world::scenario::Scenario;
-use crate::world::{Command, Episode, EpisodeConfig, EpisodeError};
+use super::median;
+
+use towline_core::twist::Twist;
+use towline_server::world::batch::BatchSim;
+use towline_server::world::map;
+use towline_server::world::params::SimParams;
+use towline_server::world::randomize::{self, RobotDynamics, Stream};
+use towline_server::world::scenario::Scenario;
+use towline_server::world::{Command, Episode, EpisodeConfig, EpisodeError};
 
 /// Stepping speed for one team size, one thread.
 #[derive(Clone, Debug, Serialize)]
@@ -148,7 +150,7 @@ pub const BLOCKS: usize = 5;
 pub fn map_generation(robots: usize, count: usize) -> Result<MapRow, EpisodeError> {
     let scenario = random_scenario()?;
     let sim = SimParams::default();
-    let ranges = crate::world::params::RandomizationParams::default();
+    let ranges = towline_server::world::params::RandomizationParams::default();
     let mut times = Vec::with_capacity(count);
     for seed in 0..count as u64 {
         let mut dyn_rng = randomize::rng_for(seed, Stream::Dynamics);
@@ -208,10 +210,6 @@ pub fn world(seconds: f64) -> Result<WorldBench, EpisodeError> {
     for _ in 0..BLOCKS {
         pairs.push((batched_rate(64, 4, steps, 1)?, batched_rate(64, 4, steps, 2)?));
     }
-    let median = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
     let one = median(pairs.iter().map(|p| p.0).collect());
     let two = median(pairs.iter().map(|p| p.1).collect());
     let speedup = median(pairs.iter().map(|p| p.1 / p.0).collect());

@@ -12,13 +12,15 @@ use serde::Serialize;
 use tokio_stream::StreamExt;
 use towline_proto::v1 as pb;
 
-use super::config::RealConfig;
-use super::link::{zenoh_config, MocapLink};
-use super::wire;
-use crate::grpc;
-use crate::host::hosted::{ClockMode, EpisodeOptions};
-use crate::host::registry::{Host, Limits, RealWorld, ServerTokens};
-use crate::world::geometry::Pose2;
+use towline_server::grpc;
+use towline_server::host::hosted::{ClockMode, EpisodeOptions};
+use towline_server::host::registry::{Host, Limits, RealWorld, ServerTokens};
+use towline_server::mocap::config::RealConfig;
+use towline_server::mocap::link::{zenoh_config, MocapLink};
+use towline_server::mocap::wire;
+use towline_server::world::geometry::Pose2;
+
+use super::quantile;
 
 /// The real path's figures (µs).
 #[derive(Clone, Debug, Serialize)]
@@ -40,13 +42,6 @@ pub struct RealBench {
 }
 
 type Err = Box<dyn std::error::Error + Send + Sync>;
-
-fn quantile(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(((v.len().saturating_sub(1)) as f64 * q) as usize)
-        .copied()
-        .unwrap_or(0.0)
-}
 
 /// Runs `rounds` rounds with `config` (its first robot; zenoh on `port`).
 pub fn run(config: RealConfig, rounds: usize, port: u16) -> Result<RealBench, Err> {
@@ -70,8 +65,8 @@ pub fn run(config: RealConfig, rounds: usize, port: u16) -> Result<RealBench, Er
         tokio::spawn(grpc::serve(host.clone(), listener, None, std::future::pending()));
 
         // The peer: mocap driver and robot.
-        let peer = zenoh::open(zenoh_config(&super::fake::fake_zenoh(&config))?).await?;
-        let (_, map, _, _) = super::world::static_map(&config)?;
+        let peer = zenoh::open(zenoh_config(&towline_server::mocap::fake::fake_zenoh(&config))?).await?;
+        let (_, map, _, _) = towline_server::mocap::world::static_map(&config)?;
         let twists: Arc<Mutex<Vec<(Instant, f32)>>> = Arc::new(Mutex::new(Vec::new()));
         let sink = twists.clone();
         let _sub = peer
@@ -104,7 +99,11 @@ pub fn run(config: RealConfig, rounds: usize, port: u16) -> Result<RealBench, Er
                     clock: ClockMode::Lockstep,
                     ..EpisodeOptions::default()
                 };
-                let ec = crate::world::EpisodeConfig::new(crate::world::scenario::Scenario::named("random")?, 1, 0);
+                let ec = towline_server::world::EpisodeConfig::new(
+                    towline_server::world::scenario::Scenario::named("random")?,
+                    1,
+                    0,
+                );
                 match tokio::task::block_in_place(|| host.create_episode(ec, options, false)) {
                     Ok(c) => break c,
                     Err(_) => tokio::time::sleep(Duration::from_millis(20)).await,

@@ -9,6 +9,8 @@ use std::time::Duration;
 use tonic::Request;
 use towline_agent::baseline::Baseline;
 use towline_agent::seat_client::{run_seat, SeatConfig, SeatOutcome};
+use towline_core::contact::Contact;
+use towline_core::twist::Twist;
 use towline_proto::v1 as pb;
 use towline_server::grpc;
 use towline_server::host::hosted::{ClockMode, EpisodeOptions};
@@ -16,7 +18,7 @@ use towline_server::host::registry::{CreatedEpisode, Host, Limits, ServerTokens}
 use towline_server::world::events::EventError;
 use towline_server::world::geometry::{Pose2, Vec2};
 use towline_server::world::map::Attachment;
-use towline_server::world::physics::{Contact, Physics, Twist};
+use towline_server::world::physics::Physics;
 use towline_server::world::randomize::RobotDynamics;
 use towline_server::world::scenario::Scenario;
 use towline_server::world::worlds::{World, WorldFault, WorldRobot};

@@ -18,19 +18,21 @@ use serde::Serialize;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::Channel;
 use tonic::Request;
+use towline_core::twist::Twist;
 use towline_proto::v1 as pb;
 use towline_server::grpc;
 use towline_server::host::hosted::{ClockMode, EpisodeOptions};
 use towline_server::host::registry::{Host, Limits, ServerTokens};
 use towline_server::host::training::TrainingBatch;
 use towline_server::host::EpisodeId;
-use towline_server::world::physics::Twist;
 use towline_server::world::scenario::Scenario;
 use towline_server::world::EpisodeConfig;
 
-use crate::baseline::Baseline;
-use crate::lateness::LatenessHistogram;
-use crate::seat_client::{run_seat, SeatConfig};
+use towline_agent::baseline::Baseline;
+use towline_agent::lateness::LatenessHistogram;
+use towline_agent::seat_client::{run_seat, SeatConfig};
+
+use super::quantile;
 
 /// The service figures.
 #[derive(Clone, Debug, Serialize)]
@@ -227,11 +229,6 @@ impl Drop for Server {
             let _ = s.send(());
         }
     }
-}
-
-fn quantile(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q) as usize]
 }
 
 async fn seat_round_trip(server: &Server, ticks: usize) -> Result<(f64, f64), Err> {
@@ -903,7 +900,7 @@ pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBenc
                     tls_ca: None,
                 };
                 seats.push(agents_rt.spawn(async move {
-                    let _ = run_seat(&cfg, &mut crate::policy::Idle).await;
+                    let _ = run_seat(&cfg, &mut towline_core::policy::Idle).await;
                 }));
             }
         }

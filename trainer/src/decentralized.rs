@@ -4,7 +4,7 @@
 use towline_server::world::metrics::EpisodeMetrics;
 use towline_server::world::{Command, Episode, EpisodeError, RobotId};
 
-use crate::policy::{ActionSampler, Policy};
+use towline_core::policy::{ActionSampler, Policy};
 
 /// One robot's policy and its recurrent state.
 pub struct Seat {

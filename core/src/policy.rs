@@ -4,10 +4,11 @@
 
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
-use towline_server::world::ids::RobotId;
-use towline_server::world::observe::Observation;
-use towline_server::world::physics::Twist;
-use towline_server::world::randomize::WorldRng;
+
+use crate::ids::RobotId;
+use crate::observation::Observation;
+use crate::rng::WorldRng;
+use crate::twist::Twist;
 
 /// One decision: the command sent (from a diagonal Gaussian over forward,
 /// lateral and yaw-rate actions), the Gaussian's spread, and the hidden state

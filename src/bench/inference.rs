@@ -11,9 +11,11 @@ use serde::Serialize;
 use towline_server::world::scenario::Scenario;
 use towline_server::world::{Episode, EpisodeConfig};
 
-use crate::onnx_policy::OnnxPolicy;
-use crate::policy::Policy;
-use crate::shield::ShieldConfig;
+use towline_agent::onnx_policy::OnnxPolicy;
+use towline_agent::shield::ShieldConfig;
+use towline_core::policy::Policy;
+
+use super::median;
 
 /// One team size's figures.
 #[derive(Clone, Debug, Serialize)]
@@ -29,11 +31,6 @@ pub struct InferenceRow {
     /// Median time of the safety shield judging one robot's command (µs),
     /// on top of its inference.
     pub shield_us: f64,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(0.0)
 }
 
 /// Measures team sizes `sizes` with `reps` repetitions each.

@@ -8,7 +8,9 @@
 
 use serde::Serialize;
 
-use crate::mappo::{PpoConfig, TrainError, Trainer};
+use towline_trainer::mappo::{PpoConfig, TrainError, Trainer};
+
+use super::median;
 
 /// One shape on one thread count.
 #[derive(Clone, Debug, Serialize)]
@@ -33,11 +35,6 @@ pub struct LearnerRow {
     pub agent_sample_epochs_per_s: f64,
     /// Agent-steps per second of the whole cycle.
     pub cycle_agent_steps_per_s: f64,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 /// Measures `updates` updates of `base` at each team size of `robots` on
