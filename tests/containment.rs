@@ -15,13 +15,13 @@ use towline_proto::v1 as pb;
 use towline_server::grpc;
 use towline_server::host::hosted::{ClockMode, EpisodeOptions};
 use towline_server::host::registry::{CreatedEpisode, Host, Limits, ServerTokens};
+use towline_server::world::backend::{World, WorldFault, WorldRobot};
 use towline_server::world::events::EventError;
 use towline_server::world::geometry::{Pose2, Vec2};
 use towline_server::world::map::Attachment;
 use towline_server::world::physics::Physics;
 use towline_server::world::randomize::RobotDynamics;
 use towline_server::world::scenario::Scenario;
-use towline_server::world::worlds::{World, WorldFault, WorldRobot};
 use towline_server::world::{Episode, EpisodeConfig, RobotId};
 
 /// The simulation, except that its `panic_at`-th step panics.

@@ -8,7 +8,11 @@
 
 use serde::Serialize;
 
-use towline_trainer::mappo::{PpoConfig, TrainError, Trainer};
+use towline_trainer::config::PpoConfig;
+
+use towline_trainer::error::TrainError;
+
+use towline_trainer::mappo::Trainer;
 
 use super::median;
 

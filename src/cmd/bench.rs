@@ -300,7 +300,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             crate::cmd::train::rerun_with_learner_malloc();
             let text =
                 std::fs::read_to_string(&config).map_err(|e| anyhow::anyhow!("--config {}: {e}", config.display()))?;
-            let base: towline_trainer::mappo::PpoConfig =
+            let base: towline_trainer::config::PpoConfig =
                 serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("--config {}: {e}", config.display()))?;
             let bar = indicatif::ProgressBar::new(robots.len() as u64 * threads.len() as u64 * updates as u64)
                 .with_style(

@@ -7,8 +7,8 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+use towline_trainer::config::PpoConfig;
 use towline_trainer::env::ServerSpec;
-use towline_trainer::mappo::PpoConfig;
 
 /// Arguments of `towline train`.
 #[derive(Args, Debug)]

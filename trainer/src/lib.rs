@@ -7,14 +7,17 @@
 
 pub mod adam;
 pub mod centralized;
+pub mod config;
 pub mod decentralized;
 pub mod env;
+pub mod error;
 pub mod eval;
 pub mod mappo;
 pub mod nets;
 pub mod onnx;
 pub mod ops;
 pub mod policy;
+pub mod progress;
 pub mod rehearsal;
 pub mod rollout;
 pub mod run;

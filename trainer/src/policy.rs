@@ -12,7 +12,7 @@ use rand::SeedableRng;
 use towline_core::policy::{choose_command, ActionDistribution, ActionSampler, Policy, PolicyOutput};
 use towline_server::world::observe::{Observation, GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 
-use crate::mappo::TrainError;
+use crate::error::TrainError;
 use crate::nets::Actor;
 
 /// Every tensor of the checkpoint in `dir` (`checkpoint.safetensors`), by name.

@@ -14,8 +14,10 @@ use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use crate::config::PpoConfig;
 use crate::env::ServerSpec;
-use crate::mappo::{PpoConfig, TrainError, Trainer, UpdateLog};
+use crate::error::TrainError;
+use crate::mappo::{Trainer, UpdateLog};
 use crate::nets::Actor;
 
 /// One smaller team size being rehearsed.
@@ -73,7 +75,7 @@ impl Rehearsal {
             } else {
                 Trainer::new(team_config(config, robots), servers)?
             };
-            let csv = crate::run::open_progress(&dir).map_err(io)?;
+            let csv = crate::progress::open_progress(&dir).map_err(io)?;
             teams.push(Team { dir, trainer, csv });
         }
         Ok(Self { teams })
@@ -88,7 +90,7 @@ impl Rehearsal {
             team.trainer.actor.params.copy_from(&actor.params).map_err(shared)?;
             let log = team.trainer.iterate()?;
             actor.params.copy_from(&team.trainer.actor.params).map_err(shared)?;
-            writeln!(team.csv, "{}", crate::run::row(&log))
+            writeln!(team.csv, "{}", crate::progress::row(&log))
                 .and_then(|()| team.csv.flush())
                 .map_err(|e| TrainError::Checkpoint {
                     path: team.dir.join("progress.csv").display().to_string(),

@@ -3,7 +3,7 @@
 //! stores for the update ([`Rollout`]). A collector steps its episodes with
 //! whichever actor and critic it is handed, so it can run on its own thread
 //! with a snapshot of the networks while the learner updates the originals
-//! (see [`crate::mappo::PpoConfig::overlap`]).
+//! (see [`crate::config::PpoConfig::overlap`]).
 
 use candle_core::{Device, Tensor};
 use rand::{Rng, SeedableRng};
@@ -13,8 +13,9 @@ use towline_core::policy::{ActionDistribution, ACTION_HIGH, ACTION_LOW};
 use towline_proto::v1 as pb;
 use towline_server::world::observe::{GRID_CELLS, GRID_CHANNELS, VECTOR_DIM};
 
+use crate::config::PpoConfig;
 use crate::env::{Batch, BatchEnv, EnvError};
-use crate::mappo::{PpoConfig, TrainError};
+use crate::error::TrainError;
 use crate::nets::{clipped_gaussian_log_prob, gaussian_log_prob, squashed_gaussian_log_prob, Actor, Critic};
 
 /// Actor GRU width.

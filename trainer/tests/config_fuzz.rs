@@ -7,7 +7,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use rand::SeedableRng;
 use towline_server::fuzzing::mutate;
 use towline_server::world::params::parse_json;
-use towline_trainer::mappo::PpoConfig;
+use towline_trainer::config::PpoConfig;
 
 #[test]
 fn ppo_config_json_never_panics() {

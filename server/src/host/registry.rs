@@ -188,7 +188,7 @@ impl Host {
     }
 
     /// Hosts and starts an episode built by the caller, over any
-    /// [`World`](crate::world::worlds::World) (see
+    /// [`World`](crate::world::backend::World) (see
     /// [`Episode::with_world`]): it gets an id, seat tokens, the clock,
     /// recording and the watch stream like any other. The episode limit
     /// applies.

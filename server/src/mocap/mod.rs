@@ -9,7 +9,7 @@
 //! * [`wire`]: geometry_msgs/msg/Twist and PoseStamped in CDR;
 //! * [`link`]: the zenoh session, the latest pose of every body, command
 //!   publishing;
-//! * [`world`]: [`world::MocapWorld`], a [`crate::world::worlds::World`];
+//! * [`world`]: [`world::MocapWorld`], a [`crate::world::backend::World`];
 //! * [`fake`]: `towline fake-robots`, a zenoh peer that plays robots and
 //!   mocap with the simulated physics, so the real path runs on one machine.
 

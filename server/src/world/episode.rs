@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
+use super::backend::{World, WorldFault};
 use super::events::{Event, EventError, EventOutcome};
 use super::geometry::{Pose2, Rect, Vec2};
 use super::ids::RobotId;
@@ -27,7 +28,6 @@ use super::randomize::{self, LoadDynamics, RobotDynamics, Stream, WorldRng};
 use super::reward;
 pub use super::reward::EndCause;
 use super::scenario::{Scenario, MAX_TEAM};
-use super::worlds::{World, WorldFault};
 use towline_core::twist::Twist;
 
 /// Everything that determines an episode (with the commands sent to it).

@@ -6,6 +6,7 @@
 //! rope-joint cables, contact detection), then reward and termination are
 //! evaluated, metrics are accumulated and every robot's observation is built.
 
+pub mod backend;
 pub mod batch;
 pub mod episode;
 pub mod events;
@@ -18,7 +19,6 @@ pub mod planner;
 pub mod randomize;
 pub mod reward;
 pub mod scenario;
-pub mod worlds;
 
 pub use towline_core::{geometry, ids};
 

@@ -385,7 +385,7 @@ impl Physics {
             .collect();
         let s = self.sim.load_size;
         let load = Rect::new(self.pose_of(self.load), s, s);
-        super::worlds::first_contact(&robots, &load, &self.obstacles, &self.walls, self.sim.min_robot_gap)
+        super::backend::first_contact(&robots, &load, &self.obstacles, &self.walls, self.sim.min_robot_gap)
     }
 
     /// The robots, in id order.
@@ -495,11 +495,11 @@ fn insert_box(
     world.insert_collider(builder, Some(body));
 }
 
-impl super::worlds::World for Physics {
-    fn robots(&self) -> Vec<super::worlds::WorldRobot> {
+impl super::backend::World for Physics {
+    fn robots(&self) -> Vec<super::backend::WorldRobot> {
         self.robots
             .iter()
-            .map(|r| super::worlds::WorldRobot {
+            .map(|r| super::backend::WorldRobot {
                 id: r.id,
                 attachment: r.attachment,
                 dynamics: r.dynamics,
@@ -530,11 +530,11 @@ impl super::worlds::World for Physics {
         Physics::set_commands(self, commands)
     }
 
-    fn step(&mut self) -> Result<Option<Contact>, super::worlds::WorldFault> {
+    fn step(&mut self) -> Result<Option<Contact>, super::backend::WorldFault> {
         Ok(Physics::step(self))
     }
 
-    fn try_clone(&self) -> Option<Box<dyn super::worlds::World>> {
+    fn try_clone(&self) -> Option<Box<dyn super::backend::World>> {
         Some(Box::new(self.clone()))
     }
 

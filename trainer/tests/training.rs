@@ -2,7 +2,9 @@
 //! the losses are finite, progress counts agent-steps, and a checkpoint
 //! resumes with the same weights, optimizer step and progress.
 
-use towline_trainer::mappo::{PpoConfig, Trainer, UpdateLog};
+use towline_trainer::config::PpoConfig;
+
+use towline_trainer::mappo::{Trainer, UpdateLog};
 
 fn tiny(robots: usize) -> PpoConfig {
     PpoConfig {
