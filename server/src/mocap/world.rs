@@ -28,6 +28,9 @@ struct RealRobot {
     k: usize,
     attachment: Attachment,
     dynamics: RobotDynamics,
+    /// The command it tracks, published again every control period (a
+    /// robot's own watchdog stops it when commands stop coming).
+    command: Twist,
 }
 
 /// The real world of one episode.
@@ -75,10 +78,21 @@ pub fn static_map(
     Ok((ec, map, dynamics, load))
 }
 
-/// A real-world episode on `link`: the static map of `config`, the start
-/// measured (every robot and the load must have been seen within the mocap
-/// timeout), the load's path planned from where it is.
+/// A real-world episode on `link`: the world of [`world`] under the
+/// episode's observations, reward, termination, metrics and events.
 pub fn episode(link: Arc<MocapLink>, config: Arc<RealConfig>) -> Result<Episode, EpisodeError> {
+    let (ec, map, world, load_dynamics) = world(link, config)?;
+    Episode::with_world(ec, map, Box::new(world), load_dynamics)
+}
+
+/// The real world on `link`: the static map of `config`, the start measured
+/// (every robot and the load must have been seen within the mocap timeout),
+/// the load's path planned from where it is; with the episode
+/// configuration, the map and the load's dynamics an episode needs.
+pub fn world(
+    link: Arc<MocapLink>,
+    config: Arc<RealConfig>,
+) -> Result<(EpisodeConfig, MapInstance, MocapWorld, LoadDynamics), EpisodeError> {
     let (ec, map, dynamics, load_dynamics) = static_map(&config)?;
     let timeout = config.limits.mocap_timeout_s;
     let fresh = |key: String| -> Result<Pose2, EpisodeError> {
@@ -110,6 +124,7 @@ pub fn episode(link: Arc<MocapLink>, config: Arc<RealConfig>) -> Result<Episode,
                 k,
                 attachment: *a,
                 dynamics: *d,
+                command: Twist::default(),
             })
             .collect(),
         sim: ec.sim.clone(),
@@ -119,7 +134,7 @@ pub fn episode(link: Arc<MocapLink>, config: Arc<RealConfig>) -> Result<Episode,
         link,
         config,
     };
-    Episode::with_world(ec, map, Box::new(world), load_dynamics)
+    Ok((ec, map, world, load_dynamics))
 }
 
 impl MocapWorld {
@@ -193,17 +208,22 @@ impl World for MocapWorld {
     }
 
     fn set_commands(&mut self, commands: &[(RobotId, Twist)]) {
-        for r in &self.robots {
-            let twist = commands
+        for r in &mut self.robots {
+            r.command = commands
                 .iter()
                 .find(|(id, _)| *id == r.id)
                 .map(|c| c.1)
                 .unwrap_or_default();
-            self.publish(r.k, twist);
         }
     }
 
+    /// Publishes every robot's command (each control period, so a robot
+    /// keeps tracking it until told otherwise), then computes the contacts
+    /// of the measured poses.
     fn step(&mut self) -> Result<Option<Contact>, WorldFault> {
+        for r in &self.robots {
+            self.publish(r.k, r.command);
+        }
         if let Some(fault) = self.silent() {
             return Err(fault);
         }
@@ -242,6 +262,9 @@ impl World for MocapWorld {
     }
 
     fn halt(&mut self) {
+        for r in &mut self.robots {
+            r.command = Twist::default();
+        }
         for k in 0..self.config.robots.len() {
             self.publish(k, Twist::default());
         }

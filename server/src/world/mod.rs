@@ -8,6 +8,7 @@
 
 pub mod backend;
 pub mod batch;
+pub mod compliance;
 pub mod episode;
 pub mod events;
 pub mod map;
