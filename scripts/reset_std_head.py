@@ -1,14 +1,14 @@
 #!/usr/bin/env python3
 """Re-initialise the actor's std output layer in a towline checkpoint.
 
-Used once on `stage1-1robots` (session 4, at 1,404,800 agent-steps): the std
+Used on the committed `stage1-1robots` at 1,404,800 agent-steps: the std
 head's raw outputs had grown to ~10 (sigmoid saturated, std pinned at its
 upper bound, almost no gradient back), so PPO could not narrow exploration.
 This sets `actor.std.out` back to its initialisation (orthogonal, gain 0.01,
 zero bias: std at the middle of its range) and zeroes that layer's Adam
 moments; every other tensor is copied byte for byte. The write is atomic.
 
-Session 9 used it again, on the stage-1 checkpoint (the stage-2 teacher) and
+It was used again on the stage-1 checkpoint (the stage-2 teacher) and
 on the stage-2 checkpoint at 2.70 M agent-steps, with `entropy_coef` 0.
 Mid-stage the optimizer's step count is large, so Adam's bias correction no
 longer scales the zeroed moments up: the first updates move that layer by
@@ -16,7 +16,7 @@ longer scales the zeroed moments up: the first updates move that layer by
 ~30). A stage's first update starts a fresh optimizer, where this does not
 arise.
 
-    python3 reset_std_head.py stage1-1robots/checkpoint.safetensors
+    python3 scripts/reset_std_head.py models/checkpoints/paper/stage1-1robots/checkpoint.safetensors
 """
 import json
 import os
