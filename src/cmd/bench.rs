@@ -295,9 +295,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
             if updates == 0 {
                 anyhow::bail!("--updates: must be at least 1");
             }
-            // The allocator settings `towline train` runs the learner with.
-            #[cfg(all(target_os = "linux", target_env = "gnu"))]
-            crate::cmd::train::rerun_with_learner_malloc();
+            // The process settings `towline train` runs the learner with.
+            crate::cmd::train::learner_process();
             let text =
                 std::fs::read_to_string(&config).map_err(|e| anyhow::anyhow!("--config {}: {e}", config.display()))?;
             let base: towline_trainer::config::PpoConfig =

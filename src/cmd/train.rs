@@ -65,7 +65,7 @@ pub const LEARNER_MALLOC: &str =
 /// set already (a user's own settings are kept). Returns only if that
 /// cannot be done; training then goes on with the defaults.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
-pub(crate) fn rerun_with_learner_malloc() {
+fn rerun_with_learner_malloc() {
     use std::os::unix::process::CommandExt;
     if std::env::var_os("GLIBC_TUNABLES").is_some() {
         return;
@@ -78,19 +78,26 @@ pub(crate) fn rerun_with_learner_malloc() {
     eprintln!("towline train: could not re-run with the learner's allocator settings ({err}); going on without");
 }
 
-/// Trains until the budget, --updates, or Ctrl-C / SIGTERM (which saves a
-/// checkpoint first).
-pub fn run(args: TrainArgs) -> Result<()> {
+/// Sets up this process as the learner runs in it (`towline train` and
+/// `towline bench learner` alike): glibc's [`LEARNER_MALLOC`] settings
+/// (re-running the command with them), and one thread per candle operation
+/// (`RAYON_NUM_THREADS=1`, read on each call and by candle's own pool when
+/// it starts): the learner already runs one part of each minibatch per core
+/// (`learner_threads`), and a second thread team per operation spins at its
+/// barrier for the other part (7.6 → 5.9 s per default update here). Call
+/// before any thread starts; values the user set are kept.
+pub fn learner_process() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     rerun_with_learner_malloc();
-    // candle sizes every matmul's thread team from RAYON_NUM_THREADS, read
-    // on each call; the learner already runs one part of each minibatch per
-    // core, so one thread per operation avoids oversubscribing them
-    // (7.6 → 5.9 s per default update here). Set before any thread starts;
-    // a value the user set is kept.
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
+}
+
+/// Trains until the budget, --updates, or Ctrl-C / SIGTERM (which saves a
+/// checkpoint first).
+pub fn run(args: TrainArgs) -> Result<()> {
+    learner_process();
     let mut config: PpoConfig = match &args.config {
         Some(p) => towline_server::world::params::load_json(p)?,
         None => PpoConfig::default(),
