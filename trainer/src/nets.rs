@@ -128,10 +128,14 @@ impl Linear {
 
 /// A convolution as im2col and a matmul, ReLU after.
 pub struct Conv {
-    /// Weight `[channels·k·k, filters]`.
+    /// Weight `[channels·k·k, filters]`, rows in (channel, kernel row,
+    /// kernel column) order.
     pub w: Tensor,
     /// Bias `[filters]`.
     pub b: Tensor,
+    /// The weight rows in the order of an [`Im2col`] patch
+    /// ([`ConvGeometry::position_major_rows`]).
+    patch_rows: Tensor,
     /// Its shape.
     pub geometry: ConvGeometry,
     /// Filters.
@@ -156,20 +160,21 @@ impl Conv {
                 dev,
             )?,
             b: p.add(format!("{name}.b"), vec![0.0; filters], &[filters], dev)?,
+            patch_rows: Tensor::from_vec(geometry.position_major_rows(), patch, dev)?,
             geometry,
             filters,
         })
     }
 
-    /// `[B, channels·size·size]` (channel-major) → `[B, filters·out·out]`.
+    /// `[B, size·size·channels]` → `[B, out·out·filters]`, both
+    /// position-major (each position's channels side by side), so no layer
+    /// transposes its output for the next; the weight keeps its (channel,
+    /// kernel row, kernel column) rows and is read in the patches' order.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (b, p) = (x.dim(0)?, self.geometry.positions());
         let cols = Im2col(self.geometry).forward(x)?;
-        relu(&add_bias(&cols.matmul(&self.w)?, &self.b)?)?
-            .reshape((b, p, self.filters))?
-            .transpose(1, 2)?
-            .contiguous()?
-            .reshape((b, self.filters * p))
+        let w = self.w.index_select(&self.patch_rows, 0)?;
+        relu(&add_bias(&cols.matmul(&w)?, &self.b)?)?.reshape((b, p * self.filters))
     }
 
     /// As a first layer: `[B, channels·size·size]` u8 grids →

@@ -160,9 +160,27 @@ impl ConvGeometry {
         self.channels * self.size * self.size
     }
 
+    /// For the `j`-th value of an [`Im2col`] patch (kernel row, kernel
+    /// column, channel), the row of a weight laid out (channel, kernel row,
+    /// kernel column) that multiplies it: the weights keep the layout of
+    /// [`Self::gather_index`] (and of the checkpoints and the ONNX graph),
+    /// and are read in this order by the layers that [`Im2col`] feeds.
+    pub fn position_major_rows(&self) -> Vec<u32> {
+        let (k, c) = (self.kernel, self.channels);
+        let mut rows = Vec::with_capacity(self.patch());
+        for ky in 0..k {
+            for kx in 0..k {
+                for ch in 0..c {
+                    rows.push((ch * k * k + ky * k + kx) as u32);
+                }
+            }
+        }
+        rows
+    }
+
     /// For each output position and each patch value (channel, kernel row,
-    /// kernel column), the input value it reads: the gather form of
-    /// [`Im2col`] (the exported ONNX graph's).
+    /// kernel column), the input value it reads from channel-major input:
+    /// the gather form of the convolution (the exported ONNX graph's).
     pub fn gather_index(&self) -> Vec<u32> {
         let (s, k, st, out) = (self.size, self.kernel, self.stride, self.out());
         let mut idx = Vec::with_capacity(self.positions() * self.patch());
@@ -181,17 +199,25 @@ impl ConvGeometry {
     }
 }
 
-/// The patches of a convolution: `[B, C·S·S]` → `[B·P, C·k·k]`, each row one
-/// output position's patch ordered (channel, kernel row, kernel column).
+/// The patches of a convolution over position-major input (each cell's
+/// channels side by side, as the layers before it write them): `[B, S·S·C]`
+/// → `[B·P, k·k·C]`, each row one output position's patch ordered (kernel
+/// row, kernel column, channel), so a kernel row of every channel is one run
+/// of `k·C` values in the input and in the patch alike.
 #[derive(Clone, Copy, Debug)]
 pub struct Im2col(pub ConvGeometry);
 
 impl Im2col {
+    /// Values in one run: a kernel row of every channel.
+    fn run(&self) -> usize {
+        self.0.kernel * self.0.channels
+    }
+
     /// Calls `f(input offset, patch offset)` for every kernel row of every
-    /// output position of one sample: a run of `kernel` values.
+    /// output position of one sample: a run of [`Self::run`] values.
     fn for_each_run(&self, mut f: impl FnMut(usize, usize)) {
         let ConvGeometry {
-            channels,
+            channels: c,
             size: s,
             kernel: k,
             stride: st,
@@ -200,16 +226,14 @@ impl Im2col {
         for oy in 0..out {
             for ox in 0..out {
                 let pos = oy * out + ox;
-                for c in 0..channels {
-                    for ky in 0..k {
-                        f(c * s * s + (oy * st + ky) * s + ox * st, pos * patch + (c * k + ky) * k);
-                    }
+                for ky in 0..k {
+                    f(((oy * st + ky) * s + ox * st) * c, pos * patch + ky * k * c);
                 }
             }
         }
     }
 
-    /// Applies it to `x` `[B, C·S·S]`.
+    /// Applies it to `x` `[B, S·S·C]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         x.contiguous()?.apply_op1(*self)
     }
@@ -226,7 +250,7 @@ impl CustomOp1 for Im2col {
         if x.len() % g.cells() != 0 {
             candle_core::bail!("im2col: {:?} does not fit {g:?}", l.dims())
         }
-        let (b, rows, k) = (x.len() / g.cells(), g.positions() * g.patch(), g.kernel);
+        let (b, rows, k) = (x.len() / g.cells(), g.positions() * g.patch(), self.run());
         // The runs come in patch order, so the columns are appended (no
         // zero-filled buffer to overwrite).
         let mut cols = Vec::with_capacity(b * rows);
@@ -238,7 +262,7 @@ impl CustomOp1 for Im2col {
 
     fn bwd(&self, x: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
         let g = self.0;
-        let (rows, k) = (g.positions() * g.patch(), g.kernel);
+        let (rows, k) = (g.positions() * g.patch(), self.run());
         let mut dx = vec![0f32; x.elem_count()];
         with_values(grad, "im2col grad", |dy: &[f32]| {
             for (ds, gs) in dx.chunks_exact_mut(g.cells()).zip(dy.chunks_exact(rows)) {
@@ -325,6 +349,19 @@ mod tests {
     }
 
     #[test]
+    fn position_major_rows_name_each_patch_values_weight_row() {
+        // Two channels, 2×2 kernels: patch (row, column, channel) → weight
+        // row channel·4 + row·2 + column.
+        let g = ConvGeometry {
+            channels: 2,
+            size: 4,
+            kernel: 2,
+            stride: 2,
+        };
+        assert_eq!(g.position_major_rows(), vec![0, 4, 1, 5, 2, 6, 3, 7]);
+    }
+
+    #[test]
     fn im2col_equals_the_gather_it_replaces_and_its_gradient_is_the_scatter() -> Result<()> {
         let dev = Device::Cpu;
         // The actor's second layer: 8 channels of 18², kernel 3, stride 2.
@@ -336,8 +373,22 @@ mod tests {
         };
         let op = Im2col(geometry);
         let b = 3;
-        let idx = Tensor::from_vec(geometry.gather_index(), 64 * 72, &dev)?;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, 8 * 18 * 18), &dev)?)?;
+        // The gather for position-major input, patches in (row, column,
+        // channel) order: cell (y, x) channel c at (y·18 + x)·8 + c.
+        let mut gather = Vec::new();
+        for oy in 0..8 {
+            for ox in 0..8 {
+                for ky in 0..3 {
+                    for kx in 0..3 {
+                        for c in 0..8 {
+                            gather.push((((oy * 2 + ky) * 18 + ox * 2 + kx) * 8 + c) as u32);
+                        }
+                    }
+                }
+            }
+        }
+        let idx = Tensor::from_vec(gather, 64 * 72, &dev)?;
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, 18 * 18 * 8), &dev)?)?;
         let ours = op.forward(x.as_tensor())?;
         let reference = x.as_tensor().index_select(&idx, 1)?.reshape((b * 64, 72))?;
         assert_eq!(ours.dims(), &[b * 64, 72]);

@@ -25,7 +25,8 @@ use crate::ops::{contiguous, with_values, ConvGeometry};
 
 /// One convolution of `[B, channels·size·size]` u8 grids (channel-major)
 /// with a weight `[channels·k·k, filters]` and a bias `[filters]`, then
-/// ReLU → `[B, filters·out·out]` (channel-major). Cell values multiply the
+/// ReLU → `[B, out·out·filters]` (position-major: each position's filters
+/// side by side, the layout [`crate::ops::Im2col`] reads). Cell values multiply the
 /// weights (0/1 grids add them). Grids up to 64 cells a side, kernels up
 /// to 5; 8 or 16 filters (the actor's first layer and the critic's).
 #[derive(Clone, Copy, Debug)]
@@ -158,8 +159,8 @@ impl SparseConv {
                         }
                     });
                     let pos = oy * out + ox;
-                    for (fi, a) in acc.into_iter().enumerate() {
-                        yb[fi * p + pos] = a.max(0.0);
+                    for (yv, a) in yb[pos * F..(pos + 1) * F].iter_mut().zip(acc) {
+                        *yv = a.max(0.0);
                     }
                 }
             }
@@ -185,9 +186,10 @@ impl SparseConv {
                 for ox in 0..out {
                     let pos = oy * out + ox;
                     let mut d = [0f32; F];
-                    for (fi, di) in d.iter_mut().enumerate() {
-                        if yb[fi * p + pos] > 0.0 {
-                            *di = dyb[fi * p + pos];
+                    let at = pos * F..(pos + 1) * F;
+                    for ((di, &yv), &dyv) in d.iter_mut().zip(&yb[at.clone()]).zip(&dyb[at]) {
+                        if yv > 0.0 {
+                            *di = dyv;
                         }
                     }
                     if d.iter().all(|&di| di == 0.0) {
@@ -290,20 +292,19 @@ impl CustomOp3 for SparseConv {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::Im2col;
     use candle_core::{DType, Device, Var};
 
-    /// The same convolution and ReLU as im2col + matmul + bias, in candle ops.
+    /// The same convolution and ReLU as a gather + matmul + bias, in candle ops.
     fn dense(op: &SparseConv, grids: &Tensor, w: &Tensor, bias: &Tensor) -> Result<Tensor> {
-        let (b, p) = (grids.dim(0)?, op.geometry.positions());
-        Im2col(op.geometry)
-            .forward(&grids.to_dtype(DType::F32)?)?
+        let (b, p, g) = (grids.dim(0)?, op.geometry.positions(), op.geometry);
+        let idx = Tensor::from_vec(g.gather_index(), p * g.patch(), grids.device())?;
+        grids
+            .to_dtype(DType::F32)?
+            .index_select(&idx, 1)?
+            .reshape((b * p, g.patch()))?
             .matmul(w)?
             .broadcast_add(bias)?
-            .reshape((b, p, op.filters))?
-            .transpose(1, 2)?
-            .contiguous()?
-            .reshape((b, op.filters * p))?
+            .reshape((b, p * op.filters))?
             .relu()
     }
 
