@@ -381,17 +381,18 @@ impl Body {
     /// `keeps.len()` steps at once, as in training's recurrent chunks:
     /// inputs step-major (`[T·B, V]`, `[T·B, C·57·57]`), state `h0` `[B, H]`,
     /// and before step t the state is multiplied by `keeps[t]` `[B, 1]` (0
-    /// where an episode starts). The feed-forward part and the layer norm
-    /// run once over all T·B rows, only the GRU step by step, so the result
-    /// equals T calls of [`Body::step`] with far fewer, larger operations.
-    /// → features `[T·B, H]`.
+    /// where an episode starts). Each step encodes its own rows of the
+    /// inputs (slicing an input costs nothing; slicing one encoding of all
+    /// T·B rows would cost every step's backward pass a zero-padded copy of
+    /// the whole gradient), the layer norm runs once over all rows, so the
+    /// result equals T calls of [`Body::step`]. → features `[T·B, H]`.
     pub fn sequence(&self, vector: &Tensor, grids: &Tensor, h0: &Tensor, keeps: &[Tensor]) -> Result<Tensor> {
         let b = h0.dim(0)?;
-        let x = self.encode(vector, grids)?;
         let mut h = h0.clone();
         let mut states = Vec::with_capacity(keeps.len());
         for (t, keep) in keeps.iter().enumerate() {
-            h = self.gru.step(&x.narrow(0, t * b, b)?, &h.broadcast_mul(keep)?)?;
+            let x = self.encode(&vector.narrow(0, t * b, b)?, &grids.narrow(0, t * b, b)?)?;
+            h = self.gru.step(&x, &h.broadcast_mul(keep)?)?;
             states.push(h.clone());
         }
         self.norm.forward(&Tensor::cat(&states, 0)?)
