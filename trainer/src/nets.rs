@@ -15,7 +15,7 @@ use rand_distr::StandardNormal;
 use towline_core::policy::ActionDistribution;
 use towline_server::world::observe::{GRID_CHANNELS, GRID_SIZE};
 
-use crate::ops::{add_bias, relu, ConvGeometry, Im2col};
+use crate::ops::{add_bias, add_bias_relu, ConvGeometry, Im2col};
 use crate::sparse_conv::SparseConv;
 
 /// Layers of the grid CNN: (kernel, filters, stride).
@@ -124,6 +124,11 @@ impl Linear {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         add_bias(&x.matmul(&self.w)?, &self.b)
     }
+
+    /// Applies the layer and a ReLU to `[B, in]`.
+    pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
+        add_bias_relu(&x.matmul(&self.w)?, &self.b)
+    }
 }
 
 /// A convolution as im2col and a matmul, ReLU after.
@@ -174,7 +179,7 @@ impl Conv {
         let (b, p) = (x.dim(0)?, self.geometry.positions());
         let cols = Im2col(self.geometry).forward(x)?;
         let w = self.w.index_select(&self.patch_rows, 0)?;
-        relu(&add_bias(&cols.matmul(&w)?, &self.b)?)?.reshape((b, p * self.filters))
+        add_bias_relu(&cols.matmul(&w)?, &self.b)?.reshape((b, p * self.filters))
     }
 
     /// As a first layer: `[B, channels·size·size]` u8 grids →
@@ -289,8 +294,7 @@ impl Head {
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.out
-            .forward(&relu(&self.l2.forward(&relu(&self.l1.forward(x)?)?)?)?)
+        self.out.forward(&self.l2.forward_relu(&self.l1.forward_relu(x)?)?)
     }
 }
 
@@ -359,7 +363,7 @@ impl Body {
     /// The feed-forward part: vector `[B, V]`, grids `[B, C·57·57]` (u8
     /// cells, 0/1) → the GRU's input `[B, H + CNN out]`.
     pub fn encode(&self, vector: &Tensor, grids: &Tensor) -> Result<Tensor> {
-        let v = relu(&self.mlp2.forward(&relu(&self.mlp1.forward(vector)?)?)?)?;
+        let v = self.mlp2.forward_relu(&self.mlp1.forward_relu(vector)?)?;
         let (first, rest) = self
             .convs
             .split_first()

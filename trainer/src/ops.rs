@@ -4,14 +4,17 @@
 //! * [`add_bias`]: `x [N, F] + b [F]`. As `broadcast_add`, the bias gradient
 //!   was a strided `sum_keepdim` over the broadcast rows, a tenth of the
 //!   learner's time; here it is a row-by-row sum.
-//! * [`im2col`]: the patches of a convolution, `[B, C·S·S]` →
-//!   `[B·P, C·k·k]`. As `index_select` with a gather index, the forward looked
-//!   up an index per element and the backward (`index_add`) copied a zero
-//!   tensor and scattered one element at a time, together a third of the
-//!   learner's time; here both copy the kernel's rows as runs.
-//! * [`relu`]: candle's backward built a zero tensor, compared, converted
-//!   the mask to floats and multiplied (four passes, 8 % of the time); here
-//!   one pass keeps the gradient where the output is positive.
+//! * [`Im2col`]: the patches of a convolution over position-major input,
+//!   `[B, S·S·C]` → `[B·P, k·k·C]`. As `index_select` with a gather index,
+//!   the forward looked up an index per element and the backward
+//!   (`index_add`) copied a zero tensor and scattered one element at a time,
+//!   together a third of the learner's time; here both copy runs of a
+//!   kernel row of every channel.
+//! * [`add_bias_relu`]: a hidden layer's bias and ReLU in one pass each way.
+//!   Candle's ReLU backward built a zero tensor, compared, converted the
+//!   mask to floats and multiplied (four passes, 8 % of the time); here one
+//!   pass keeps the gradient where the output is positive and sums the
+//!   bias's.
 //!
 //! Both give exactly the values of the ops they replace, and their gradients
 //! up to the order of float summation, which the tests check.
@@ -91,38 +94,54 @@ pub fn add_bias(x: &Tensor, b: &Tensor) -> Result<Tensor> {
     x.contiguous()?.apply_op2(b, AddBias)
 }
 
-/// `max(x, 0)`.
-struct Relu;
+/// `max(x + b, 0)`, row by row.
+struct AddBiasRelu;
 
-impl CustomOp1 for Relu {
+impl CustomOp2 for AddBiasRelu {
     fn name(&self) -> &'static str {
-        "towline-relu"
+        "towline-add-bias-relu"
     }
 
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = f32s(s, l, "relu")?;
-        Ok((
-            CpuStorage::F32(x.iter().map(|v| v.max(0.0)).collect()),
-            l.shape().clone(),
-        ))
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (x, b) = (f32s(s1, l1, "add_bias_relu x")?, f32s(s2, l2, "add_bias_relu b")?);
+        if b.is_empty() || x.len() % b.len() != 0 {
+            candle_core::bail!("add_bias_relu: {:?} + {:?}", l1.dims(), l2.dims())
+        }
+        let mut y = Vec::with_capacity(x.len());
+        for row in x.chunks_exact(b.len()) {
+            y.extend(row.iter().zip(b).map(|(v, bv)| (v + bv).max(0.0)));
+        }
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
-    fn bwd(&self, x: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let dx = with_values(res, "relu output", |y: &[f32]| {
-            with_values(grad, "relu grad", |g: &[f32]| {
-                Ok(y.iter()
-                    .zip(g)
-                    .map(|(&y, &g)| if y > 0.0 { g } else { 0.0 })
-                    .collect::<Vec<f32>>())
+    /// Both gradients in one pass over the output and its gradient: the
+    /// gradient where the output is positive, and its sum over rows.
+    fn bwd(&self, x: &Tensor, b: &Tensor, res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let mut db = vec![0f32; b.elem_count()];
+        let mut dx = Vec::with_capacity(x.elem_count());
+        with_values(res, "add_bias_relu output", |y: &[f32]| {
+            with_values(grad, "add_bias_relu grad", |g: &[f32]| {
+                for (ys, gs) in y.chunks_exact(db.len()).zip(g.chunks_exact(db.len())) {
+                    for ((d, &yv), &gv) in db.iter_mut().zip(ys).zip(gs) {
+                        let kept = if yv > 0.0 { gv } else { 0.0 };
+                        dx.push(kept);
+                        *d += kept;
+                    }
+                }
+                Ok(())
             })
         })?;
-        Ok(Some(Tensor::from_vec(dx, x.dims(), x.device())?))
+        Ok((
+            Some(Tensor::from_vec(dx, x.dims(), x.device())?),
+            Some(Tensor::from_vec(db, b.dims(), b.device())?),
+        ))
     }
 }
 
-/// `max(x, 0)` elementwise (f32).
-pub fn relu(x: &Tensor) -> Result<Tensor> {
-    x.contiguous()?.apply_op1(Relu)
+/// `max(x + b, 0)` for `x [N, F]` and `b [F]` (a contiguous `x`): the same
+/// values as a ReLU of [`add_bias`] and gradients up to summation order.
+pub fn add_bias_relu(x: &Tensor, b: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op2(b, AddBiasRelu)
 }
 
 /// The shape of a convolution without padding over `[B, channels·size·size]`
@@ -316,16 +335,28 @@ mod tests {
     }
 
     #[test]
-    fn relu_equals_candles_in_value_and_gradient() -> Result<()> {
+    fn add_bias_relu_equals_relu_of_add_bias_in_value_and_both_gradients() -> Result<()> {
         let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (9, 7), &dev)?)?;
-        let probe = Tensor::randn(0f32, 1.0, (9, 7), &dev)?;
-        let (ours, reference) = (relu(x.as_tensor())?, x.as_tensor().relu()?);
-        assert_eq!(max_diff(&ours, &reference), 0.0);
-        let go = (&ours * &probe)?.sum_all()?.backward()?;
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (41, 5), &dev)?)?;
+        let b = Var::from_tensor(&Tensor::randn(0f32, 1.0, 5, &dev)?)?;
+        let probe = Tensor::randn(0f32, 1.0, (41, 5), &dev)?;
+        let fused = add_bias_relu(x.as_tensor(), b.as_tensor())?;
+        let reference = add_bias(x.as_tensor(), b.as_tensor())?.relu()?;
+        assert_eq!(max_diff(&fused, &reference), 0.0);
+        // About half the outputs are cut: the gradients must differ from none.
+        let cut = fused
+            .eq(0f32)?
+            .to_dtype(candle_core::DType::F32)?
+            .sum_all()?
+            .to_scalar::<f32>()?;
+        assert!((60.0..150.0).contains(&cut), "{cut} of 205 cut");
+        let gf = (&fused * &probe)?.sum_all()?.backward()?;
         let gr = (&reference * &probe)?.sum_all()?.backward()?;
-        let (a, r) = (go.get(x.as_tensor()).unwrap(), gr.get(x.as_tensor()).unwrap());
-        assert_eq!(max_diff(a, r), 0.0);
+        for v in [&x, &b] {
+            let (a, r) = (gf.get(v.as_tensor()).unwrap(), gr.get(v.as_tensor()).unwrap());
+            assert!(max_diff(a, r) < 1e-5, "{}", max_diff(a, r));
+        }
+        assert!(add_bias_relu(x.as_tensor(), &Tensor::zeros(3, candle_core::DType::F32, &dev)?).is_err());
         Ok(())
     }
 
