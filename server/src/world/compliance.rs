@@ -3,7 +3,7 @@
 //! and the motion-capture world pass it (`server/tests/world_compliance.rs`);
 //! a third world proves itself with the same call:
 //!
-//! ```ignore
+//! ```text
 //! towline_server::world::compliance::check(&mut my_world, &mut || std::thread::sleep(PERIOD))?;
 //! ```
 //!
