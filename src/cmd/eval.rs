@@ -73,8 +73,10 @@ pub struct EvalArgs {
     #[arg(long)]
     pub sample: bool,
     /// How the robots' force limit applies: `body-axes` (forward and lateral
-    /// each limited, the default physics) or `norm` (the force's norm
-    /// limited, the former default physics).
+    /// each limited, the default physics), `norm` (the force's norm
+    /// limited, the former default physics) or `traction` (the body's own
+    /// force limited to 24 N, its pull on a taut cable to 10 N; docs/world.md,
+    /// "Force limit"). Evaluate a policy under the physics it trained in.
     #[arg(long, default_value = "body-axes")]
     pub force_limit: ForceLimit,
     /// Run the policy, and the baseline beside it, behind the safety shield
