@@ -422,7 +422,7 @@ pub const STD_MAX: f64 = 1.0;
 
 /// One convolution's tensors, for export.
 pub struct ConvParts<'a> {
-    /// Its shape (the gather index, patch size and positions).
+    /// Its shape (channels, kernel, stride, positions).
     pub geometry: ConvGeometry,
     /// Weight `[patch, filters]`.
     pub w: &'a Tensor,

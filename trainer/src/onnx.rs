@@ -3,8 +3,9 @@
 //! `hidden [B, 128]`; outputs `mean [B, 3]`, `std [B, 3]`,
 //! `hidden_out [B, 128]`; metadata `towline.action_distribution` (how
 //! the Gaussian becomes commands) — the same computation as [`Actor::step`], op by
-//! op (Gather for im2col, MatMul/Add/Relu, the GRU from
-//! Sigmoid/Tanh/Mul/Add/Sub, LayerNormalization).
+//! op (Conv/Relu for the CNN over the grids as `[B, 3, 57, 57]` images,
+//! MatMul/Add/Relu, the GRU from Sigmoid/Tanh/Mul/Add/Sub,
+//! LayerNormalization).
 //!
 //! The protobuf messages are the subset of `onnx.proto` the graph needs,
 //! declared here with prost (field numbers as in onnx.proto).
@@ -14,6 +15,7 @@ use std::path::Path;
 use candle_core::Tensor;
 use prost::Message;
 
+use towline_core::observation::{GRID_CHANNELS, GRID_SIZE};
 use towline_core::policy::ActionDistribution;
 
 use crate::nets::{Actor, STD_MAX, STD_MIN};
@@ -275,28 +277,36 @@ pub fn actor_model(actor: &Actor) -> candle_core::Result<Vec<u8>> {
     let v = g.node("Relu", &[&v], vec![]);
     let v = g.linear(&v, "mlp2", p.mlp2.0, p.mlp2.1)?;
     let v = g.node("Relu", &[&v], vec![]);
-    // CNN as im2col: gather patches, matmul, relu, back to channel-major.
-    let mut x = "grids".to_string();
+    // CNN as ONNX convolutions over the grids as NCHW images: each layer's
+    // weight `[channels·k·k, filters]` (rows channel, kernel row, kernel
+    // column) is the transposed `[filters, channels, k, k]` of `Conv`, and
+    // the last layer's 1×1 output flattens to the features.
+    let image = g.ints(
+        "grids.image_shape",
+        &[-1, GRID_CHANNELS as i64, GRID_SIZE as i64, GRID_SIZE as i64],
+    );
+    let mut x = g.node("Reshape", &["grids", &image], vec![]);
     for (k, c) in p.convs.iter().enumerate() {
-        let idx: Vec<i64> = c.geometry.gather_index().into_iter().map(i64::from).collect();
-        let idx_name = g.ints(&format!("conv{k}.idx"), &idx);
-        let cols = g.node("Gather", &[&x, &idx_name], vec![attr_int("axis", 1)]);
-        let shape = g.ints(&format!("conv{k}.cols_shape"), &[-1, c.geometry.patch() as i64]);
-        let cols = g.node("Reshape", &[&cols, &shape], vec![]);
-        let y = g.linear(&cols, &format!("conv{k}"), c.w, c.b)?;
-        let y = g.node("Relu", &[&y], vec![]);
-        let shape = g.ints(
-            &format!("conv{k}.out_shape"),
-            &[-1, c.geometry.positions() as i64, c.filters as i64],
+        let (side, channels) = (c.geometry.kernel, c.geometry.channels);
+        let w = c.w.t()?.contiguous()?.reshape((c.filters, channels, side, side))?;
+        let wn = g.float_init(&format!("conv{k}.w"), &w)?;
+        let bn = g.float_init(&format!("conv{k}.b"), &c.b.flatten_all()?)?;
+        let y = g.node(
+            "Conv",
+            &[&x, &wn, &bn],
+            vec![
+                attr_ints("kernel_shape", vec![side as i64; 2]),
+                attr_ints("strides", vec![c.geometry.stride as i64; 2]),
+            ],
         );
-        let y = g.node("Reshape", &[&y, &shape], vec![]);
-        let y = g.node("Transpose", &[&y], vec![attr_ints("perm", vec![0, 2, 1])]);
-        let shape = g.ints(
-            &format!("conv{k}.flat_shape"),
-            &[-1, (c.filters * c.geometry.positions()) as i64],
-        );
-        x = g.node("Reshape", &[&y, &shape], vec![]);
+        x = g.node("Relu", &[&y], vec![]);
     }
+    let last = p.convs.last().expect("the CNN has layers");
+    let flat = g.ints(
+        "cnn.flat_shape",
+        &[-1, (last.filters * last.geometry.positions()) as i64],
+    );
+    let x = g.node("Reshape", &[&x, &flat], vec![]);
     let feats = g.node("Concat", &[&v, &x], vec![attr_int("axis", 1)]);
     // GRU, gate order r, z, n.
     let h = 128i64;
