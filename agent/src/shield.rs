@@ -115,7 +115,7 @@ impl ShieldConfig {
                 }
                 let (r, c) = ((k / GRID_SIZE) as f32, (k % GRID_SIZE) as f32);
                 let p = [(centre - r) * GRID_RESOLUTION, (centre - c) * GRID_RESOLUTION];
-                if p[0].hypot(p[1]) <= reach {
+                if p[0] * p[0] + p[1] * p[1] <= reach * reach {
                     cells.push(p);
                 }
             }
@@ -178,7 +178,8 @@ fn departure(command: Twist, candidate: Twist) -> f32 {
 }
 
 /// The least distance from the robot's box at `pos`, `yaw` (robot frame of
-/// the observation) to any of `cells`.
+/// the observation) to any of `cells` (the least squared distance, then one
+/// square root).
 fn clearance(cells: &[[f32; 2]], pos: [f32; 2], yaw: f32) -> f32 {
     let (s, c) = yaw.sin_cos();
     cells
@@ -188,9 +189,10 @@ fn clearance(cells: &[[f32; 2]], pos: [f32; 2], yaw: f32) -> f32 {
             let q = [c * d[0] + s * d[1], -s * d[0] + c * d[1]];
             let dx = (q[0].abs() - HALF[0]).max(0.0);
             let dy = (q[1].abs() - HALF[1]).max(0.0);
-            dx.hypot(dy)
+            dx * dx + dy * dy
         })
         .fold(f32::INFINITY, f32::min)
+        .sqrt()
 }
 
 /// A policy whose commands pass through a [`ShieldConfig`].
