@@ -104,11 +104,21 @@ impl Rect {
 
     /// Distance from `p` to the rectangle (0 inside).
     pub fn distance_to_point(&self, p: Vec2) -> f32 {
-        let local = rotate(p - self.pose.position(), -self.pose.yaw);
-        let h = self.half_extents();
-        let dx = (local.x.abs() - h.x).max(0.0);
-        let dy = (local.y.abs() - h.y).max(0.0);
-        (dx * dx + dy * dy).sqrt()
+        self.distance_from()(p)
+    }
+
+    /// [`Self::distance_to_point`] as a function of the point, its rotation
+    /// worked out once for the many points of a distance field.
+    pub fn distance_from(&self) -> impl Fn(Vec2) -> f32 {
+        let (s, c) = (-self.pose.yaw).sin_cos();
+        let (centre, h) = (self.pose.position(), self.half_extents());
+        move |p| {
+            let v = p - centre;
+            let local = Vec2::new(c * v.x - s * v.y, s * v.x + c * v.y);
+            let dx = (local.x.abs() - h.x).max(0.0);
+            let dy = (local.y.abs() - h.y).max(0.0);
+            (dx * dx + dy * dy).sqrt()
+        }
     }
 
     /// Whether `p` lies inside or on the boundary.

@@ -200,18 +200,25 @@ pub fn generate(
                 g
             }
         };
-        let Some(path) = grid.plan(load.position(), goal) else {
+        // Whether a path exists is read off the grid's regions, and the
+        // search runs once, for the start that is kept: the robots are
+        // placed (drawing from `rng`) only where a path exists, as if the
+        // search had run first.
+        if !grid.connected(load.position(), goal) {
             if scenario.load.is_some() && scenario.goal.is_some() && !random_layout {
                 return Err(MapError::NoPath(scenario.name.clone()));
             }
             continue;
-        };
+        }
         let robots = match &scenario.robots {
             Some(fixed) if fixed.len() >= n => fixed[..n].iter().map(|r| Pose2::new(r.x, r.y, r.yaw)).collect(),
             _ => match place_robots(load, &attachments, cable_lengths, &obstacles, &walls, sim, rng) {
                 Some(r) => r,
                 None => continue,
             },
+        };
+        let Some(path) = grid.plan(load.position(), goal) else {
+            continue;
         };
         return Ok(MapInstance {
             arena,

@@ -37,6 +37,10 @@ pub fn inflation_for(load_size: f32) -> f32 {
 /// An occupancy grid of the arena: a cell is blocked when its centre is
 /// within the inflation radius of an obstacle or of the arena boundary; a free
 /// cell has a step cost that grows as its centre nears a blocked region.
+///
+/// Which cells are blocked, and which free cells connect, is drawn when the
+/// grid is made; the step costs, which reach [`COMFORT_MARGIN`] further out
+/// round every obstacle, on the first search.
 #[derive(Clone, Debug)]
 pub struct OccupancyGrid {
     /// Cell size (m).
@@ -46,8 +50,51 @@ pub struct OccupancyGrid {
     /// Cells along y.
     pub ny: usize,
     blocked: Vec<bool>,
+    /// Each free cell's region of free cells (4-connected, which is what the
+    /// search's moves connect: a diagonal step needs both cells beside it
+    /// free); [`BLOCKED`] for a blocked cell.
+    region: Vec<u32>,
+    /// The arena's width and height (m), which the step costs are drawn from
+    /// with the obstacles and the inflation.
+    arena: (f32, f32),
+    obstacles: Vec<Rect>,
+    inflation: f32,
     /// Cost per metre of travel through each cell (1 in the open).
-    cost: Vec<f32>,
+    cost: std::sync::OnceLock<Vec<f32>>,
+}
+
+/// The region of a blocked cell.
+const BLOCKED: u32 = u32::MAX;
+
+/// Labels the 4-connected regions of the free cells of an `nx`-wide grid.
+fn regions(blocked: &[bool], nx: usize) -> Vec<u32> {
+    let mut region = vec![BLOCKED; blocked.len()];
+    let mut stack = Vec::new();
+    let mut next = 0u32;
+    for seed in 0..blocked.len() {
+        if blocked[seed] || region[seed] != BLOCKED {
+            continue;
+        }
+        region[seed] = next;
+        stack.push(seed);
+        while let Some(c) = stack.pop() {
+            let (i, j) = (c % nx, c / nx);
+            let neighbours = [
+                (i + 1 < nx).then(|| c + 1),
+                (i > 0).then(|| c - 1),
+                (c + nx < blocked.len()).then(|| c + nx),
+                c.checked_sub(nx).filter(|_| j > 0),
+            ];
+            for n in neighbours.into_iter().flatten() {
+                if !blocked[n] && region[n] == BLOCKED {
+                    region[n] = next;
+                    stack.push(n);
+                }
+            }
+        }
+        next += 1;
+    }
+    region
 }
 
 /// Cost per metre at `clearance` (m) beyond the inflation.
@@ -56,47 +103,76 @@ fn cost_at(clearance: f32) -> f32 {
     1.0 + PROXIMITY_WEIGHT * shortfall * shortfall
 }
 
+/// Distance from each cell centre of an `nx` × `ny` grid over the
+/// `width` × `height` arena to the nearest boundary or obstacle, exact up to
+/// `reach` (further is `reach`).
+fn distance_field(
+    (width, height): (f32, f32),
+    (nx, ny): (usize, usize),
+    resolution: f32,
+    obstacles: &[Rect],
+    reach: f32,
+) -> Vec<f32> {
+    let centre = |i: usize, j: usize| Vec2::new((i as f32 + 0.5) * resolution, (j as f32 + 0.5) * resolution);
+    let mut distance = vec![reach; nx * ny];
+    for j in 0..ny {
+        for i in 0..nx {
+            let c = centre(i, j);
+            let d = c.x.min(c.y).min(width - c.x).min(height - c.y);
+            distance[j * nx + i] = d.min(reach);
+        }
+    }
+    for o in obstacles {
+        let r = o.bounding_radius() + reach;
+        let p = o.pose.position();
+        let i0 = ((p.x - r) / resolution).floor().max(0.0) as usize;
+        let j0 = ((p.y - r) / resolution).floor().max(0.0) as usize;
+        let i1 = (((p.x + r) / resolution).ceil().max(0.0) as usize).min(nx);
+        let j1 = (((p.y + r) / resolution).ceil().max(0.0) as usize).min(ny);
+        let distance_to = o.distance_from();
+        for j in j0..j1 {
+            for i in i0..i1 {
+                let d = &mut distance[j * nx + i];
+                *d = d.min(distance_to(centre(i, j)));
+            }
+        }
+    }
+    distance
+}
+
 impl OccupancyGrid {
     /// Rasterizes `obstacles` inflated by `inflation` into a grid of the
     /// `width` × `height` arena.
     pub fn new(width: f32, height: f32, obstacles: &[Rect], inflation: f32, resolution: f32) -> Self {
         let nx = (width / resolution).ceil().max(1.0) as usize;
         let ny = (height / resolution).ceil().max(1.0) as usize;
-        let centre = |i: usize, j: usize| Vec2::new((i as f32 + 0.5) * resolution, (j as f32 + 0.5) * resolution);
-        // Distance from each cell centre to the nearest boundary or obstacle,
-        // exact within reach of the comfort margin (further is all the same).
-        let reach = inflation + COMFORT_MARGIN;
-        let mut distance = vec![reach; nx * ny];
-        for j in 0..ny {
-            for i in 0..nx {
-                let c = centre(i, j);
-                let d = c.x.min(c.y).min(width - c.x).min(height - c.y);
-                distance[j * nx + i] = d.min(reach);
-            }
-        }
-        for o in obstacles {
-            let r = o.bounding_radius() + reach;
-            let p = o.pose.position();
-            let i0 = ((p.x - r) / resolution).floor().max(0.0) as usize;
-            let j0 = ((p.y - r) / resolution).floor().max(0.0) as usize;
-            let i1 = (((p.x + r) / resolution).ceil().max(0.0) as usize).min(nx);
-            let j1 = (((p.y + r) / resolution).ceil().max(0.0) as usize).min(ny);
-            for j in j0..j1 {
-                for i in i0..i1 {
-                    let d = &mut distance[j * nx + i];
-                    *d = d.min(o.distance_to_point(centre(i, j)));
-                }
-            }
-        }
-        let blocked = distance.iter().map(|&d| d <= inflation).collect();
-        let cost = distance.iter().map(|&d| cost_at(d - inflation)).collect();
+        // Exact up to a cell beyond the inflation, which is all that decides
+        // whether a cell is blocked (its distance at most the inflation).
+        let near = distance_field((width, height), (nx, ny), resolution, obstacles, inflation + resolution);
+        let blocked: Vec<bool> = near.iter().map(|&d| d <= inflation).collect();
+        let region = regions(&blocked, nx);
         Self {
             resolution,
             nx,
             ny,
             blocked,
-            cost,
+            region,
+            arena: (width, height),
+            obstacles: obstacles.to_vec(),
+            inflation,
+            cost: std::sync::OnceLock::new(),
         }
+    }
+
+    /// Each cell's cost per metre, drawn on first use.
+    fn cost(&self) -> &[f32] {
+        self.cost.get_or_init(|| {
+            let reach = self.inflation + COMFORT_MARGIN;
+            distance_field(self.arena, (self.nx, self.ny), self.resolution, &self.obstacles, reach)
+                .iter()
+                .map(|&d| cost_at(d - self.inflation))
+                .collect()
+        })
     }
 
     fn cell_of(&self, p: Vec2) -> Option<(usize, usize)> {
@@ -117,6 +193,18 @@ impl OccupancyGrid {
         self.cell_of(p).is_some_and(|(i, j)| !self.blocked[j * self.nx + i])
     }
 
+    /// Whether [`Self::plan`] finds a path from `a` to `b`: both cells free
+    /// and in one region, read off the labels (no search).
+    pub fn connected(&self, a: Vec2, b: Vec2) -> bool {
+        match (self.cell_of(a), self.cell_of(b)) {
+            (Some((ai, aj)), Some((bi, bj))) => {
+                let (ra, rb) = (self.region[aj * self.nx + ai], self.region[bj * self.nx + bi]);
+                ra != BLOCKED && ra == rb
+            }
+            _ => false,
+        }
+    }
+
     /// Whether every point of the segment `a`–`b` lies in free cells.
     pub fn segment_free(&self, a: Vec2, b: Vec2) -> bool {
         let n = ((b - a).length() / (0.5 * self.resolution)).ceil().max(1.0) as usize;
@@ -130,11 +218,12 @@ impl OccupancyGrid {
         let length = (b - a).length();
         let n = (length / (0.5 * self.resolution)).ceil().max(1.0) as usize;
         let per_sample = length / n as f32;
+        let cost = self.cost();
         (0..n)
             .map(|k| {
                 let p = a + (b - a) * ((k as f32 + 0.5) / n as f32);
                 match self.cell_of(p) {
-                    Some((i, j)) if !self.blocked[j * self.nx + i] => self.cost[j * self.nx + i] * per_sample,
+                    Some((i, j)) if !self.blocked[j * self.nx + i] => cost[j * self.nx + i] * per_sample,
                     _ => f32::INFINITY,
                 }
             })
@@ -152,6 +241,7 @@ impl OccupancyGrid {
         if self.blocked[idx(si, sj)] || self.blocked[idx(gi, gj)] {
             return None;
         }
+        let cost = self.cost();
         let h = |i: usize, j: usize| {
             let dx = (i as f32 - gi as f32).abs();
             let dy = (j as f32 - gj as f32).abs();
@@ -192,7 +282,7 @@ impl OccupancyGrid {
                 } else {
                     1.0
                 };
-                let ng = g[cell] + step * 0.5 * (self.cost[cell] + self.cost[idx(ni, nj)]);
+                let ng = g[cell] + step * 0.5 * (cost[cell] + cost[idx(ni, nj)]);
                 if ng < g[idx(ni, nj)] {
                     g[idx(ni, nj)] = ng;
                     parent[idx(ni, nj)] = cell;
@@ -367,6 +457,42 @@ mod tests {
         let full = Rect::new(Pose2::new(5.0, 5.0, 0.0), 1.0, 10.0);
         let grid = OccupancyGrid::new(10.0, 10.0, &[full], 0.4, 0.1);
         assert!(grid.plan(Vec2::new(2.0, 5.0), Vec2::new(8.0, 5.0)).is_none());
+    }
+
+    #[test]
+    fn connected_says_exactly_when_a_path_exists() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+        let (mut with_path, mut without) = (0, 0);
+        for _ in 0..12 {
+            // Crowded maps, so that some pairs are cut off from each other.
+            let obstacles: Vec<Rect> = (0..40)
+                .map(|_| {
+                    Rect::new(
+                        Pose2::new(rng.random_range(0.0..10.0), rng.random_range(0.0..10.0), 0.0),
+                        0.8,
+                        0.8,
+                    )
+                })
+                .collect();
+            let grid = OccupancyGrid::new(10.0, 10.0, &obstacles, 0.4, 0.1);
+            for _ in 0..100 {
+                let mut point = || Vec2::new(rng.random_range(-0.5..10.5), rng.random_range(-0.5..10.5));
+                let (a, b) = (point(), point());
+                let planned = grid.plan(a, b).is_some();
+                assert_eq!(grid.connected(a, b), planned, "{a:?} -> {b:?}");
+                if planned {
+                    with_path += 1;
+                } else if grid.is_free(a) && grid.is_free(b) {
+                    without += 1;
+                }
+            }
+        }
+        // Both kinds of free pair occur, so the check compares both answers.
+        assert!(
+            with_path > 50 && without > 25,
+            "{with_path} with a path, {without} free without"
+        );
     }
 
     /// Distance from `obstacle` to the nearest point of `path`, sampled every 1 cm.
