@@ -95,6 +95,42 @@ fn demo_runs_an_episode_and_writes_its_pictures() {
 }
 
 #[test]
+fn a_real_time_demo_reports_how_late_its_ticks_ran() {
+    let dir = fresh_dir("demo-real-time");
+    // One robot for 3 s of real time: removing it ends the episode.
+    let out = towline(
+        &dir,
+        &[
+            "demo",
+            "--robots",
+            "1",
+            "--policy",
+            "baseline",
+            "--no-http",
+            "--event",
+            "remove:0@3",
+            "--out",
+            "rt",
+        ],
+    );
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("tick lateness (real time, "))
+        .unwrap_or_else(|| panic!("no lateness line in\n{stdout}"));
+    // "tick lateness (real time, N ticks): p50 A ms, p99 B ms, max C ms"
+    let numbers: Vec<f64> = line.split_whitespace().filter_map(|w| w.parse().ok()).collect();
+    let [ticks, p50, p99, max] = numbers[..] else {
+        panic!("{line}");
+    };
+    // 3 s at 10 Hz, less the warm-up ticks the server leaves out.
+    assert!((10.0..=31.0).contains(&ticks), "{line}");
+    assert!(p50 <= p99 && p99 <= max, "{line}");
+    assert!(p50 < 100.0, "{line}");
+}
+
+#[test]
 fn malformed_scenario_file_fails_naming_file_field_and_problem() {
     let dir = fresh_dir("bad-scenario");
     std::fs::write(

@@ -18,6 +18,7 @@ use towline_server::grpc::convert;
 use towline_server::host::replay;
 use towline_server::world::{Episode, RobotId};
 
+use crate::bench::quantile;
 use crate::picture;
 
 /// Arguments of `towline demo`.
@@ -349,6 +350,14 @@ pub fn run(args: DemoArgs) -> Result<()> {
             );
             let _ = tokio::signal::ctrl_c().await;
         }
+        // Real time: how late the server's ticks ran behind their schedule.
+        let lateness = created
+            .episode_id
+            .parse()
+            .ok()
+            .and_then(|id| server.host.episode(id).ok())
+            .map(|e| e.lateness_samples())
+            .unwrap_or_default();
         server.stop().await;
 
         // 6. Outcome, metrics and pictures.
@@ -371,6 +380,15 @@ pub fn run(args: DemoArgs) -> Result<()> {
             "duration {:.1} s, {} steps, average load speed {:.3} m/s, heading cosine similarity {:.3}",
             m.duration, m.steps, m.avg_load_speed, m.heading_cosine
         );
+        if !lateness.is_empty() {
+            let mut ms: Vec<f64> = lateness.iter().map(|&l| f64::from(l)).collect();
+            let ticks = ms.len();
+            let (p50, p99) = (quantile(&mut ms, 0.5), quantile(&mut ms, 0.99));
+            println!(
+                "tick lateness (real time, {ticks} ticks): p50 {p50:.1} ms, p99 {p99:.1} ms, max {:.1} ms",
+                quantile(&mut ms, 1.0)
+            );
+        }
         if !failed.is_empty() {
             bail!("agents did not exit cleanly: {failed:?}");
         }
