@@ -238,19 +238,24 @@ fn the_viewer_draws_a_live_episode_refuses_a_wrong_token_and_replays_the_end() {
             .await
             .expect("proxy");
         let via = format!("http://{}", proxy.local_addr());
-        let mut agents: Vec<Child> = created.seats.iter().map(|s| spawn_agent(&via, &s.token, &[])).collect();
+        let seats: Vec<String> = created.seats.iter().map(|s| s.token.clone()).collect();
 
         let page = format!("{http}/#token={}&episode={id}", server.viewer);
         let dir = server.dir.clone();
-        let (live, blank, load_pixels) = tokio::task::spawn_blocking(move || {
+        let shown = id.clone();
+        let (live, blank, load_pixels, mut agents) = tokio::task::spawn_blocking(move || {
             let mut b = Browser::open(&page, dir.join("chromium-profile"));
+            // The agents start once the page shows the episode, so however
+            // slowly the browser starts, the episode is still running.
+            b.wait_text("episode-id", 60.0, |t| t == shown);
+            let agents: Vec<Child> = seats.iter().map(|t| spawn_agent(&via, t, &[])).collect();
             let first = b.wait_text("tick", 30.0, |t| t.parse::<u64>().is_ok_and(|n| n > 0));
             std::thread::sleep(Duration::from_millis(1500));
             let later = b.text("tick");
             let live = (b.text("episode-id"), b.text("robot-count"), first, later);
             let pixels = b.screenshot();
             let blank = pixels.iter().all(|p| *p == pixels[0]);
-            (live, blank, count_colour(&pixels, LOAD_RGB))
+            (live, blank, count_colour(&pixels, LOAD_RGB), agents)
         })
         .await
         .expect("browser");
