@@ -301,11 +301,8 @@ pub fn actor_model(actor: &Actor) -> candle_core::Result<Vec<u8>> {
         );
         x = g.node("Relu", &[&y], vec![]);
     }
-    let last = p.convs.last().expect("the CNN has layers");
-    let flat = g.ints(
-        "cnn.flat_shape",
-        &[-1, (last.filters * last.geometry.positions()) as i64],
-    );
+    let features: usize = p.convs.last().map_or(0, |c| c.filters * c.geometry.positions());
+    let flat = g.ints("cnn.flat_shape", &[-1, features as i64]);
     let x = g.node("Reshape", &[&x, &flat], vec![]);
     let feats = g.node("Concat", &[&v, &x], vec![attr_int("axis", 1)]);
     // GRU, gate order r, z, n.

@@ -182,7 +182,7 @@ impl ConvGeometry {
     /// For the `j`-th value of an [`Im2col`] patch (kernel row, kernel
     /// column, channel), the row of a weight laid out (channel, kernel row,
     /// kernel column) that multiplies it: the weights keep the layout of
-    /// [`Self::gather_index`] (and of the checkpoints and the ONNX graph),
+    /// the checkpoints (and of the ONNX graph's `Conv` weights, transposed),
     /// and are read in this order by the layers that [`Im2col`] feeds.
     pub fn position_major_rows(&self) -> Vec<u32> {
         let (k, c) = (self.kernel, self.channels);
@@ -199,7 +199,9 @@ impl ConvGeometry {
 
     /// For each output position and each patch value (channel, kernel row,
     /// kernel column), the input value it reads from channel-major input:
-    /// the gather form of the convolution (the exported ONNX graph's).
+    /// the gather form of the convolution, which the tests check the fast
+    /// layers against.
+    #[cfg(test)]
     pub fn gather_index(&self) -> Vec<u32> {
         let (s, k, st, out) = (self.size, self.kernel, self.stride, self.out());
         let mut idx = Vec::with_capacity(self.positions() * self.patch());

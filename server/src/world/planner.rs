@@ -37,10 +37,6 @@ pub fn inflation_for(load_size: f32) -> f32 {
 /// An occupancy grid of the arena: a cell is blocked when its centre is
 /// within the inflation radius of an obstacle or of the arena boundary; a free
 /// cell has a step cost that grows as its centre nears a blocked region.
-///
-/// Which cells are blocked, and which free cells connect, is drawn when the
-/// grid is made; the step costs, which reach [`COMFORT_MARGIN`] further out
-/// round every obstacle, on the first search.
 #[derive(Clone, Debug)]
 pub struct OccupancyGrid {
     /// Cell size (m).
@@ -54,13 +50,8 @@ pub struct OccupancyGrid {
     /// search's moves connect: a diagonal step needs both cells beside it
     /// free); [`BLOCKED`] for a blocked cell.
     region: Vec<u32>,
-    /// The arena's width and height (m), which the step costs are drawn from
-    /// with the obstacles and the inflation.
-    arena: (f32, f32),
-    obstacles: Vec<Rect>,
-    inflation: f32,
     /// Cost per metre of travel through each cell (1 in the open).
-    cost: std::sync::OnceLock<Vec<f32>>,
+    cost: Vec<f32>,
 }
 
 /// The region of a blocked cell.
@@ -146,10 +137,11 @@ impl OccupancyGrid {
     pub fn new(width: f32, height: f32, obstacles: &[Rect], inflation: f32, resolution: f32) -> Self {
         let nx = (width / resolution).ceil().max(1.0) as usize;
         let ny = (height / resolution).ceil().max(1.0) as usize;
-        // Exact up to a cell beyond the inflation, which is all that decides
-        // whether a cell is blocked (its distance at most the inflation).
-        let near = distance_field((width, height), (nx, ny), resolution, obstacles, inflation + resolution);
-        let blocked: Vec<bool> = near.iter().map(|&d| d <= inflation).collect();
+        // Exact within reach of the comfort margin (further is all the same).
+        let reach = inflation + COMFORT_MARGIN;
+        let distance = distance_field((width, height), (nx, ny), resolution, obstacles, reach);
+        let blocked: Vec<bool> = distance.iter().map(|&d| d <= inflation).collect();
+        let cost = distance.iter().map(|&d| cost_at(d - inflation)).collect();
         let region = regions(&blocked, nx);
         Self {
             resolution,
@@ -157,22 +149,8 @@ impl OccupancyGrid {
             ny,
             blocked,
             region,
-            arena: (width, height),
-            obstacles: obstacles.to_vec(),
-            inflation,
-            cost: std::sync::OnceLock::new(),
+            cost,
         }
-    }
-
-    /// Each cell's cost per metre, drawn on first use.
-    fn cost(&self) -> &[f32] {
-        self.cost.get_or_init(|| {
-            let reach = self.inflation + COMFORT_MARGIN;
-            distance_field(self.arena, (self.nx, self.ny), self.resolution, &self.obstacles, reach)
-                .iter()
-                .map(|&d| cost_at(d - self.inflation))
-                .collect()
-        })
     }
 
     fn cell_of(&self, p: Vec2) -> Option<(usize, usize)> {
@@ -218,12 +196,11 @@ impl OccupancyGrid {
         let length = (b - a).length();
         let n = (length / (0.5 * self.resolution)).ceil().max(1.0) as usize;
         let per_sample = length / n as f32;
-        let cost = self.cost();
         (0..n)
             .map(|k| {
                 let p = a + (b - a) * ((k as f32 + 0.5) / n as f32);
                 match self.cell_of(p) {
-                    Some((i, j)) if !self.blocked[j * self.nx + i] => cost[j * self.nx + i] * per_sample,
+                    Some((i, j)) if !self.blocked[j * self.nx + i] => self.cost[j * self.nx + i] * per_sample,
                     _ => f32::INFINITY,
                 }
             })
@@ -241,7 +218,6 @@ impl OccupancyGrid {
         if self.blocked[idx(si, sj)] || self.blocked[idx(gi, gj)] {
             return None;
         }
-        let cost = self.cost();
         let h = |i: usize, j: usize| {
             let dx = (i as f32 - gi as f32).abs();
             let dy = (j as f32 - gj as f32).abs();
@@ -282,7 +258,7 @@ impl OccupancyGrid {
                 } else {
                     1.0
                 };
-                let ng = g[cell] + step * 0.5 * (cost[cell] + cost[idx(ni, nj)]);
+                let ng = g[cell] + step * 0.5 * (self.cost[cell] + self.cost[idx(ni, nj)]);
                 if ng < g[idx(ni, nj)] {
                     g[idx(ni, nj)] = ng;
                     parent[idx(ni, nj)] = cell;
