@@ -16,7 +16,7 @@ longer scales the zeroed moments up: the first updates move that layer by
 ~30). A stage's first update starts a fresh optimizer, where this does not
 arise.
 
-    python3 scripts/reset_std_head.py models/checkpoints/paper/stage1-1robots/checkpoint.safetensors
+    python3 scripts/reset_std_head.py RUN/checkpoint.safetensors
 """
 import json
 import os

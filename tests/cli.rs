@@ -362,10 +362,10 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
     );
 }
 
-/// The committed stage-1 checkpoint's exported actor.
+/// The shipped stage-1 policy's actor.
 const STAGE1_ACTOR: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/models/checkpoints/paper/stage1-1robots/actor.onnx"
+    "/models/stage1-policy/actor.onnx"
 );
 
 #[test]

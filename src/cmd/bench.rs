@@ -55,7 +55,7 @@ pub enum BenchKind {
     /// ONNX actor inference time against team size 1–12 (the paper's Fig. 11).
     Inference {
         /// The exported actor.
-        #[arg(long, default_value = "models/checkpoints/paper/stage1-1robots/actor.onnx")]
+        #[arg(long, default_value = "models/stage4-policy/actor.onnx")]
         policy: std::path::PathBuf,
         /// Repetitions per team size.
         #[arg(long, default_value_t = 200)]
@@ -89,7 +89,7 @@ pub enum BenchKind {
         json: bool,
         /// Hyper-parameters (the shipped recipe by default: its envs, rollout
         /// length, epochs and minibatches).
-        #[arg(long, default_value = "models/checkpoints/paper/curriculum-config.json")]
+        #[arg(long, default_value = "training/paper-config.json")]
         config: std::path::PathBuf,
         /// Team sizes (stage 1, stage 4, twelve robots).
         #[arg(long, value_delimiter = ',', default_value = "1,4,12")]

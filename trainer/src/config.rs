@@ -17,9 +17,7 @@ pub struct PpoConfig {
     /// Team size. Default 1.
     pub robots: usize,
     /// Parallel episodes. Default 64 (6,400 samples per update at 100
-    /// steps): resumed with 16 the stage-1 actor fell 47.9 → 38.2 % success
-    /// within 0.4 M steps, with 64 it rose to 57.2 % by 5.09 M
-    /// (`models/checkpoints/paper/trials/session7/`).
+    /// steps; docs/experiments.md says why).
     pub envs: usize,
     /// Steps per episode per rollout (T). Default 100.
     pub rollout_steps: usize,
