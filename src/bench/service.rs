@@ -738,12 +738,19 @@ pub struct ViewerBench {
     pub seconds: f32,
     /// Phase pairs run.
     pub rounds: usize,
-    /// The server's CPU (% of one core) in each unwatched phase.
+    /// The server's CPU (% of one core: its runtime's threads and the
+    /// viewer's thread) in each unwatched phase.
     pub cpu_unwatched: Vec<f64>,
     /// The server's CPU (% of one core) in each watched phase.
     pub cpu_watched: Vec<f64>,
-    /// Median watched minus median unwatched, over the median unwatched (%).
+    /// Median watched minus median unwatched, over the median unwatched (%):
+    /// the whole cost, within the machine's phase-to-phase noise.
     pub added_cpu_percent: f64,
+    /// The viewer thread's CPU (% of one core) in each watched phase: what
+    /// serving the watchers took, measured apart from the episodes.
+    pub web_cpu_watched: Vec<f64>,
+    /// The viewer thread's median over the server's median unwatched (%).
+    pub web_cpu_percent: f64,
     /// Frames each watcher received per second (median watcher).
     pub frames_per_watcher_s: f64,
     /// p99 tick lateness over every episode, unwatched phases (ms).
@@ -757,29 +764,29 @@ pub struct ViewerBench {
 }
 
 /// CPU seconds so far of this process's threads named `prefix…` (Linux;
-/// 0 elsewhere): utime + stime of /proc/self/task/*/stat at 100 ticks/s.
+/// 0 elsewhere): `se.sum_exec_runtime` of /proc/self/task/*/sched, the
+/// scheduler's own count (microseconds, where utime and stime count ticks
+/// of 10 ms).
 fn threads_cpu_s(prefix: &str) -> f64 {
     let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
         return 0.0;
     };
-    let mut ticks = 0u64;
+    let mut ms = 0.0;
     for t in tasks.flatten() {
-        let Ok(stat) = std::fs::read_to_string(t.path().join("stat")) else {
-            continue;
-        };
-        // "tid (comm) state …": comm may hold spaces; fields after it are plain.
-        let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else {
-            continue;
-        };
-        if !stat[open + 1..close].starts_with(prefix) {
+        let named = std::fs::read_to_string(t.path().join("comm")).is_ok_and(|c| c.starts_with(prefix));
+        if !named {
             continue;
         }
-        let rest: Vec<&str> = stat[close + 2..].split_whitespace().collect();
-        // Fields 14 and 15 of stat are the 12th and 13th after the comm.
-        ticks += rest.get(11).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
-        ticks += rest.get(12).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+        let Ok(sched) = std::fs::read_to_string(t.path().join("sched")) else {
+            continue;
+        };
+        ms += sched
+            .lines()
+            .find_map(|l| l.strip_prefix("se.sum_exec_runtime"))
+            .and_then(|rest| rest.trim_start_matches([' ', ':']).trim().parse::<f64>().ok())
+            .unwrap_or(0.0);
     }
-    ticks as f64 / 100.0
+    ms / 1e3
 }
 
 /// One browser's worth of watching: episode `id`'s frame stream, and the
@@ -857,7 +864,8 @@ async fn watcher(
 /// viewer (their seats answered on `agents_rt` with zero commands), and
 /// alternates `rounds` times a phase of `seconds` without
 /// watchers and one with a watcher per episode. The server's CPU is its own
-/// runtime's threads alone: the watchers run on a runtime of their own.
+/// runtime's threads and the viewer's thread: the watchers and the seat
+/// clients run on runtimes of their own.
 pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBench, Err> {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .thread_name("towline-server")
@@ -911,7 +919,8 @@ pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBenc
                 .map(|id| host.episode(*id).map_or(0, |e| e.lateness_samples().len()))
                 .collect()
         };
-        let (mut cpu_unwatched, mut cpu_watched) = (Vec::new(), Vec::new());
+        let server_cpu_s = || threads_cpu_s("towline-server") + threads_cpu_s(towline_server::web::THREAD_NAME);
+        let (mut cpu_unwatched, mut cpu_watched, mut web_cpu_watched) = (Vec::new(), Vec::new(), Vec::new());
         let (mut late_unwatched, mut late_watched) = (LatenessHistogram::default(), LatenessHistogram::default());
         let (mut machine_unwatched, mut machine_watched) = (LatenessHistogram::default(), LatenessHistogram::default());
         let mut frame_rates = Vec::new();
@@ -936,9 +945,13 @@ pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBenc
                 tokio::time::sleep(Duration::from_millis(300)).await;
                 let before = samples_so_far(&server.host);
                 let probe = StallProbe::start();
-                let (cpu0, t0) = (threads_cpu_s("towline-server"), Instant::now());
+                let (cpu0, web0, t0) = (server_cpu_s(), threads_cpu_s(towline_server::web::THREAD_NAME), Instant::now());
                 tokio::time::sleep(Duration::from_secs_f32(seconds)).await;
-                let cpu = 100.0 * (threads_cpu_s("towline-server") - cpu0) / t0.elapsed().as_secs_f64();
+                let elapsed = t0.elapsed().as_secs_f64();
+                let cpu = 100.0 * (server_cpu_s() - cpu0) / elapsed;
+                if watched {
+                    web_cpu_watched.push(100.0 * (threads_cpu_s(towline_server::web::THREAD_NAME) - web0) / elapsed);
+                }
                 let machine = probe.finish().0;
                 stop.store(true, std::sync::atomic::Ordering::Relaxed);
                 let (late, machine_all, cpus) = if watched {
@@ -980,6 +993,8 @@ pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBenc
             seconds,
             rounds,
             added_cpu_percent: 100.0 * (b - a) / a.max(1e-9),
+            web_cpu_percent: 100.0 * median(&web_cpu_watched) / a.max(1e-9),
+            web_cpu_watched,
             frames_per_watcher_s: if frame_rates.is_empty() {
                 0.0
             } else {

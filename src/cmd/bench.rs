@@ -366,8 +366,13 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 b.machine_p99_watched_ms
             );
             println!(
-                "watchers add {:.1} % to the server's CPU (medians); each received {:.1} frames/s",
-                b.added_cpu_percent, b.frames_per_watcher_s
+                "the viewer's thread, watched: {} % of one core",
+                cpu(&b.web_cpu_watched)
+            );
+            println!(
+                "serving the watchers took {:.1} % of the server's CPU (the viewer's thread); \
+                 the server's CPU rose {:.1} % in all (medians); each watcher received {:.1} frames/s",
+                b.web_cpu_percent, b.added_cpu_percent, b.frames_per_watcher_s
             );
             Ok(())
         }

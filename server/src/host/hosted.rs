@@ -189,13 +189,57 @@ const WARM_UP_TICKS: u64 = 10;
 /// Most real-time lateness samples kept per episode.
 const LATENESS_SAMPLES: usize = 100_000;
 
-/// One watcher's frames of an episode ([`HostedEpisode::watch`]): read
-/// straight from the episode's broadcast, no task or queue of its own.
+/// One watcher's frames of an episode ([`HostedEpisode::watch`],
+/// [`HostedEpisode::watch_paced`]): read straight from the episode's
+/// broadcast, no task or queue of its own.
 pub struct FrameStream {
     latest: Option<Arc<Frame>>,
-    rx: tokio_stream::wrappers::BroadcastStream<Arc<Frame>>,
+    source: FrameSource,
     last_tick: Option<u64>,
     done: bool,
+}
+
+/// How a [`FrameStream`] learns of new frames.
+enum FrameSource {
+    /// Woken by the episode at each tick.
+    Woken(tokio_stream::wrappers::BroadcastStream<Arc<Frame>>),
+    /// Looks at the broadcast on a clock's ticks and takes what has come.
+    Paced {
+        rx: broadcast::Receiver<Arc<Frame>>,
+        clock: tokio::time::Interval,
+    },
+}
+
+/// What a [`FrameSource`] gave.
+enum Received {
+    Frame(Arc<Frame>),
+    /// Frames missed by a watcher that fell behind: gone, the next follows.
+    Lagged,
+    Closed,
+}
+
+impl FrameSource {
+    fn poll_recv(&mut self, cx: &mut std::task::Context<'_>) -> std::task::Poll<Received> {
+        use std::task::Poll;
+        match self {
+            Self::Woken(rx) => match tokio_stream::Stream::poll_next(std::pin::Pin::new(rx), cx) {
+                Poll::Pending => Poll::Pending,
+                Poll::Ready(None) => Poll::Ready(Received::Closed),
+                Poll::Ready(Some(Err(_))) => Poll::Ready(Received::Lagged),
+                Poll::Ready(Some(Ok(f))) => Poll::Ready(Received::Frame(f)),
+            },
+            Self::Paced { rx, clock } => loop {
+                match rx.try_recv() {
+                    Ok(f) => return Poll::Ready(Received::Frame(f)),
+                    Err(broadcast::error::TryRecvError::Lagged(_)) => return Poll::Ready(Received::Lagged),
+                    Err(broadcast::error::TryRecvError::Closed) => return Poll::Ready(Received::Closed),
+                    Err(broadcast::error::TryRecvError::Empty) => {
+                        std::task::ready!(clock.poll_tick(cx));
+                    }
+                }
+            },
+        }
+    }
 }
 
 impl FrameStream {
@@ -222,12 +266,10 @@ impl tokio_stream::Stream for FrameStream {
             return this.emit(f);
         }
         loop {
-            match std::pin::Pin::new(&mut this.rx).poll_next(cx) {
-                Poll::Pending => return Poll::Pending,
-                Poll::Ready(None) => return Poll::Ready(None),
-                // Lagged: the frames missed are gone; the next one follows.
-                Poll::Ready(Some(Err(_))) => continue,
-                Poll::Ready(Some(Ok(f))) => {
+            match std::task::ready!(this.source.poll_recv(cx)) {
+                Received::Closed => return Poll::Ready(None),
+                Received::Lagged => continue,
+                Received::Frame(f) => {
                     if this.last_tick.is_some_and(|t| f.tick <= t && f.end.is_none()) {
                         continue;
                     }
@@ -236,6 +278,13 @@ impl tokio_stream::Stream for FrameStream {
             }
         }
     }
+}
+
+/// The instant every paced watcher's clock counts from, so that the clocks
+/// of all watchers with one period tick together.
+fn pace_epoch() -> Instant {
+    static EPOCH: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    *EPOCH.get_or_init(Instant::now)
 }
 
 /// One hosted episode.
@@ -473,7 +522,32 @@ impl HostedEpisode {
         let (latest, rx) = self.subscribe();
         FrameStream {
             latest,
-            rx: tokio_stream::wrappers::BroadcastStream::new(rx),
+            source: FrameSource::Woken(tokio_stream::wrappers::BroadcastStream::new(rx)),
+            last_tick: None,
+            done: false,
+        }
+    }
+
+    /// The same frames as [`watch`](Self::watch), taken at instants `period`
+    /// apart instead of each tick as it comes (a frame waits up to
+    /// `period`). The instants are the same for every paced watcher of the
+    /// process with this period, so their frames, of every episode, go out
+    /// together in one burst of writes rather than a wake-up per episode and
+    /// tick. Must be called inside a Tokio runtime.
+    pub fn watch_paced(&self, period: Duration) -> FrameStream {
+        let (latest, rx) = self.subscribe();
+        let period = period.max(Duration::from_millis(1));
+        // The next multiple of `period` after the shared epoch.
+        let epoch = pace_epoch();
+        let since = Instant::now().saturating_duration_since(epoch).as_nanos();
+        let step = period.as_nanos();
+        let start = epoch + Duration::from_nanos(u64::try_from(since / step * step + step).unwrap_or(u64::MAX));
+        let mut clock = tokio::time::interval_at(start, period);
+        // Skipping a missed instant keeps the clock on the shared multiples.
+        clock.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        FrameStream {
+            latest,
+            source: FrameSource::Paced { rx, clock },
             last_tick: None,
             done: false,
         }
@@ -749,5 +823,59 @@ fn publish_observations(episode: &Episode, seats: &mut [Seat], tick: u64) {
                 observation: Arc::new(o.clone()),
             }));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::scenario::Scenario;
+    use crate::world::EpisodeConfig;
+    use tokio_stream::StreamExt;
+
+    /// Frames of `stream` and when each arrived, until its final frame.
+    async fn frames_until_end(mut stream: FrameStream) -> Vec<(u64, std::time::Instant, bool)> {
+        let mut got = Vec::new();
+        while let Some(f) = stream.next().await {
+            got.push((f.tick, std::time::Instant::now(), f.end.is_some()));
+        }
+        got
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_paced_watcher_gets_every_frame_in_order_and_the_end_in_bursts() {
+        let config = EpisodeConfig::new(Scenario::named("u-turn").unwrap(), 4, 3);
+        let episode = Episode::new(config).unwrap();
+        let options = EpisodeOptions {
+            clock: ClockMode::RealTime,
+            control_period: Duration::from_millis(10),
+            ..EpisodeOptions::default()
+        };
+        let e = HostedEpisode::from_episode(EpisodeId(1), episode, options).unwrap();
+        let woken = tokio::spawn(frames_until_end(e.watch()));
+        let paced = tokio::spawn(frames_until_end(e.watch_paced(Duration::from_millis(40))));
+        let ticking = e.start();
+        // The clock starts once every seat has connected; none commands.
+        let _seats: Vec<_> = e.seat_tokens().into_iter().map(|(r, _)| e.connect(r).unwrap()).collect();
+        tokio::time::sleep(Duration::from_millis(400)).await;
+        e.close();
+        let (woken, paced) = (woken.await.unwrap(), paced.await.unwrap());
+        let _ = ticking.await;
+        let ticks = |v: &[(u64, std::time::Instant, bool)]| v.iter().map(|f| f.0).collect::<Vec<_>>();
+        // Every tick once, in order, and the final frame last, as the woken
+        // watcher sees them.
+        assert!(woken.len() >= 20, "{} frames in 400 ms at 100 Hz", woken.len());
+        assert_eq!(ticks(&paced), ticks(&woken));
+        // (Closing adds the final frame at the last tick.)
+        let (last, stepped) = paced.split_last().unwrap();
+        assert!(ticks(stepped).windows(2).all(|w| w[1] == w[0] + 1), "{:?}", ticks(&paced));
+        assert_eq!(last.0, stepped.last().unwrap().0);
+        assert!(paced.last().unwrap().2 && woken.last().unwrap().2);
+        // Four ticks per 40 ms instant: the paced frames came in bursts.
+        let bursts = 1 + paced
+            .windows(2)
+            .filter(|w| w[1].1.duration_since(w[0].1) > Duration::from_millis(5))
+            .count();
+        assert!(bursts * 2 <= paced.len(), "{bursts} bursts for {} frames", paced.len());
     }
 }

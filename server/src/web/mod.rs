@@ -172,8 +172,10 @@ async fn scene(
 }
 
 /// The episode's frames as server-sent events (`event: frame`, JSON data),
-/// as [`HostedEpisode::watch`](crate::host::hosted::HostedEpisode::watch)
-/// gives them.
+/// every frame in order, taken at half the real-time control period on the
+/// clock all watchers share ([`HostedEpisode::watch_paced`](crate::host::hosted::HostedEpisode::watch_paced)):
+/// the frames of every watched episode go out in one burst, and no tick
+/// wakes a watcher.
 async fn frames(
     State(host): State<Arc<Host>>,
     headers: HeaderMap,
@@ -181,9 +183,13 @@ async fn frames(
 ) -> Result<Sse<impl tokio_stream::Stream<Item = Result<Event, Infallible>>>, ApiError> {
     authorize(&host, &headers)?;
     let e = host.episode(episode_id(&id)?)?;
-    let frames = tokio_stream::StreamExt::map(e.watch(), |f| {
-        let json = serde_json::to_string(&ViewFrame::from_frame(&f)).unwrap_or_else(|_| "{}".into());
-        Ok(Event::default().event("frame").data(json))
+    let period = e.options.control_period / 2;
+    let frames = tokio_stream::StreamExt::map(e.watch_paced(period), |f| {
+        let event = Event::default().event("frame");
+        // Serialized straight into the event's buffer.
+        Ok(event
+            .json_data(ViewFrame::from_frame(&f))
+            .unwrap_or_else(|_| Event::default().event("frame").data("{}")))
     });
     Ok(Sse::new(frames))
 }
@@ -307,10 +313,44 @@ pub fn router(host: Arc<Host>) -> Router {
         .with_state(host)
 }
 
-/// Serves the viewer over plain HTTP on `listener` until the task is
-/// dropped (with the server: nothing here holds state worth a graceful end).
+/// The name of the viewer's thread.
+pub const THREAD_NAME: &str = "towline-web";
+
+/// Runs `serve` on `listener` on a thread of its own ([`THREAD_NAME`], a
+/// current-thread runtime) until the returned future is dropped or `serve`
+/// fails: page loads and watchers never take a worker from the episodes'
+/// clocks. Dropping the future ends the thread and every connection on it.
+async fn on_own_thread<F, Fut>(listener: tokio::net::TcpListener, serve: F) -> std::io::Result<()>
+where
+    F: FnOnce(tokio::net::TcpListener) -> Fut + Send + 'static,
+    Fut: std::future::Future<Output = std::io::Result<()>>,
+{
+    let listener = listener.into_std()?;
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    std::thread::Builder::new().name(THREAD_NAME.into()).spawn(move || {
+        let run = || -> std::io::Result<()> {
+            let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+            rt.block_on(async move {
+                let listener = tokio::net::TcpListener::from_std(listener)?;
+                tokio::select! {
+                    served = serve(listener) => served,
+                    // The sender dropped: the caller stopped serving.
+                    _ = stop_rx => Ok(()),
+                }
+            })
+        };
+        let _ = done_tx.send(run());
+    })?;
+    let _stop_on_drop = stop_tx;
+    done_rx.await.unwrap_or(Ok(()))
+}
+
+/// Serves the viewer over plain HTTP on `listener`, on the viewer's own
+/// thread, until the task is dropped (with the server: nothing here holds
+/// state worth a graceful end).
 pub async fn serve(host: Arc<Host>, listener: tokio::net::TcpListener) -> std::io::Result<()> {
-    axum::serve(listener, router(host)).await
+    on_own_thread(listener, move |listener| async move { axum::serve(listener, router(host)).await }).await
 }
 
 /// The TLS configuration of a certificate chain and its private key (PEM),
@@ -332,26 +372,29 @@ pub fn tls_config(cert_pem: &[u8], key_pem: &[u8]) -> Result<Arc<tokio_rustls::r
 }
 
 /// Serves the viewer over HTTPS on `listener` (the gRPC server's own
-/// certificate) until the task is dropped; a connection whose handshake
-/// fails is dropped alone.
+/// certificate), on the viewer's own thread, until the task is dropped; a
+/// connection whose handshake fails is dropped alone.
 pub async fn serve_tls(
     host: Arc<Host>,
     listener: tokio::net::TcpListener,
     config: Arc<tokio_rustls::rustls::ServerConfig>,
 ) -> std::io::Result<()> {
-    let acceptor = tokio_rustls::TlsAcceptor::from(config);
-    let app = router(host);
-    loop {
-        let (tcp, _) = listener.accept().await?;
-        let (acceptor, app) = (acceptor.clone(), app.clone());
-        tokio::spawn(async move {
-            let Ok(stream) = acceptor.accept(tcp).await else {
-                return;
-            };
-            let service = hyper_util::service::TowerToHyperService::new(app);
-            let _ = hyper::server::conn::http1::Builder::new()
-                .serve_connection(hyper_util::rt::TokioIo::new(stream), service)
-                .await;
-        });
-    }
+    on_own_thread(listener, move |listener| async move {
+        let acceptor = tokio_rustls::TlsAcceptor::from(config);
+        let app = router(host);
+        loop {
+            let (tcp, _) = listener.accept().await?;
+            let (acceptor, app) = (acceptor.clone(), app.clone());
+            tokio::spawn(async move {
+                let Ok(stream) = acceptor.accept(tcp).await else {
+                    return;
+                };
+                let service = hyper_util::service::TowerToHyperService::new(app);
+                let _ = hyper::server::conn::http1::Builder::new()
+                    .serve_connection(hyper_util::rt::TokioIo::new(stream), service)
+                    .await;
+            });
+        }
+    })
+    .await
 }
