@@ -856,7 +856,11 @@ mod tests {
         let paced = tokio::spawn(frames_until_end(e.watch_paced(Duration::from_millis(40))));
         let ticking = e.start();
         // The clock starts once every seat has connected; none commands.
-        let _seats: Vec<_> = e.seat_tokens().into_iter().map(|(r, _)| e.connect(r).unwrap()).collect();
+        let _seats: Vec<_> = e
+            .seat_tokens()
+            .into_iter()
+            .map(|(r, _)| e.connect(r).unwrap())
+            .collect();
         tokio::time::sleep(Duration::from_millis(400)).await;
         e.close();
         let (woken, paced) = (woken.await.unwrap(), paced.await.unwrap());
@@ -868,7 +872,11 @@ mod tests {
         assert_eq!(ticks(&paced), ticks(&woken));
         // (Closing adds the final frame at the last tick.)
         let (last, stepped) = paced.split_last().unwrap();
-        assert!(ticks(stepped).windows(2).all(|w| w[1] == w[0] + 1), "{:?}", ticks(&paced));
+        assert!(
+            ticks(stepped).windows(2).all(|w| w[1] == w[0] + 1),
+            "{:?}",
+            ticks(&paced)
+        );
         assert_eq!(last.0, stepped.last().unwrap().0);
         assert!(paced.last().unwrap().2 && woken.last().unwrap().2);
         // Four ticks per 40 ms instant: the paced frames came in bursts.
