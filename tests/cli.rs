@@ -363,10 +363,7 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
 }
 
 /// The shipped stage-1 policy's actor.
-const STAGE1_ACTOR: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/models/stage1-policy/actor.onnx"
-);
+const STAGE1_ACTOR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/stage1-policy/actor.onnx");
 
 #[test]
 fn onnx_runtime_fetched_by_several_processes_at_once_works_for_all() {

@@ -945,7 +945,11 @@ pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBenc
                 tokio::time::sleep(Duration::from_millis(300)).await;
                 let before = samples_so_far(&server.host);
                 let probe = StallProbe::start();
-                let (cpu0, web0, t0) = (server_cpu_s(), threads_cpu_s(towline_server::web::THREAD_NAME), Instant::now());
+                let (cpu0, web0, t0) = (
+                    server_cpu_s(),
+                    threads_cpu_s(towline_server::web::THREAD_NAME),
+                    Instant::now(),
+                );
                 tokio::time::sleep(Duration::from_secs_f32(seconds)).await;
                 let elapsed = t0.elapsed().as_secs_f64();
                 let cpu = 100.0 * (server_cpu_s() - cpu0) / elapsed;

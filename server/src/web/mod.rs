@@ -350,7 +350,10 @@ where
 /// thread, until the task is dropped (with the server: nothing here holds
 /// state worth a graceful end).
 pub async fn serve(host: Arc<Host>, listener: tokio::net::TcpListener) -> std::io::Result<()> {
-    on_own_thread(listener, move |listener| async move { axum::serve(listener, router(host)).await }).await
+    on_own_thread(listener, move |listener| async move {
+        axum::serve(listener, router(host)).await
+    })
+    .await
 }
 
 /// The TLS configuration of a certificate chain and its private key (PEM),
