@@ -131,6 +131,28 @@ pub struct OnnxPolicy {
     session: Session,
     distribution: ActionDistribution,
     sampler: Option<ActionSampler>,
+    /// The input tensors of the last batch size run, filled in place.
+    inputs: Option<Inputs>,
+}
+
+/// The model's three input tensors for one batch size.
+struct Inputs {
+    batch: usize,
+    vector: Tensor<f32>,
+    grids: Tensor<f32>,
+    hidden: Tensor<f32>,
+}
+
+impl Inputs {
+    fn new(batch: usize) -> Result<Self, ort::Error> {
+        let zeros = |width: usize| Tensor::from_array(([batch, width], vec![0.0f32; batch * width]));
+        Ok(Self {
+            batch,
+            vector: zeros(VECTOR_DIM)?,
+            grids: zeros(GRID_CHANNELS * GRID_CELLS)?,
+            hidden: zeros(HIDDEN)?,
+        })
+    }
 }
 
 impl OnnxPolicy {
@@ -164,6 +186,7 @@ impl OnnxPolicy {
             session,
             distribution,
             sampler: None,
+            inputs: None,
         })
     }
 
@@ -188,13 +211,55 @@ impl OnnxPolicy {
         hidden: &[f32],
         batch: usize,
     ) -> Result<[Vec<f32>; 3], String> {
-        let e = |x: ort::Error| x.to_string();
-        let inputs = ort::inputs![
-            "vector" => Tensor::from_array(([batch, VECTOR_DIM], vector.to_vec())).map_err(e)?,
-            "grids" => Tensor::from_array(([batch, GRID_CHANNELS * GRID_CELLS], grids.to_vec())).map_err(e)?,
-            "hidden" => Tensor::from_array(([batch, HIDDEN], hidden.to_vec())).map_err(e)?,
+        let widths = [
+            ("vector", vector, VECTOR_DIM),
+            ("grids", grids, GRID_CHANNELS * GRID_CELLS),
+            ("hidden", hidden, HIDDEN),
         ];
-        let outputs = self.session.run(inputs).map_err(e)?;
+        for (name, values, width) in widths {
+            if values.len() != batch * width {
+                return Err(format!(
+                    "{name}: {} values for a batch of {batch} (expected {width} per sample)",
+                    values.len()
+                ));
+            }
+        }
+        self.run_filled(batch, |v, g, h| {
+            v.copy_from_slice(vector);
+            g.copy_from_slice(grids);
+            h.copy_from_slice(hidden);
+        })
+    }
+
+    /// Runs the model on `batch` samples whose vector, grids and hidden
+    /// inputs `fill` writes in place (slices of `batch` samples each):
+    /// (mean, std, hidden_out), each flattened.
+    fn run_filled(
+        &mut self,
+        batch: usize,
+        fill: impl FnOnce(&mut [f32], &mut [f32], &mut [f32]),
+    ) -> Result<[Vec<f32>; 3], String> {
+        let e = |x: ort::Error| x.to_string();
+        if self.inputs.as_ref().is_none_or(|i| i.batch != batch) {
+            self.inputs = None;
+        }
+        let inputs = match self.inputs.take() {
+            Some(i) => self.inputs.insert(i),
+            None => self.inputs.insert(Inputs::new(batch).map_err(e)?),
+        };
+        fill(
+            inputs.vector.extract_tensor_mut().1,
+            inputs.grids.extract_tensor_mut().1,
+            inputs.hidden.extract_tensor_mut().1,
+        );
+        let outputs = self
+            .session
+            .run(ort::inputs![
+                "vector" => &inputs.vector,
+                "grids" => &inputs.grids,
+                "hidden" => &inputs.hidden,
+            ])
+            .map_err(e)?;
         let get = |name: &str| -> Result<Vec<f32>, String> {
             let (_, data) = outputs[name].try_extract_tensor::<f32>().map_err(|x| x.to_string())?;
             Ok(data.to_vec())
@@ -209,13 +274,19 @@ impl Policy for OnnxPolicy {
     }
 
     fn act(&mut self, o: &Observation, hidden: &[f32]) -> PolicyOutput {
-        let grids: Vec<f32> = o.grids.iter().map(|&c| c as f32).collect();
         let h = if hidden.len() == HIDDEN {
             hidden.to_vec()
         } else {
             vec![0.0; HIDDEN]
         };
-        match self.run(&o.vector, &grids, &h, 1) {
+        let ran = self.run_filled(1, |v, g, hid| {
+            v.copy_from_slice(&o.vector);
+            for (cell, &c) in g.iter_mut().zip(o.grids.iter()) {
+                *cell = f32::from(c);
+            }
+            hid.copy_from_slice(&h);
+        });
+        match ran {
             Ok([mean, std, next]) => PolicyOutput {
                 command: choose_command(self.sampler.as_mut(), self.distribution, &mean, &std),
                 std: [std[0], std[1], std[2]],

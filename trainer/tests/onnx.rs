@@ -70,6 +70,25 @@ fn exported_actor_matches_the_trainer_within_1e_5() {
     }
     assert_eq!(policy.distribution(), ActionDistribution::Clipped);
 
+    // One robot's observation through `act` (its cells as u8, written into
+    // the reused input tensors) gives what `run` gives sample 0 at batch 1,
+    // after a run at another batch size.
+    let (vf, gf, hf) = (flat(&v), flat(&g_f32), flat(&h));
+    let mut o = towline_core::observation::Observation::new(towline_core::ids::RobotId(0));
+    o.vector.copy_from_slice(&vf[..10]);
+    for (cell, &x) in o.grids.iter_mut().zip(&gf[..3 * 57 * 57]) {
+        *cell = x as u8;
+    }
+    let acted = towline_core::policy::Policy::act(&mut policy, &o, &hf[..128]);
+    let [m1, _, hn1] = policy
+        .run(&vf[..10], &gf[..3 * 57 * 57], &hf[..128], 1)
+        .expect("ort run b=1");
+    assert_eq!(acted.hidden, hn1);
+    assert!(max_diff(&m1, &m[..3]) <= 1e-5 && max_diff(&hn1, &hn[..128]) <= 1e-5);
+    // Inputs of the wrong length are an error naming the input.
+    let err = policy.run(&vf[..9], &gf[..3 * 57 * 57], &hf[..128], 1).unwrap_err();
+    assert!(err.starts_with("vector: 9 values for a batch of 1"), "{err}");
+
     // A squashed actor says so in its metadata, and the agent squashes.
     let mut squashed = actor;
     squashed.distribution = ActionDistribution::TanhSquashed;
