@@ -732,7 +732,7 @@ pub struct ViewerBench {
     /// ends during the run).
     pub episodes: usize,
     /// Watchers in the watched phases: each streams one episode's frames
-    /// and lists the server every 2 s, as the page does.
+    /// and lists the server every 5 s, as the page does.
     pub watchers: usize,
     /// Seconds per phase; phases alternate unwatched, watched.
     pub seconds: f32,
@@ -790,7 +790,8 @@ fn threads_cpu_s(prefix: &str) -> f64 {
 }
 
 /// One browser's worth of watching: episode `id`'s frame stream, and the
-/// listing every 2 s, until `stop`; the frames received.
+/// listing every 5 s (as the page refreshes its list), until `stop`; the
+/// frames received.
 async fn watcher(
     addr: std::net::SocketAddr,
     token: String,
@@ -843,7 +844,7 @@ async fn watcher(
                         Ok(n) => got.extend_from_slice(&buf[..n]),
                     }
                 }
-                tokio::time::sleep(Duration::from_secs(2)).await;
+                tokio::time::sleep(Duration::from_secs(5)).await;
             }
         })
     };

@@ -171,9 +171,15 @@ async fn scene(
     Ok(Json(Scene::new(&e.map(), &e.config().sim)))
 }
 
+/// Real-time ticks whose frames a watcher's stream sends in one write: the
+/// write, not the frame, is what a watcher costs, and the page spaces the
+/// frames out again by their time (at 10 Hz a frame waits up to 200 ms).
+const FRAMES_PER_WRITE: u32 = 2;
+
 /// The episode's frames as server-sent events (`event: frame`, JSON data),
-/// every frame in order, taken at half the real-time control period on the
-/// clock all watchers share ([`HostedEpisode::watch_paced`](crate::host::hosted::HostedEpisode::watch_paced)):
+/// every frame in order, taken every [`FRAMES_PER_WRITE`] real-time control
+/// periods on the clock all watchers share
+/// ([`HostedEpisode::watch_paced`](crate::host::hosted::HostedEpisode::watch_paced)):
 /// the frames of every watched episode go out in one burst, and no tick
 /// wakes a watcher.
 async fn frames(
@@ -183,13 +189,12 @@ async fn frames(
 ) -> Result<Sse<impl tokio_stream::Stream<Item = Result<Event, Infallible>>>, ApiError> {
     authorize(&host, &headers)?;
     let e = host.episode(episode_id(&id)?)?;
-    let period = e.options.control_period / 2;
+    let period = e.options.control_period * FRAMES_PER_WRITE;
     let frames = tokio_stream::StreamExt::map(e.watch_paced(period), |f| {
-        let event = Event::default().event("frame");
-        // Serialized straight into the event's buffer.
-        Ok(event
-            .json_data(ViewFrame::from_frame(&f))
-            .unwrap_or_else(|_| Event::default().event("frame").data("{}")))
+        // Serialized whole first: axum's `json_data` scans every small
+        // write of the serializer for line breaks, several times slower.
+        let json = serde_json::to_string(&ViewFrame::from_frame(&f)).unwrap_or_else(|_| "{}".into());
+        Ok(Event::default().event("frame").data(json))
     });
     Ok(Sse::new(frames))
 }

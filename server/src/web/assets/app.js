@@ -25,6 +25,7 @@ const state = {
   poll: null,
   replay: null,
   playing: null,
+  playout: null, // the live episode's frames waiting to be drawn
   grids: null, // robot id whose grids are shown
 };
 
@@ -91,7 +92,8 @@ function stop() {
   if (state.abort) state.abort.abort();
   if (state.poll) clearInterval(state.poll);
   if (state.playing) clearInterval(state.playing);
-  state.abort = state.poll = state.playing = null;
+  if (state.playout) state.playout.stop();
+  state.abort = state.poll = state.playing = state.playout = null;
   state.replay = null;
   state.grids = null;
   $("grids").hidden = true;
@@ -108,17 +110,50 @@ async function watchEpisode(id) {
     const abort = new AbortController();
     state.abort = abort;
     const response = await api(`/api/episodes/${id}/frames`, { signal: abort.signal });
-    await readEvents(response.body, (frame) => {
+    const playout = framePlayout((frame) => {
       const first = state.frame === null;
       state.frame = frame;
       render();
       if (first && state.openGrids !== undefined) showGrids(state.openGrids);
       else if (state.grids !== null && frame.tick % 5 === 0) showGrids(state.grids);
     });
+    state.playout = playout;
+    await readEvents(response.body, (frame) => playout.push(frame));
   } catch (e) {
     if (e.name !== "AbortError") showError(e.message);
   }
   refreshList();
+}
+
+// The server sends a watcher's frames a few at a time (two per write at
+// 10 Hz); they are drawn spaced by their episode time, so the picture moves
+// at the control rate. A backlog (an episode stepping faster than real time)
+// skips to its newest frames.
+function framePlayout(show) {
+  const queue = [];
+  let timer = null;
+  const next = () => {
+    timer = null;
+    if (queue.length > 3) queue.splice(0, queue.length - 2);
+    const frame = queue.shift();
+    if (frame === undefined) return;
+    show(frame);
+    if (queue.length > 0) {
+      const wait = Math.min(1000, Math.max(0, (queue[0].time - frame.time) * 1000));
+      timer = setTimeout(next, wait);
+    }
+  };
+  return {
+    push(frame) {
+      queue.push(frame);
+      if (timer === null) next();
+    },
+    stop() {
+      if (timer !== null) clearTimeout(timer);
+      timer = null;
+      queue.length = 0;
+    },
+  };
 }
 
 // Server-sent events over a fetch stream: `data:` lines, a blank line ends one.
@@ -360,5 +395,7 @@ if (token) {
     openReplay(async () => (await api(`/api/episodes/${id}/replay`)).text());
   }
 }
-setInterval(refreshList, 2000);
+// Every 5 s: new episodes show within seconds, and 50 open pages list the
+// server 10 times a second, not 25.
+setInterval(refreshList, 5000);
 render();
