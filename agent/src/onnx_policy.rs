@@ -240,12 +240,9 @@ impl OnnxPolicy {
         fill: impl FnOnce(&mut [f32], &mut [f32], &mut [f32]),
     ) -> Result<[Vec<f32>; 3], String> {
         let e = |x: ort::Error| x.to_string();
-        if self.inputs.as_ref().is_none_or(|i| i.batch != batch) {
-            self.inputs = None;
-        }
-        let inputs = match self.inputs.take() {
-            Some(i) => self.inputs.insert(i),
-            None => self.inputs.insert(Inputs::new(batch).map_err(e)?),
+        let inputs = match &mut self.inputs {
+            Some(i) if i.batch == batch => i,
+            slot => slot.insert(Inputs::new(batch).map_err(e)?),
         };
         fill(
             inputs.vector.extract_tensor_mut().1,

@@ -920,7 +920,11 @@ pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBenc
                 .map(|id| host.episode(*id).map_or(0, |e| e.lateness_samples().len()))
                 .collect()
         };
-        let server_cpu_s = || threads_cpu_s("towline-server") + threads_cpu_s(towline_server::web::THREAD_NAME);
+        // (viewer thread, whole server) CPU seconds so far.
+        let cpu_s = || {
+            let web = threads_cpu_s(towline_server::web::THREAD_NAME);
+            (web, web + threads_cpu_s("towline-server"))
+        };
         let (mut cpu_unwatched, mut cpu_watched, mut web_cpu_watched) = (Vec::new(), Vec::new(), Vec::new());
         let (mut late_unwatched, mut late_watched) = (LatenessHistogram::default(), LatenessHistogram::default());
         let (mut machine_unwatched, mut machine_watched) = (LatenessHistogram::default(), LatenessHistogram::default());
@@ -946,16 +950,13 @@ pub fn viewer(episodes: usize, seconds: f32, rounds: usize) -> Result<ViewerBenc
                 tokio::time::sleep(Duration::from_millis(300)).await;
                 let before = samples_so_far(&server.host);
                 let probe = StallProbe::start();
-                let (cpu0, web0, t0) = (
-                    server_cpu_s(),
-                    threads_cpu_s(towline_server::web::THREAD_NAME),
-                    Instant::now(),
-                );
+                let ((web0, cpu0), t0) = (cpu_s(), Instant::now());
                 tokio::time::sleep(Duration::from_secs_f32(seconds)).await;
                 let elapsed = t0.elapsed().as_secs_f64();
-                let cpu = 100.0 * (server_cpu_s() - cpu0) / elapsed;
+                let (web1, cpu1) = cpu_s();
+                let cpu = 100.0 * (cpu1 - cpu0) / elapsed;
                 if watched {
-                    web_cpu_watched.push(100.0 * (threads_cpu_s(towline_server::web::THREAD_NAME) - web0) / elapsed);
+                    web_cpu_watched.push(100.0 * (web1 - web0) / elapsed);
                 }
                 let machine = probe.finish().0;
                 stop.store(true, std::sync::atomic::Ordering::Relaxed);
