@@ -239,7 +239,7 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
     let dir = fresh_dir("train-eval");
     std::fs::write(
         dir.join("tiny.json"),
-        r#"{"envs": 2, "rollout_steps": 10, "chunk_len": 5, "ppo_epochs": 1}"#,
+        r#"{"envs": 2, "rollout_steps": 10, "chunk_len": 5, "ppo_epochs": 1, "force_limit": "traction"}"#,
     )
     .expect("config");
     let out = towline(
@@ -321,11 +321,12 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
     // The same maps: the deterministic baseline scores the same both times.
     assert_eq!(onnx["baseline"], table["baseline"]);
     // Shipping the run writes the model, its table and a card that says
-    // how it was trained and whether it meets the floor.
+    // how it was trained, how it was evaluated (under the physics it
+    // trained in; commands sampled) and whether it meets the floor.
     let out = towline(
         &dir,
         &[
-            "ship", "--run", "run", "--out", "shipped", "--robots", "1", "--maps", "2",
+            "ship", "--run", "run", "--out", "shipped", "--robots", "1", "--maps", "2", "--sample",
         ],
     );
     assert!(out.status.success(), "{:?}", text(&out));
@@ -337,6 +338,12 @@ fn a_trained_checkpoint_is_evaluated_like_the_baseline() {
     assert_eq!(card["evaluation"]["rows"][0]["maps"], 2);
     assert_eq!(card["evaluation"]["baseline"][0]["maps"], 2);
     assert_eq!(card["evaluation"]["paper_success"][0], 0.8098);
+    assert_eq!(card["evaluation"]["force_limit"], "traction");
+    assert_eq!(card["evaluation"]["execution"], "sampled");
+    let shipped_table: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("shipped/table.json")).expect("table")).expect("parse");
+    assert_eq!(shipped_table["sampled"], true);
+    assert_eq!(shipped_table["force_limit"], "traction");
     let rate = card["evaluation"]["rows"][0]["success_rate"].as_f64().expect("rate");
     assert_eq!(card["meets_floor"], rate >= 0.6);
     for f in ["actor.onnx", "table.md", "table.json", "table.png"] {

@@ -47,6 +47,12 @@ pub struct ShipArgs {
     /// settings in the card, for agents to run it with `--shield`.
     #[arg(long)]
     pub shield: bool,
+    /// Evaluate it with commands sampled from its distribution (`towline
+    /// eval --sample`, as the paper executes its policy) instead of its
+    /// mean command; the card says which (`execution`), for agents to run
+    /// it with `--sample-seed`.
+    #[arg(long)]
+    pub sample: bool,
 }
 
 /// The card written next to a shipped policy.
@@ -73,8 +79,11 @@ pub struct Evaluated {
     pub scenario: String,
     /// Seeds of the maps (never used in training).
     pub seeds: String,
-    /// How the robots' force limit applied (`SimParams::force_limit`).
+    /// How the robots' force limit applied (`SimParams::force_limit`): the
+    /// one the run trained under.
     pub force_limit: &'static str,
+    /// How the policy's commands were chosen: `mean` or `sampled`.
+    pub execution: &'static str,
     /// The policy, per team size.
     pub rows: Vec<TableRow>,
     /// The baseline controller on the same maps (behind the same shield).
@@ -105,6 +114,11 @@ pub fn run(args: ShipArgs) -> Result<()> {
     let (Some(config), Some(progress)) = (saved.get("config"), saved.get("progress")) else {
         bail!("{}: no `config` or `progress` field", checkpoint.display());
     };
+    let force_limit = match config.get("force_limit") {
+        None => ForceLimit::default(),
+        Some(v) => serde_json::from_value(v.clone())
+            .with_context(|| format!("{}: config.force_limit", checkpoint.display()))?,
+    };
     let actor = towline_trainer::policy::load_actor(&args.run)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let model = args.out.join("actor.onnx");
@@ -120,8 +134,8 @@ pub fn run(args: ShipArgs) -> Result<()> {
         out: args.out.clone(),
         no_baseline: false,
         decentralized: false,
-        sample: false,
-        force_limit: ForceLimit::default(),
+        sample: args.sample,
+        force_limit,
         shield: args.shield,
     };
     let e = evaluate(&eval_args)?;
@@ -155,6 +169,7 @@ pub fn run(args: ShipArgs) -> Result<()> {
             scenario: "random".into(),
             seeds: format!("{EVAL_SEED_BASE} + i for map i (training seeds are below {EVAL_SEED_BASE})"),
             force_limit: eval_args.force_limit.name(),
+            execution: if args.sample { "sampled" } else { "mean" },
             rows: e.rows,
             baseline: e.baseline.unwrap_or_default(),
             without_shield,
