@@ -39,12 +39,15 @@ pub struct TrainArgs {
     /// --curriculum, whose stages run to their budgets.
     #[arg(long, conflicts_with = "curriculum")]
     pub updates: Option<u64>,
-    /// A team-size curriculum ROBOTS:ENV_STEPS,... run stage by stage in
-    /// --out (stage k starts from stage k−1's actor, distils against every
-    /// earlier stage's); budgets count environment steps (one step of the
-    /// whole team, as the paper); `paper` is
-    /// 1:15000000,2:10000000,3:10000000,4:15000000. A resumed stage takes its
-    /// budget from this line.
+    /// A team-size curriculum ROBOTS:ENV_STEPS[@SCENARIO],... run stage by
+    /// stage in --out (stage k starts from stage k−1's actor, distils
+    /// against every earlier stage's, and with `rehearsal_envs` rehearses
+    /// every earlier stage's team on its scenario); budgets count
+    /// environment steps (one step of the whole team, as the paper); a
+    /// stage without @SCENARIO trains on the config's; `paper` is
+    /// 1:15000000,2:10000000,3:10000000,4:15000000, and may begin a longer
+    /// line (`paper,6:2000000@u-turn`). A resumed stage takes its budget
+    /// from this line.
     #[arg(long)]
     pub curriculum: Option<String>,
 }
@@ -132,26 +135,22 @@ pub fn run(args: TrainArgs) -> Result<()> {
     );
     let robots = config.robots;
     if let Some(spec) = &args.curriculum {
-        let stages = if spec == "paper" {
-            towline_trainer::run::PAPER_STAGES.to_vec()
-        } else {
-            towline_trainer::run::parse_stages(spec).map_err(|e| anyhow::anyhow!(e))?
-        };
+        let stages = towline_trainer::run::parse_stages(spec).map_err(|e| anyhow::anyhow!(e))?;
         let plan: Vec<String> = stages
             .iter()
             .map(|s| {
                 format!(
-                    "{} robot(s) for {} M environment steps ({} M agent-steps)",
+                    "{} robot(s) for {} M environment steps ({} M agent-steps) on {}",
                     s.robots,
                     s.env_steps as f64 / 1e6,
-                    s.agent_steps() as f64 / 1e6
+                    s.agent_steps() as f64 / 1e6,
+                    s.scenario_or(&config)
                 )
             })
             .collect();
         println!(
-            "training the curriculum {} on {} into {} (a finished stage is skipped)",
+            "training the curriculum {} into {} (a finished stage is skipped)",
             plan.join(", then "),
-            config.scenario,
             args.out.display()
         );
         let total: u64 = stages.iter().map(|s| s.agent_steps()).sum();
@@ -177,7 +176,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         })?;
         bar.finish_and_clear();
         for (k, s) in stages.iter().enumerate() {
-            let dir = towline_trainer::run::stage_dir(&args.out, k, *s);
+            let dir = towline_trainer::run::stage_dir(&args.out, k, s);
             let csv = dir.join("progress.csv");
             if csv.exists() && crate::curves::has_updates(&csv)? {
                 crate::curves::write(&csv, &dir.join("curves.png"))?;

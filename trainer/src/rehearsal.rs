@@ -1,9 +1,12 @@
 //! Rehearsal: a curriculum stage keeps practising the smaller team sizes.
 //!
-//! Beside a stage of n robots, `rehearsal_envs` episodes of each team size
-//! 1..n run as their own MAPPO trainers (their own episodes, critic, value
-//! normalizer and optimizer, in `rehearsal-{k}robots/` under the stage's
-//! folder). After each update of the stage, each of them takes the shared
+//! Beside a stage of n robots, `rehearsal_envs` episodes of each rehearsed
+//! team (by default every size 1..n on the stage's scenario; in a
+//! curriculum, every earlier stage's size on that stage's scenario) run as
+//! their own MAPPO trainers (their own episodes, critic, value normalizer
+//! and optimizer, in `rehearsal-{k}robots/` under the stage's folder, or
+//! `rehearsal-{k}robots-{scenario}/` for a scenario other than the
+//! stage's). After each update of the stage, each of them takes the shared
 //! actor, makes one PPO update on its own rollout, and hands the actor back.
 //! Its actor learning rate is the stage's scaled by its share of the
 //! samples, so a rehearsal sample weighs about what a stage sample does.
@@ -20,7 +23,16 @@ use crate::error::TrainError;
 use crate::mappo::{Trainer, UpdateLog};
 use crate::nets::Actor;
 
-/// One smaller team size being rehearsed.
+/// A team a stage rehearses: its size and the scenario of its episodes.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RehearsedTeam {
+    /// Team size.
+    pub robots: usize,
+    /// Scenario name or file.
+    pub scenario: String,
+}
+
+/// One rehearsed team's trainer.
 struct Team {
     dir: PathBuf,
     trainer: Trainer,
@@ -33,19 +45,28 @@ pub struct Rehearsal {
     teams: Vec<Team>,
 }
 
-/// The folder of team size `robots`'s rehearsal inside `stage_dir`.
-pub fn rehearsal_dir(stage_dir: &Path, robots: usize) -> PathBuf {
-    stage_dir.join(format!("rehearsal-{robots}robots"))
+/// The folder of `team`'s rehearsal inside the folder of a stage whose
+/// config is `config`.
+pub fn rehearsal_dir(stage_dir: &Path, config: &PpoConfig, team: &RehearsedTeam) -> PathBuf {
+    let robots = team.robots;
+    if team.scenario == config.scenario {
+        stage_dir.join(format!("rehearsal-{robots}robots"))
+    } else {
+        let name = crate::run::folder_name(&team.scenario);
+        stage_dir.join(format!("rehearsal-{robots}robots-{name}"))
+    }
 }
 
-/// The rehearsal config of team size `robots` for a stage's `config`.
-fn team_config(config: &PpoConfig, robots: usize) -> PpoConfig {
+/// The rehearsal config of `team` for a stage's `config`.
+fn team_config(config: &PpoConfig, team: &RehearsedTeam) -> PpoConfig {
+    let robots = team.robots;
     let share = (config.rehearsal_envs * robots) as f64 / (config.envs * config.robots) as f64;
     PpoConfig {
         robots,
         envs: config.rehearsal_envs,
         actor_lr: config.actor_lr * share,
         seed: config.seed.wrapping_add(7_919 * robots as u64),
+        scenario: team.scenario.clone(),
         total_agent_steps: u64::MAX,
         rehearsal_envs: 0,
         distill_coef: 0.0,
@@ -55,16 +76,18 @@ fn team_config(config: &PpoConfig, robots: usize) -> PpoConfig {
 
 impl Rehearsal {
     /// Starts (or resumes, from each team's checkpoint in `stage_dir`) the
-    /// rehearsal of every team size below the stage's.
-    pub fn start(stage_dir: &Path, config: &PpoConfig, servers: &[ServerSpec]) -> Result<Self, TrainError> {
-        let sizes = if config.rehearsal_envs == 0 {
-            0
-        } else {
-            config.robots - 1
-        };
-        let mut teams = Vec::with_capacity(sizes);
-        for robots in 1..=sizes {
-            let dir = rehearsal_dir(stage_dir, robots);
+    /// rehearsal of `rehearsed` beside a stage whose config is `config`
+    /// (none when its `rehearsal_envs` is 0).
+    pub fn start(
+        stage_dir: &Path,
+        config: &PpoConfig,
+        rehearsed: &[RehearsedTeam],
+        servers: &[ServerSpec],
+    ) -> Result<Self, TrainError> {
+        let rehearsed = if config.rehearsal_envs == 0 { &[][..] } else { rehearsed };
+        let mut teams = Vec::with_capacity(rehearsed.len());
+        for team in rehearsed {
+            let dir = rehearsal_dir(stage_dir, config, team);
             let io = |e: std::io::Error| TrainError::Checkpoint {
                 path: dir.display().to_string(),
                 problem: e.to_string(),
@@ -73,7 +96,7 @@ impl Rehearsal {
             let trainer = if dir.join("checkpoint.json").exists() {
                 Trainer::resume(&dir, servers)?
             } else {
-                Trainer::new(team_config(config, robots), servers)?
+                Trainer::new(team_config(config, team), servers)?
             };
             let csv = crate::progress::open_progress(&dir).map_err(io)?;
             teams.push(Team { dir, trainer, csv });
@@ -129,12 +152,35 @@ mod tests {
             distill_coef: 1.0,
             ..PpoConfig::default()
         };
-        let one = team_config(&stage, 1);
+        let one = team_config(
+            &stage,
+            &RehearsedTeam {
+                robots: 1,
+                scenario: "random".into(),
+            },
+        );
         assert_eq!((one.robots, one.envs, one.rehearsal_envs), (1, 32, 0));
         // 32 one-robot episodes against 64 two-robot ones: a quarter of the samples.
         assert!((one.actor_lr - 2.5e-4).abs() < 1e-12, "{}", one.actor_lr);
         assert_eq!(one.distill_coef, 0.0);
         assert_eq!(one.critic_lr, stage.critic_lr);
         assert_ne!(one.seed, stage.seed);
+        // A team on another scenario than the stage's trains on its own, in
+        // a folder that names it.
+        let uturn_stage = PpoConfig {
+            scenario: "u-turn".into(),
+            ..stage
+        };
+        let random = RehearsedTeam {
+            robots: 1,
+            scenario: "random".into(),
+        };
+        assert_eq!(team_config(&uturn_stage, &random).scenario, "random");
+        let dir = Path::new("s");
+        assert_eq!(
+            rehearsal_dir(dir, &uturn_stage, &random),
+            dir.join("rehearsal-1robots-random")
+        );
+        assert_eq!(rehearsal_dir(dir, &one, &random), dir.join("rehearsal-1robots"));
     }
 }

@@ -17,7 +17,7 @@ use crate::mappo::{Trainer, UpdateLog};
 use crate::nets::Actor;
 use crate::policy::{load_actor, load_checkpoint_tensors};
 use crate::progress::{open_progress, row};
-use crate::rehearsal::Rehearsal;
+use crate::rehearsal::{Rehearsal, RehearsedTeam};
 
 /// Where a stage starts from: the previous stage's actor, and the frozen
 /// actors of every earlier stage to distil against.
@@ -33,6 +33,9 @@ pub struct StageStart {
     /// The agent-step budget that holds even when the stage resumes from a
     /// checkpoint (a curriculum line's budget); `None` keeps the checkpoint's.
     pub budget: Option<u64>,
+    /// The teams rehearsed beside it (with `rehearsal_envs`); `None`: every
+    /// smaller team size on the config's scenario.
+    pub rehearse: Option<Vec<RehearsedTeam>>,
 }
 
 /// Runs (or resumes) training in `dir` until the config's agent-step budget,
@@ -70,7 +73,15 @@ pub fn run(
         t
     };
     let mut csv = open_progress(dir).map_err(io)?;
-    let mut rehearsal = Rehearsal::start(dir, &trainer.config, servers)?;
+    let teams = start.rehearse.unwrap_or_else(|| {
+        (1..trainer.config.robots)
+            .map(|robots| RehearsedTeam {
+                robots,
+                scenario: trainer.config.scenario.clone(),
+            })
+            .collect()
+    });
+    let mut rehearsal = Rehearsal::start(dir, &trainer.config, &teams, servers)?;
     let rehearsal_tags: Vec<String> = rehearsal
         .team_sizes()
         .iter()
@@ -133,14 +144,17 @@ fn save_run(dir: &Path, trainer: &Trainer, rehearsal: &Rehearsal) -> Result<(), 
     })
 }
 
-/// One curriculum stage: a team size and its budget in environment steps
-/// (one step of the whole team, as MAPPO and the paper count them).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// One curriculum stage: a team size, its budget in environment steps (one
+/// step of the whole team, as MAPPO and the paper count them) and the
+/// scenario its episodes are drawn from.
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Stage {
     /// Team size.
     pub robots: usize,
     /// Environment steps of this stage.
     pub env_steps: u64,
+    /// The scenario of its episodes; `None` keeps the config's.
+    pub scenario: Option<String>,
 }
 
 impl Stage {
@@ -149,61 +163,124 @@ impl Stage {
     pub fn agent_steps(&self) -> u64 {
         self.env_steps * self.robots as u64
     }
+
+    /// The scenario it trains on under the base config `base`.
+    pub fn scenario_or<'a>(&'a self, base: &'a PpoConfig) -> &'a str {
+        self.scenario.as_deref().unwrap_or(&base.scenario)
+    }
 }
 
 /// The paper's pipeline: 15 M / 10 M / 10 M / 15 M environment steps for 1–4
-/// robots (15 / 20 / 30 / 60 M agent-steps).
+/// robots (15 / 20 / 30 / 60 M agent-steps), on the config's scenario.
 pub const PAPER_STAGES: [Stage; 4] = [
     Stage {
         robots: 1,
         env_steps: 15_000_000,
+        scenario: None,
     },
     Stage {
         robots: 2,
         env_steps: 10_000_000,
+        scenario: None,
     },
     Stage {
         robots: 3,
         env_steps: 10_000_000,
+        scenario: None,
     },
     Stage {
         robots: 4,
         env_steps: 15_000_000,
+        scenario: None,
     },
 ];
 
-/// Parses `1:15000000,2:10000000,...` (robots:environment steps).
+/// Parses a curriculum line: stages `ROBOTS:ENV_STEPS[@SCENARIO]` separated
+/// by commas, and `paper` for [`PAPER_STAGES`] — e.g.
+/// `paper,6:2_000_000@u-turn,12:1_000_000@u-turn`. A scenario must exist
+/// and hold the stage's team.
 pub fn parse_stages(s: &str) -> Result<Vec<Stage>, String> {
-    s.split(',')
-        .map(|part| {
-            let (r, n) = part
-                .split_once(':')
-                .ok_or(format!("--curriculum: {part:?} is not ROBOTS:ENV_STEPS"))?;
-            let robots = r
-                .trim()
-                .parse()
-                .map_err(|_| format!("--curriculum: {r:?} is not a team size"))?;
-            let env_steps = n
-                .trim()
-                .replace('_', "")
-                .parse()
-                .map_err(|_| format!("--curriculum: {n:?} is not a step count"))?;
-            if !(1..=12).contains(&robots) {
-                return Err(format!("--curriculum: team size {robots} is outside 1..=12"));
+    let mut stages = Vec::new();
+    for part in s.split(',').map(str::trim) {
+        if part == "paper" {
+            stages.extend(PAPER_STAGES);
+            continue;
+        }
+        let (budget, scenario) = match part.split_once('@') {
+            Some((b, name)) => (b, Some(name.trim().to_string())),
+            None => (part, None),
+        };
+        let (r, n) = budget.split_once(':').ok_or(format!(
+            "--curriculum: {part:?} is not ROBOTS:ENV_STEPS[@SCENARIO] or `paper`"
+        ))?;
+        let robots = r
+            .trim()
+            .parse()
+            .map_err(|_| format!("--curriculum: {r:?} is not a team size"))?;
+        let env_steps = n
+            .trim()
+            .replace('_', "")
+            .parse()
+            .map_err(|_| format!("--curriculum: {n:?} is not a step count"))?;
+        if !(1..=12).contains(&robots) {
+            return Err(format!("--curriculum: team size {robots} is outside 1..=12"));
+        }
+        if let Some(name) = &scenario {
+            let found = towline_server::world::scenario::Scenario::resolve(name)
+                .map_err(|e| format!("--curriculum: {part:?}: {e}"))?;
+            if robots > found.max_robots as usize {
+                return Err(format!(
+                    "--curriculum: {part:?}: scenario {name:?} holds at most {} robots",
+                    found.max_robots
+                ));
             }
-            Ok(Stage { robots, env_steps })
-        })
-        .collect()
+        }
+        stages.push(Stage {
+            robots,
+            env_steps,
+            scenario,
+        });
+    }
+    Ok(stages)
 }
 
-/// The folder of stage `k` (0-based) inside a curriculum run.
-pub fn stage_dir(dir: &Path, k: usize, stage: Stage) -> std::path::PathBuf {
-    dir.join(format!("stage{}-{}robots", k + 1, stage.robots))
+/// The folder of stage `k` (0-based) inside a curriculum run:
+/// `stage{k+1}-{robots}robots`, then `-{scenario}` when the stage names one.
+pub fn stage_dir(dir: &Path, k: usize, stage: &Stage) -> std::path::PathBuf {
+    match &stage.scenario {
+        None => dir.join(format!("stage{}-{}robots", k + 1, stage.robots)),
+        Some(name) => dir.join(format!("stage{}-{}robots-{}", k + 1, stage.robots, folder_name(name))),
+    }
 }
 
-/// Runs a curriculum in `dir`: stage k trains on its team size, starting
-/// from stage k−1's final actor with a fresh critic, distilling against the
-/// frozen final actors of every earlier stage. A finished stage leaves a
+/// A scenario's name as a folder-name part (a scenario file's stem).
+pub(crate) fn folder_name(scenario: &str) -> String {
+    Path::new(scenario)
+        .file_stem()
+        .map_or_else(|| scenario.to_string(), |s| s.to_string_lossy().into_owned())
+}
+
+/// The teams a stage rehearses: each earlier stage's team size on its
+/// scenario, once, leaving out the stage's own.
+pub fn rehearsed_teams(base: &PpoConfig, stages: &[Stage], k: usize) -> Vec<RehearsedTeam> {
+    let own = (stages[k].robots, stages[k].scenario_or(base));
+    let mut teams: Vec<RehearsedTeam> = Vec::new();
+    for earlier in &stages[..k] {
+        let team = (earlier.robots, earlier.scenario_or(base));
+        if team != own && !teams.iter().any(|t| (t.robots, t.scenario.as_str()) == team) {
+            teams.push(RehearsedTeam {
+                robots: team.0,
+                scenario: team.1.to_string(),
+            });
+        }
+    }
+    teams
+}
+
+/// Runs a curriculum in `dir`: stage k trains on its team size and
+/// scenario, starting from stage k−1's final actor with a fresh critic,
+/// distilling against the frozen final actors of every earlier stage and
+/// rehearsing every earlier stage's team ([`rehearsed_teams`]). A finished stage leaves a
 /// `done` marker; a rerun resumes at the first unfinished stage. Returns the
 /// stages finished.
 pub fn run_curriculum(
@@ -215,7 +292,7 @@ pub fn run_curriculum(
     mut on_update: impl FnMut(usize, &Trainer, &UpdateLog),
 ) -> Result<usize, TrainError> {
     let mut finished = 0;
-    for (k, &stage) in stages.iter().enumerate() {
+    for (k, stage) in stages.iter().enumerate() {
         let sdir = stage_dir(dir, k, stage);
         if sdir.join("done").exists() {
             finished += 1;
@@ -225,11 +302,11 @@ pub fn run_curriculum(
         // every rollout step.
         let mut teachers = Vec::with_capacity(k);
         if base.distill_coef > 0.0 {
-            for (j, &earlier) in stages[..k].iter().enumerate() {
+            for (j, earlier) in stages[..k].iter().enumerate() {
                 teachers.push(load_actor(&stage_dir(dir, j, earlier))?);
             }
         }
-        let previous = (k > 0).then(|| (stages[k - 1].robots, stage_dir(dir, k - 1, stages[k - 1])));
+        let previous = (k > 0).then(|| (stages[k - 1].robots, stage_dir(dir, k - 1, &stages[k - 1])));
         let init = previous.as_ref().map(|(_, d)| load_actor(d)).transpose()?;
         let critic = match &previous {
             Some((robots, d)) if !base.critic_reset => Some((*robots, load_checkpoint_tensors(d)?)),
@@ -238,6 +315,7 @@ pub fn run_curriculum(
         let config = PpoConfig {
             robots: stage.robots,
             total_agent_steps: stage.agent_steps(),
+            scenario: stage.scenario_or(&base).to_string(),
             ..base.clone()
         };
         let trainer = run(
@@ -251,6 +329,7 @@ pub fn run_curriculum(
                 teachers,
                 critic,
                 budget: Some(stage.agent_steps()),
+                rehearse: Some(rehearsed_teams(&base, stages, k)),
             },
             |t, l| on_update(k, t, l),
         )?;

@@ -199,6 +199,50 @@ fn curriculum_budgets_count_environment_steps() {
         vec![2_000, 3_000]
     );
     assert!(parse_stages("3").unwrap_err().contains("ROBOTS:ENV_STEPS"));
+    // `paper` expands in place; a stage may name its scenario.
+    let twelve = parse_stages("paper, 6:2_000_000@u-turn,12:1000@u-turn").expect("valid");
+    assert_eq!(twelve.len(), 6);
+    assert_eq!(twelve[..4], PAPER_STAGES);
+    assert_eq!((twelve[4].robots, twelve[4].scenario.as_deref()), (6, Some("u-turn")));
+    assert_eq!(twelve[5].agent_steps(), 12_000);
+    // A scenario that does not exist, or that cannot hold the team, is
+    // refused when the line is read, not when its stage starts.
+    assert!(parse_stages("1:10@nowhere").unwrap_err().contains("\"1:10@nowhere\""));
+    assert!(parse_stages("5:10@narrow-gap")
+        .unwrap_err()
+        .contains("holds at most 4 robots"));
+}
+
+#[test]
+fn a_stage_on_its_own_scenario_rehearses_the_earlier_stages_on_theirs() {
+    use std::sync::atomic::AtomicBool;
+    use towline_trainer::run::{parse_stages, rehearsed_teams, run_curriculum, stage_dir};
+    let dir = std::env::temp_dir().join(format!("towline-curriculum-scenario-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let base = PpoConfig {
+        rehearsal_envs: 1,
+        ..tiny(1)
+    };
+    let stages = parse_stages("1:10,2:10@u-turn,3:10@u-turn").expect("valid");
+    let teams: Vec<(usize, String)> = rehearsed_teams(&base, &stages, 2)
+        .into_iter()
+        .map(|t| (t.robots, t.scenario))
+        .collect();
+    assert_eq!(teams, vec![(1, "random".to_string()), (2, "u-turn".to_string())]);
+    let stop = AtomicBool::new(false);
+    let done = run_curriculum(&dir, base, &stages[..2], &[], &stop, |_, _, _| {}).expect("curriculum");
+    assert_eq!(done, 2);
+    let second = stage_dir(&dir, 1, &stages[1]);
+    assert!(second.ends_with("stage2-2robots-u-turn"), "{second:?}");
+    let scenario_of = |d: &std::path::Path| {
+        let text = std::fs::read_to_string(d.join("checkpoint.json")).expect("checkpoint");
+        serde_json::from_str::<serde_json::Value>(&text).expect("json")["config"]["scenario"].clone()
+    };
+    assert_eq!(scenario_of(&second), "u-turn");
+    assert_eq!(scenario_of(&stage_dir(&dir, 0, &stages[0])), "random");
+    // The one-robot stage's team is rehearsed on its own maps.
+    assert_eq!(scenario_of(&second.join("rehearsal-1robots-random")), "random");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -218,6 +262,7 @@ fn a_resumed_stage_takes_its_budget_from_the_curriculum_line() {
     let short = [Stage {
         robots: 1,
         env_steps: 20,
+        scenario: None,
     }];
     let mut steps = Vec::new();
     run_curriculum(&dir, base.clone(), &short, &[], &stop, |_, t, _| {
@@ -227,10 +272,11 @@ fn a_resumed_stage_takes_its_budget_from_the_curriculum_line() {
     assert_eq!(steps, vec![20]);
     // The budget grows: the finished stage's marker goes and the stage resumes
     // from its checkpoint to the longer line's budget.
-    std::fs::remove_file(stage_dir(&dir, 0, short[0]).join("done")).expect("marker");
+    std::fs::remove_file(stage_dir(&dir, 0, &short[0]).join("done")).expect("marker");
     let long = [Stage {
         robots: 1,
         env_steps: 60,
+        scenario: None,
     }];
     run_curriculum(&dir, base, &long, &[], &stop, |_, t, _| {
         steps.push(t.progress.agent_steps)
@@ -250,10 +296,12 @@ fn two_stage_curriculum_starts_from_the_previous_actor_and_distils() {
         Stage {
             robots: 1,
             env_steps: 40,
+            scenario: None,
         },
         Stage {
             robots: 2,
             env_steps: 40,
+            scenario: None,
         },
     ];
     let base = PpoConfig {
@@ -288,7 +336,7 @@ fn two_stage_curriculum_starts_from_the_previous_actor_and_distils() {
         distill[1]
     );
     for (k, s) in stages.iter().enumerate() {
-        assert!(stage_dir(&dir, k, *s).join("done").exists());
+        assert!(stage_dir(&dir, k, s).join("done").exists());
     }
     // Rerunning finds both stages done and trains nothing.
     let again = run_curriculum(&dir, PpoConfig::default(), &stages, &[], &stop, |_, _, _| {
@@ -369,7 +417,6 @@ fn distillation_targets_are_the_teachers_own_outputs_on_every_sample() {
 fn a_stage_with_rehearsal_also_updates_the_shared_actor_on_the_smaller_team_and_resumes_it() {
     use std::sync::atomic::AtomicBool;
     use towline_trainer::policy::load_actor;
-    use towline_trainer::rehearsal::rehearsal_dir;
     use towline_trainer::run::{run, StageStart};
     let root = std::env::temp_dir().join(format!("towline-rehearsal-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
@@ -410,7 +457,7 @@ fn a_stage_with_rehearsal_also_updates_the_shared_actor_on_the_smaller_team_and_
         first_actor_param(&without),
         "the rehearsal updates move the shared actor"
     );
-    let one = rehearsal_dir(&with_dir, 1);
+    let one = with_dir.join("rehearsal-1robots");
     let rows = |dir: &std::path::Path| {
         std::fs::read_to_string(dir.join("progress.csv"))
             .unwrap()
@@ -419,7 +466,7 @@ fn a_stage_with_rehearsal_also_updates_the_shared_actor_on_the_smaller_team_and_
             - 1
     };
     assert_eq!(rows(&one), 2, "one rehearsal update per stage update");
-    assert!(!rehearsal_dir(&without_dir, 1).exists());
+    assert!(!without_dir.join("rehearsal-1robots").exists());
     // The rehearsal's checkpoint holds the same (shared) actor as the stage's.
     let saved = load_actor(&one).expect("rehearsal checkpoint");
     let saved: Vec<f32> = saved.params.vars[0]
