@@ -182,12 +182,13 @@ fn draw_trajectory<DB: DrawingBackend>(
         height_m: map.arena.height,
     };
     draw_map(area, &view, map)?;
-    // The load's trace under everything moving.
+    // The load's trace, through every frame, under everything moving.
     let trace: Vec<(i32, i32)> = frames.iter().map(|f| view.px(f.load.position())).collect();
     area.draw(&PathElement::new(trace, LOAD.mix(0.6).stroke_width(2)))
         .map_err(err)?;
-    let n = frames.len();
-    for (k, f) in frames.iter().enumerate() {
+    let shown = pick_frames(frames, SNAPSHOTS_SHOWN);
+    let n = shown.len();
+    for (k, f) in shown.iter().enumerate() {
         // Earliest frame opaque, later ones fainter (down to 0.25).
         let opacity = if n > 1 {
             1.0 - 0.75 * k as f64 / (n - 1) as f64
@@ -203,7 +204,12 @@ fn draw_trajectory<DB: DrawingBackend>(
     Ok(())
 }
 
-/// Writes a scene (one frame) or a trajectory (several frames overlaid).
+/// How many of a trajectory's frames are drawn as snapshots.
+const SNAPSHOTS_SHOWN: usize = 8;
+
+/// Writes a scene (one frame) or a trajectory: the load's trace through
+/// every frame, and eight of them, evenly spaced from the first to the
+/// last, overlaid (later ones fainter).
 pub fn write_trajectory(path: &Path, map: &MapInstance, frames: &[Snapshot], sim: &SimParams) -> Result<()> {
     write_picture(
         path,
@@ -214,12 +220,12 @@ pub fn write_trajectory(path: &Path, map: &MapInstance, frames: &[Snapshot], sim
 }
 
 /// Picks up to `count` evenly spaced frames, always including the first and last.
-pub fn pick_frames(frames: &[Snapshot], count: usize) -> Vec<Snapshot> {
+fn pick_frames(frames: &[Snapshot], count: usize) -> Vec<&Snapshot> {
     if frames.len() <= count || count < 2 {
-        return frames.to_vec();
+        return frames.iter().collect();
     }
     (0..count)
-        .map(|k| frames[k * (frames.len() - 1) / (count - 1)].clone())
+        .map(|k| &frames[k * (frames.len() - 1) / (count - 1)])
         .collect()
 }
 

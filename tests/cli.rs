@@ -599,6 +599,48 @@ fn eval_runs_the_maps_a_user_picks_by_first_seed_and_randomization() {
 }
 
 #[test]
+fn eval_draws_the_first_failed_maps_as_they_ended() {
+    let dir = fresh_dir("eval-pictures");
+    let run = towline(
+        &dir,
+        &["eval", "--robots", "1", "--maps", "6", "--pictures", "2", "--out", "ev"],
+    );
+    assert!(run.status.success(), "{:?}", text(&run));
+    // The pictures' names are the first two maps episodes.csv says failed,
+    // each with how it ended: the rerun repeats the episode.
+    let expected: Vec<String> = std::fs::read_to_string(dir.join("ev/episodes.csv"))
+        .expect("csv")
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|r| r[4] != "goal")
+        .take(2)
+        .map(|r| format!("1robots-map{}-{}.png", r[2], r[4].replace(':', "-")))
+        .collect();
+    assert_eq!(expected.len(), 2, "the baseline fails at least two of these six maps");
+    let mut drawn: Vec<String> = std::fs::read_dir(dir.join("ev/failures"))
+        .expect("failures folder")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    drawn.sort_by_key(|name| expected.iter().position(|e| e == name));
+    assert_eq!(drawn, expected);
+    let png = std::fs::read(dir.join("ev/failures").join(&expected[0])).expect("png");
+    assert_eq!(&png[1..4], b"PNG");
+    assert!(
+        png.len() > 5_000,
+        "a drawn map, not an empty canvas: {} bytes",
+        png.len()
+    );
+    // The centralized planner is not rerun: refused by name.
+    let run = towline(
+        &dir,
+        &["eval", "--policy", "centralized", "--pictures", "1", "--maps", "1"],
+    );
+    assert_eq!(run.status.code(), Some(1));
+    assert!(text(&run).1.contains("--pictures"), "{:?}", text(&run));
+}
+
+#[test]
 fn a_demo_the_scenario_cannot_host_says_what_is_wrong_in_plain_words() {
     let dir = fresh_dir("demo-too-many");
     let run = towline(

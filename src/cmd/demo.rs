@@ -397,10 +397,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
         let local = Episode::new(rec.header.config.clone())?;
         let mut frames = vec![rec.header.start.clone()];
         frames.extend(rec.ticks.iter().map(|t| t.state.clone()));
-        let picked = picture::pick_frames(&frames, 8);
         for name in ["trajectory.svg", "trajectory.png"] {
             let path = args.out.join(name);
-            picture::write_trajectory(&path, local.map(), &picked, &local.config().sim)?;
+            picture::write_trajectory(&path, local.map(), &frames, &local.config().sim)?;
             println!(
                 "trajectory (overlaid snapshots, later ones fainter): {}",
                 path.display()

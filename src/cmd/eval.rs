@@ -14,6 +14,7 @@ use towline_server::host::hosted::{ClockMode, EpisodeOptions};
 use towline_server::world::metrics::EpisodeMetrics;
 use towline_server::world::params::{ForceLimit, RandomizationParams};
 use towline_server::world::scenario::Scenario;
+use towline_server::world::EndCause;
 use towline_trainer::centralized::{Mppi, MppiConfig};
 use towline_trainer::eval::{self, MapSet, TableRow};
 
@@ -84,6 +85,12 @@ pub struct EvalArgs {
     /// when it would close in on what the robot's own grids show.
     #[arg(long)]
     pub shield: bool,
+    /// Also draw, per team size, the first N maps the policy did not
+    /// finish (`failures/{robots}robots-map{k}-{end}.png` in --out: the
+    /// load's trace and eight snapshots), each rerun in-process from its
+    /// seed, which repeats it (with --decentralized too).
+    #[arg(long, default_value_t = 0)]
+    pub pictures: usize,
 }
 
 /// What an evaluation found.
@@ -128,9 +135,12 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
             (args.shield, "--shield"),
             (args.sample, "--sample"),
             (args.decentralized, "--decentralized"),
+            (args.pictures > 0, "--pictures"),
         ] {
             if set {
-                bail!("{flag}: the centralized planner has no per-robot policy to shield, sample or run as agents");
+                bail!(
+                    "{flag}: the centralized planner has no per-robot policy to shield, sample, run as agents or rerun"
+                );
             }
         }
     } else {
@@ -198,8 +208,10 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
         .map(|set| eval::map_loads(set, args.maps))
         .collect::<Result<Vec<_>, _>>()?;
     // Each table's rows, and its episodes as lines of episodes.csv.
+    // `pictures`: how many failed maps per team size to draw.
     let table_of = |label: &str,
-                    make: &(dyn Fn(u64) -> Box<dyn towline_core::policy::Policy> + Sync)|
+                    make: &(dyn Fn(u64) -> Box<dyn towline_core::policy::Policy> + Sync),
+                    pictures: usize|
      -> Result<(Vec<TableRow>, String)> {
         let (mut rows, mut csv) = (Vec::new(), String::new());
         for (set, loads) in sets.iter().zip(&loads) {
@@ -209,35 +221,36 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
                     .context("progress style")?,
             );
             bar.set_message(format!("{label}, {n} robot(s)"));
+            let shielded = |seed| {
+                let policy = make(seed);
+                if args.shield {
+                    Box::new(Shielded::new(policy, ShieldConfig::default()))
+                } else {
+                    policy
+                }
+            };
             let metrics = if let (Some(config), false) = (&mppi, label == "baseline") {
                 centralized(config, set, args.maps, &|| bar.inc(1))?
             } else if args.decentralized {
                 // The agents run the policy named on the command line.
                 decentralized(args, label == "baseline", set, &exe, &|| bar.inc(1))?
             } else {
-                let shielded = |seed| {
-                    let policy = make(seed);
-                    if args.shield {
-                        Box::new(Shielded::new(policy, ShieldConfig::default()))
-                    } else {
-                        policy
-                    }
-                };
                 eval::evaluate(set, args.maps, args.threads, &shielded, &|| bar.inc(1))?
             };
             bar.finish_and_clear();
+            draw_failures(&args.out.join("failures"), set, &metrics, pictures, &shielded)?;
             csv += &eval::episodes_csv(label, set, &metrics, loads);
             rows.push(TableRow::from_metrics(n, &metrics, loads));
         }
         Ok((rows, csv))
     };
-    let (rows, policy_csv) = table_of(&args.policy, &|seed| make(&learned, seed))?;
+    let (rows, policy_csv) = table_of(&args.policy, &|seed| make(&learned, seed), args.pictures)?;
     let mut episodes_csv = eval::EPISODES_CSV_HEADER.to_string() + &policy_csv;
     // The baseline on the same maps, side by side (unless it is the policy).
     let baseline = if args.policy == "baseline" || args.no_baseline {
         None
     } else {
-        let (rows, csv) = table_of("baseline", &|_| Box::new(Baseline::default()))?;
+        let (rows, csv) = table_of("baseline", &|_| Box::new(Baseline::default()), 0)?;
         episodes_csv += &csv;
         Some(rows)
     };
@@ -384,6 +397,33 @@ pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
         panels[1].series.push(series("baseline", b, |r| r.load_speed.mean));
     }
     crate::curves::write_panels(&args.out.join("table.png"), "robots", &panels)
+}
+
+/// Draws the first `count` maps of `set` whose episode in `metrics` did
+/// not reach the goal into `dir`, each rerun in-process with
+/// `make_policy` and named by the map and how the rerun ended.
+fn draw_failures(
+    dir: &std::path::Path,
+    set: &MapSet,
+    metrics: &[EpisodeMetrics],
+    count: usize,
+    make_policy: &dyn Fn(u64) -> Box<dyn towline_core::policy::Policy>,
+) -> Result<()> {
+    let failed = metrics
+        .iter()
+        .enumerate()
+        .filter(|(_, m)| m.end != Some(EndCause::Goal));
+    for (k, _) in failed.take(count) {
+        let mut episode = towline_server::world::Episode::new(set.config(k))?;
+        let mut frames = Vec::new();
+        let rerun =
+            towline_trainer::decentralized::run_episode(&mut episode, make_policy, |e| frames.push(e.snapshot()))?;
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let end = eval::end_label(&rerun).replace(':', "-");
+        let path = dir.join(format!("{}robots-map{k}-{end}.png", set.robots));
+        crate::picture::write_trajectory(&path, episode.map(), &frames, &episode.config().sim)?;
+    }
+    Ok(())
 }
 
 /// The evaluation maps run as deployed: an embedded server, lockstep, one

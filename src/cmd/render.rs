@@ -31,7 +31,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
         let mut frames = vec![rec.header.start.clone()];
         frames.extend(rec.ticks.iter().map(|t| t.state.clone()));
         let sim = &episode.config().sim;
-        picture::write_trajectory(&args.out, episode.map(), &picture::pick_frames(&frames, 8), sim)?;
+        picture::write_trajectory(&args.out, episode.map(), &frames, sim)?;
         println!("{}", args.out.display());
         return Ok(());
     }

@@ -137,6 +137,7 @@ pub fn run(args: ShipArgs) -> Result<()> {
         sample: args.sample,
         force_limit,
         shield: args.shield,
+        pictures: 0,
     };
     let e = evaluate(&eval_args)?;
     print!("{}", e.markdown);
