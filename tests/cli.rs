@@ -439,6 +439,14 @@ fn a_sampled_demo_repeats_and_is_not_the_mean() {
     assert!(sampled.lines().count() > 2, "the episode ran some ticks");
     assert_eq!(sampled, demo(&["--sample"], "b"), "a sampled demo repeats");
     assert_ne!(sampled, demo(&[], "mean"), "sampled commands are not the mean's");
+    // A policy trained under another robot model runs under it: the
+    // replay's episode config records the force limit.
+    let header = |replay: &str| -> serde_json::Value {
+        let first = replay.lines().next().expect("header line");
+        serde_json::from_str::<serde_json::Value>(first).expect("json")["config"]["sim"]["force_limit"].clone()
+    };
+    assert_eq!(header(&demo(&[], "default-physics")), "body-axes");
+    assert_eq!(header(&demo(&["--force-limit", "traction"], "traction")), "traction");
     // The baseline has no Gaussian to sample.
     let run = towline(
         &dir,

@@ -16,6 +16,7 @@ use towline_proto::v1 as pb;
 use towline_proto::v1::control_client::ControlClient;
 use towline_server::grpc::convert;
 use towline_server::host::replay;
+use towline_server::world::params::ForceLimit;
 use towline_server::world::{Episode, RobotId};
 
 use crate::bench::quantile;
@@ -39,6 +40,11 @@ pub struct DemoArgs {
     /// demo repeats.
     #[arg(long)]
     pub sample: bool,
+    /// How the robots' force limit applies (`body-axes`, `norm` or
+    /// `traction`, as `towline eval --force-limit`): run a policy under the
+    /// physics it trained in (its card's `force_limit`).
+    #[arg(long, default_value = "body-axes")]
+    pub force_limit: ForceLimit,
     /// Run the agents without the safety shield (by default each runs
     /// behind it, `towline agent --shield`, as the shipped policy is meant
     /// to be deployed).
@@ -140,7 +146,8 @@ fn all_agents_gone(agents: &mut [(u32, Child)]) -> Option<String> {
 
 pub fn run(args: DemoArgs) -> Result<()> {
     let schedule = args.events.iter().map(|e| parse_event(e)).collect::<Result<Vec<_>>>()?;
-    let config = args.episode.config()?;
+    let mut config = args.episode.config()?;
+    config.sim.force_limit = args.force_limit;
     let mppi = super::eval::centralized_config(&args.policy)?;
     if mppi.is_some() {
         if args.sample {
@@ -195,6 +202,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 seed: config.seed,
                 clock: clock as i32,
                 randomization: Some(convert::randomization_to_pb(&config.randomization)),
+                force_limit: convert::force_limit_to_pb(config.sim.force_limit) as i32,
                 record: true,
                 ..Default::default()
             })
