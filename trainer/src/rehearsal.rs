@@ -124,9 +124,18 @@ impl Rehearsal {
         Ok(logs)
     }
 
-    /// Team sizes rehearsed, in the order of [`Rehearsal::update`]'s logs.
-    pub fn team_sizes(&self) -> Vec<usize> {
-        self.teams.iter().map(|t| t.trainer.config.robots).collect()
+    /// Each rehearsed team's name, in the order of [`Rehearsal::update`]'s
+    /// logs: its folder's name after `rehearsal-` (`1robots`, or
+    /// `1robots-random` on a scenario other than the stage's), so two teams
+    /// of one size never share a name.
+    pub fn team_names(&self) -> Vec<String> {
+        self.teams
+            .iter()
+            .map(|t| {
+                let folder = t.dir.file_name().unwrap_or_default().to_string_lossy();
+                folder.trim_start_matches("rehearsal-").to_string()
+            })
+            .collect()
     }
 
     /// Checkpoints every team (atomically, as [`Trainer::save`]).

@@ -83,9 +83,9 @@ pub fn run(
     });
     let mut rehearsal = Rehearsal::start(dir, &trainer.config, &teams, servers)?;
     let rehearsal_tags: Vec<String> = rehearsal
-        .team_sizes()
+        .team_names()
         .iter()
-        .map(|k| format!("rehearsal/success_rate_{k}robots"))
+        .map(|name| format!("rehearsal/success_rate_{name}"))
         .collect();
     let mut events = crate::tensorboard::EventWriter::create(dir).map_err(io)?;
     let mut last_save = Instant::now();

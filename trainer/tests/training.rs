@@ -6,6 +6,13 @@ use towline_trainer::config::PpoConfig;
 
 use towline_trainer::mappo::{Trainer, UpdateLog};
 
+/// An empty scratch folder for one test, named after it and this process.
+fn fresh_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("towline-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
 fn tiny(robots: usize) -> PpoConfig {
     PpoConfig {
         robots,
@@ -64,7 +71,7 @@ fn tiny_run_trains_and_resumes_exactly() {
     let after = first_actor_param(&t);
     assert_ne!(before, after, "the actor must learn something");
 
-    let dir = std::env::temp_dir().join(format!("towline-ckpt-{}", std::process::id()));
+    let dir = fresh_dir("ckpt");
     t.save(&dir).expect("save");
     let r = Trainer::resume(&dir, &[]).expect("resume");
     assert_eq!(r.progress, t.progress);
@@ -217,8 +224,7 @@ fn curriculum_budgets_count_environment_steps() {
 fn a_stage_on_its_own_scenario_rehearses_the_earlier_stages_on_theirs() {
     use std::sync::atomic::AtomicBool;
     use towline_trainer::run::{parse_stages, rehearsed_teams, run_curriculum, stage_dir};
-    let dir = std::env::temp_dir().join(format!("towline-curriculum-scenario-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = fresh_dir("curriculum-scenario");
     let base = PpoConfig {
         rehearsal_envs: 1,
         ..tiny(1)
@@ -242,6 +248,22 @@ fn a_stage_on_its_own_scenario_rehearses_the_earlier_stages_on_theirs() {
     assert_eq!(scenario_of(&stage_dir(&dir, 0, &stages[0])), "random");
     // The one-robot stage's team is rehearsed on its own maps.
     assert_eq!(scenario_of(&second.join("rehearsal-1robots-random")), "random");
+    // Its TensorBoard curve is named after the team and its scenario.
+    let events: Vec<u8> = std::fs::read_dir(&second)
+        .expect("stage folder")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("events.out"))
+        })
+        .flat_map(|p| std::fs::read(p).expect("events"))
+        .collect();
+    let tag = b"rehearsal/success_rate_1robots-random";
+    assert!(
+        events.windows(tag.len()).any(|w| w == tag),
+        "no {:?} scalar",
+        std::str::from_utf8(tag)
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -249,8 +271,7 @@ fn a_stage_on_its_own_scenario_rehearses_the_earlier_stages_on_theirs() {
 fn a_resumed_stage_takes_its_budget_from_the_curriculum_line() {
     use std::sync::atomic::AtomicBool;
     use towline_trainer::run::{run_curriculum, stage_dir, Stage};
-    let dir = std::env::temp_dir().join(format!("towline-curriculum-budget-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = fresh_dir("curriculum-budget");
     let base = PpoConfig {
         envs: 2,
         rollout_steps: 10,
@@ -290,8 +311,7 @@ fn a_resumed_stage_takes_its_budget_from_the_curriculum_line() {
 fn two_stage_curriculum_starts_from_the_previous_actor_and_distils() {
     use std::sync::atomic::AtomicBool;
     use towline_trainer::run::{run_curriculum, stage_dir, Stage};
-    let dir = std::env::temp_dir().join(format!("towline-curriculum-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = fresh_dir("curriculum");
     let stages = [
         Stage {
             robots: 1,
@@ -418,8 +438,7 @@ fn a_stage_with_rehearsal_also_updates_the_shared_actor_on_the_smaller_team_and_
     use std::sync::atomic::AtomicBool;
     use towline_trainer::policy::load_actor;
     use towline_trainer::run::{run, StageStart};
-    let root = std::env::temp_dir().join(format!("towline-rehearsal-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
+    let root = fresh_dir("rehearsal");
     let (with_dir, without_dir) = (root.join("with"), root.join("without"));
     let stop = AtomicBool::new(false);
     let rehearsing = PpoConfig {
@@ -585,7 +604,7 @@ fn a_shield_in_the_config_changes_the_commands_sent_and_survives_a_resume() {
     });
     assert!(shielded.is_finite());
     assert_ne!(plain, shielded, "the shield changed what the robots did");
-    let dir = std::env::temp_dir().join(format!("towline-ckpt-shield-{}", std::process::id()));
+    let dir = fresh_dir("ckpt-shield");
     t.save(&dir).expect("save");
     let r = Trainer::resume(&dir, &[]).expect("resume");
     assert_eq!(r.config.shield, Some(shield));
@@ -596,8 +615,7 @@ fn a_shield_in_the_config_changes_the_commands_sent_and_survives_a_resume() {
 fn every_checkpoint_also_exports_the_actor_it_holds() {
     use std::sync::atomic::AtomicBool;
     use towline_trainer::run::{run, StageStart};
-    let dir = std::env::temp_dir().join(format!("towline-export-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = fresh_dir("export");
     let config = PpoConfig {
         checkpoint_minutes: 0.0,
         ..tiny(1)
