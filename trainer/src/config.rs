@@ -197,10 +197,16 @@ pub struct PpoConfig {
     /// ([`crate::nets::squashed_gaussian_log_prob`]) and the distillation
     /// KL that of the Gaussians over the pre-squash values (the squash is a
     /// bijection, so it is the KL of the squashed distributions). The
-    /// entropy bonus stays the Gaussian's. Recorded with the actor (its
+    /// entropy bonus stays the Gaussian's unless `squashed_entropy`. Recorded with the actor (its
     /// checkpoint's config, its ONNX metadata); teachers and a stage's
     /// initial actor must share it. Default `clipped`.
     pub action_distribution: ActionDistribution,
+    /// The entropy bonus of a `tanh_squashed` actor is the entropy of the
+    /// commands it executes ([`crate::nets::squashed_entropy`]) instead of
+    /// its Gaussian's: spread in the pre-squash values that the squash
+    /// folds into the limits no longer pays, and a mean deep in the
+    /// squash's tails loses entropy. `tanh_squashed` only. Default false.
+    pub squashed_entropy: bool,
 }
 
 impl Default for PpoConfig {
@@ -233,6 +239,7 @@ impl Default for PpoConfig {
             actor_lr_warmup: 0,
             target_kl: 0.0,
             clipped_log_prob: false,
+            squashed_entropy: false,
             chunk_len: 10,
             checkpoint_minutes: 10.0,
             distill_coef: 1.0,
@@ -308,6 +315,11 @@ impl PpoConfig {
                     ));
                 }
             }
+        }
+        if self.squashed_entropy && self.action_distribution != ActionDistribution::TanhSquashed {
+            return Err(
+                "squashed_entropy: the entropy of squashed commands needs action_distribution tanh_squashed".into(),
+            );
         }
         if !self.target_kl.is_finite() || self.target_kl < 0.0 {
             return Err(format!("target_kl: {} is not a finite value ≥ 0", self.target_kl));

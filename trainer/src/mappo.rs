@@ -30,7 +30,7 @@ use crate::adam::Adam;
 use crate::config::PpoConfig;
 use crate::env::{BatchEnv, EpisodeRules, ServerSpec};
 use crate::error::TrainError;
-use crate::nets::{gaussian_entropy, gaussian_kl, Actor, Critic};
+use crate::nets::{gaussian_entropy, gaussian_kl, squashed_entropy, Actor, Critic};
 use crate::rollout::{
     action_log_prob, ActionDensity, Collector, PerStep, Rollout, RolloutShape, StepEnd, ACTION, ACTOR_H, CRITIC_H, GRID,
 };
@@ -841,7 +841,12 @@ impl LossContext<'_> {
         let surr1 = (&ratio * &a_t)?;
         let surr2 = (ratio.clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef)? * &a_t)?;
         let pg = surr1.minimum(&surr2)?.neg()?.mean_all()?;
-        let entropy = gaussian_entropy(&std_t)?.mean_all()?;
+        let entropy = if c.squashed_entropy {
+            squashed_entropy(&x.actions, &mean_t, &std_t, &ACTION_LOW, &ACTION_HIGH)?
+        } else {
+            gaussian_entropy(&std_t)?
+        }
+        .mean_all()?;
         let approx_kl = ((&ratio - 1.0)? - &log_ratio)?.mean_all()?;
         // Distillation: KL(teacher ‖ student), teachers frozen.
         let mut distills = Vec::with_capacity(teacher_in.len());
@@ -1097,6 +1102,19 @@ mod tests {
         }
         let parsed: PpoConfig = serde_json::from_str(r#"{"action_distribution": "tanh_squashed"}"#).unwrap();
         assert_eq!(parsed.action_distribution, ActionDistribution::TanhSquashed);
+        // The squashed commands' entropy exists only for squashed commands.
+        let squashed_bonus = PpoConfig {
+            squashed_entropy: true,
+            ..squashed.clone()
+        };
+        assert_eq!(squashed_bonus.validate(), Ok(()));
+        let e = PpoConfig {
+            squashed_entropy: true,
+            ..PpoConfig::default()
+        }
+        .validate()
+        .unwrap_err();
+        assert!(e.starts_with("squashed_entropy:"), "{e}");
     }
 
     #[test]

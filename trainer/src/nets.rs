@@ -599,14 +599,35 @@ pub fn squashed_gaussian_log_prob(
     low: &[f32],
     high: &[f32],
 ) -> Result<Tensor> {
+    (gaussian_log_density(u, mean, std)? - squash_log_det(u, low, high)?)?.sum(D::Minus1)
+}
+
+/// The squash's log-determinant per dimension at pre-action values `u`,
+/// log((high − low)/2 · (1 − tanh²(u))), in the stable form
+/// log(1 − tanh²(u)) = 2·(ln 2 − u − softplus(−2u)).
+fn squash_log_det(u: &Tensor, low: &[f32], high: &[f32]) -> Result<Tensor> {
     let half_width: Vec<f32> = low.iter().zip(high).map(|(l, h)| ((h - l) * 0.5).ln()).collect();
     let log_half_width = Tensor::new(half_width.as_slice(), u.device())?.broadcast_as(u.shape())?;
     let minus_2u = u.affine(-2.0, 0.0)?;
     // softplus(x) = max(x, 0) + ln(1 + e^(−|x|)).
     let softplus = (minus_2u.relu()? + minus_2u.abs()?.neg()?.exp()?.affine(1.0, 1.0)?.log()?)?;
     let log_one_minus_tanh2 = (u + softplus)?.affine(-2.0, 2.0 * std::f64::consts::LN_2)?;
-    let log_det = (log_one_minus_tanh2 + log_half_width)?;
-    (gaussian_log_density(u, mean, std)? - log_det)?.sum(D::Minus1)
+    log_one_minus_tanh2 + log_half_width
+}
+
+/// Entropy of the commands a tanh-squashed Gaussian executes, one
+/// estimate per row of pre-action samples `u` (summed over the last dim):
+/// the Gaussian's entropy plus the squash's log-determinant at the sample,
+/// H(a) = H(u) + E[log |det ∂a/∂u|]. The sample is reparameterized as
+/// `mean + std·ε` with ε = (u − mean)/std held fixed, so the estimate's
+/// gradient reaches the mean and the std: a mean pushed into the squash's
+/// flat tails, or a std that spreads the samples into them, loses entropy,
+/// where the Gaussian's entropy alone pays for any spread in `u`. Averaged
+/// over samples from the policy itself it is −E[log π(a)].
+pub fn squashed_entropy(u: &Tensor, mean: &Tensor, std: &Tensor, low: &[f32], high: &[f32]) -> Result<Tensor> {
+    let eps = ((u - mean)? / std)?.detach();
+    let resampled = (mean + (std * eps)?)?;
+    gaussian_entropy(std)? + squash_log_det(&resampled, low, high)?.sum(D::Minus1)?
 }
 
 /// Log-probability of the command `x` really sent under a diagonal Gaussian
@@ -807,6 +828,48 @@ mod tests {
             }
         }
         assert!((mass - 1.0).abs() < 0.03, "the density integrates to {mass}");
+        Ok(())
+    }
+
+    #[test]
+    fn squashed_entropy_is_the_executed_commands_entropy_and_pulls_out_of_the_tails() -> Result<()> {
+        let dev = Device::Cpu;
+        let (low, high) = ([-0.5f32], [1.0f32]);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+        let n = 200_000;
+        // (entropy estimate, −E[log π(a)], d/dmean, d/dstd) over n samples of N(mean, std²).
+        let mut estimate = |mean: f32, std: f32| -> Result<(f32, f32, f32, f32)> {
+            let noise: Vec<f32> = (0..n).map(|_| rng.sample::<f32, _>(StandardNormal)).collect();
+            let u: Vec<f32> = noise.iter().map(|e| mean + std * e).collect();
+            let u = Tensor::from_vec(u, (n, 1), &dev)?;
+            let m = candle_core::Var::new(&[[mean]], &dev)?;
+            let s = candle_core::Var::new(&[[std]], &dev)?;
+            let (mb, sb) = (m.broadcast_as((n, 1))?, s.broadcast_as((n, 1))?);
+            let h = squashed_entropy(&u, &mb, &sb, &low, &high)?.mean_all()?;
+            let neg_log_p = squashed_gaussian_log_prob(&u, &mb, &sb, &low, &high)?
+                .neg()?
+                .mean_all()?;
+            let grads = h.backward()?;
+            let grad = |v: &candle_core::Var| -> Result<f32> {
+                Ok(grads.get(v).expect("a gradient").flatten_all()?.to_vec1::<f32>()?[0])
+            };
+            Ok((h.to_scalar()?, neg_log_p.to_scalar()?, grad(&m)?, grad(&s)?))
+        };
+        // Inside the limits the estimate is −E[log π(a)] of the commands.
+        let (h, neg_log_p, _, _) = estimate(0.8, 0.7)?;
+        assert!(
+            (h - neg_log_p).abs() < 0.01,
+            "entropy {h} against −E[log π] {neg_log_p}"
+        );
+        // A mean deep in the upper tail: far less entropy than the
+        // Gaussian's (1.419 + ln 0.5 = 0.726), and the bonus pulls the mean back.
+        let (h, _, d_mean, _) = estimate(3.0, 0.5)?;
+        assert!(h < -2.0, "entropy in the tail {h}");
+        assert!(d_mean < -1.0, "d/dmean {d_mean}");
+        // A std spreading the samples into both tails: the bonus narrows it,
+        // where the Gaussian's entropy alone (d/dstd = 1/std = 0.5) widens it.
+        let (_, _, _, d_std) = estimate(0.0, 2.0)?;
+        assert!(d_std < 0.0, "d/dstd {d_std}");
         Ok(())
     }
 

@@ -579,6 +579,35 @@ fn with_clipped_log_probs_the_actor_learns_with_finite_losses_and_a_small_first_
 }
 
 #[test]
+fn the_squashed_entropy_bonus_is_the_commands_entropy_and_the_actor_learns_with_it() {
+    use towline_core::policy::ActionDistribution;
+    let first_update = |squashed_entropy: bool| {
+        let mut t = Trainer::new(
+            PpoConfig {
+                action_distribution: ActionDistribution::TanhSquashed,
+                squashed_entropy,
+                ..tiny(2)
+            },
+            &[],
+        )
+        .expect("trainer");
+        let before = first_actor_param(&t);
+        let log = t.iterate().expect("iterate");
+        assert_sane_losses(&log);
+        assert_ne!(first_actor_param(&t), before, "the actor must learn something");
+        log.entropy
+    };
+    let (gaussian, commands) = (first_update(false), first_update(true));
+    // The squash scales each dimension by its half-width (0.75, 1, 1 for
+    // forward, lateral, yaw) times 1 − tanh²(u) < 1: below the Gaussian's
+    // entropy by more than ln(1 / 0.75) = 0.29.
+    assert!(
+        commands < gaussian - 0.29,
+        "the commands' entropy {commands} against the Gaussian's {gaussian}"
+    );
+}
+
+#[test]
 fn a_shield_in_the_config_changes_the_commands_sent_and_survives_a_resume() {
     use towline_agent::shield::ShieldConfig;
     // The first rollout runs before any learning: with one seed its mean
