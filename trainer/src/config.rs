@@ -197,9 +197,10 @@ pub struct PpoConfig {
     /// ([`crate::nets::squashed_gaussian_log_prob`]) and the distillation
     /// KL that of the Gaussians over the pre-squash values (the squash is a
     /// bijection, so it is the KL of the squashed distributions). The
-    /// entropy bonus stays the Gaussian's unless `squashed_entropy`. Recorded with the actor (its
-    /// checkpoint's config, its ONNX metadata); teachers and a stage's
-    /// initial actor must share it. Default `clipped`.
+    /// entropy bonus stays the Gaussian's unless `squashed_entropy`.
+    /// Recorded with the actor (its checkpoint's config, its ONNX
+    /// metadata); teachers and a stage's initial actor must share it.
+    /// Default `clipped`.
     pub action_distribution: ActionDistribution,
     /// The entropy bonus of a `tanh_squashed` actor is the entropy of the
     /// commands it executes ([`crate::nets::squashed_entropy`]) instead of

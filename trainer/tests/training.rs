@@ -563,39 +563,34 @@ fn a_kl_early_stop_ends_the_actors_steps_once_a_minibatch_passes_the_target() {
 
 #[test]
 fn with_clipped_log_probs_the_actor_learns_with_finite_losses_and_a_small_first_kl() {
-    let mut t = Trainer::new(
-        PpoConfig {
-            clipped_log_prob: true,
-            ..tiny(2)
-        },
-        &[],
-    )
-    .expect("trainer");
+    let log = first_update_learns(PpoConfig {
+        clipped_log_prob: true,
+        ..tiny(2)
+    });
+    assert_eq!(log.actor_steps, 4);
+}
+
+/// A fresh trainer's first update under `config`: its losses are finite
+/// and the actor's weights move.
+fn first_update_learns(config: PpoConfig) -> UpdateLog {
+    let mut t = Trainer::new(config, &[]).expect("trainer");
     let before = first_actor_param(&t);
     let log = t.iterate().expect("iterate");
     assert_sane_losses(&log);
-    assert_eq!(log.actor_steps, 4);
     assert_ne!(first_actor_param(&t), before, "the actor must learn something");
+    log
 }
 
 #[test]
 fn the_squashed_entropy_bonus_is_the_commands_entropy_and_the_actor_learns_with_it() {
     use towline_core::policy::ActionDistribution;
     let first_update = |squashed_entropy: bool| {
-        let mut t = Trainer::new(
-            PpoConfig {
-                action_distribution: ActionDistribution::TanhSquashed,
-                squashed_entropy,
-                ..tiny(2)
-            },
-            &[],
-        )
-        .expect("trainer");
-        let before = first_actor_param(&t);
-        let log = t.iterate().expect("iterate");
-        assert_sane_losses(&log);
-        assert_ne!(first_actor_param(&t), before, "the actor must learn something");
-        log.entropy
+        first_update_learns(PpoConfig {
+            action_distribution: ActionDistribution::TanhSquashed,
+            squashed_entropy,
+            ..tiny(2)
+        })
+        .entropy
     };
     let (gaussian, commands) = (first_update(false), first_update(true));
     // The squash scales each dimension by its half-width (0.75, 1, 1 for
