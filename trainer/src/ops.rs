@@ -339,19 +339,21 @@ mod tests {
     #[test]
     fn add_bias_relu_equals_relu_of_add_bias_in_value_and_both_gradients() -> Result<()> {
         let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (41, 5), &dev)?)?;
-        let b = Var::from_tensor(&Tensor::randn(0f32, 1.0, 5, &dev)?)?;
+        // Fixed inputs, so the share of outputs cut is the same on every run.
+        let wave: Vec<f32> = (0..41 * 5).map(|k| (k as f32 * 1.7 + 0.3).sin() * 1.5).collect();
+        let x = Var::from_tensor(&Tensor::from_vec(wave, (41, 5), &dev)?)?;
+        let b = Var::from_tensor(&Tensor::new(&[-0.4f32, -0.2, 0.05, 0.2, 0.4], &dev)?)?;
         let probe = Tensor::randn(0f32, 1.0, (41, 5), &dev)?;
         let fused = add_bias_relu(x.as_tensor(), b.as_tensor())?;
         let reference = add_bias(x.as_tensor(), b.as_tensor())?.relu()?;
         assert_eq!(max_diff(&fused, &reference), 0.0);
-        // About half the outputs are cut: the gradients must differ from none.
+        // 99 of the 205 outputs are cut: the gradients must differ from none.
         let cut = fused
             .eq(0f32)?
             .to_dtype(candle_core::DType::F32)?
             .sum_all()?
             .to_scalar::<f32>()?;
-        assert!((60.0..150.0).contains(&cut), "{cut} of 205 cut");
+        assert_eq!(cut, 99.0, "{cut} of 205 cut");
         let gf = (&fused * &probe)?.sum_all()?.backward()?;
         let gr = (&reference * &probe)?.sum_all()?.backward()?;
         for v in [&x, &b] {
