@@ -82,7 +82,8 @@ pub struct UpdateLog {
     /// (every dimension of every agent-step) at an action limit: outside
     /// it when clipped, squashed to within 1 % of it when squashed.
     pub mean_out_of_bounds: f32,
-    /// charts/sps: agent-steps per second of wall time.
+    /// charts/sps: agent-steps per second of wall time (in a curriculum
+    /// stage, of the stage's whole cycle, its rehearsals' updates included).
     pub sps: f32,
     /// Seconds the rollout learned on took to collect (with `overlap`, on
     /// its own thread during the previous update).

@@ -94,8 +94,11 @@ pub fn run(
         && max_updates.is_none_or(|m| done < m)
         && !stop.load(Ordering::SeqCst)
     {
-        let log = trainer.iterate()?;
+        let (cycle, steps_before) = (Instant::now(), trainer.progress.agent_steps);
+        let mut log = trainer.iterate()?;
         let rehearsed = rehearsal.update(&trainer.actor)?;
+        // The stage's throughput over its whole cycle, its rehearsals' updates included.
+        log.sps = (log.agent_steps - steps_before) as f32 / cycle.elapsed().as_secs_f32();
         writeln!(csv, "{}", row(&log)).map_err(io)?;
         csv.flush().map_err(io)?;
         let scalars = [

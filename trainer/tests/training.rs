@@ -485,6 +485,25 @@ fn a_stage_with_rehearsal_also_updates_the_shared_actor_on_the_smaller_team_and_
             - 1
     };
     assert_eq!(rows(&one), 2, "one rehearsal update per stage update");
+    // The stage's agent-steps/s counts its whole cycle: no more than its
+    // 40 steps over its own learning and the rehearsal's, done in turn
+    // (each time printed to the millisecond, sps to 0.1).
+    let column = |dir: &std::path::Path, name: &str| -> Vec<f64> {
+        let text = std::fs::read_to_string(dir.join("progress.csv")).unwrap();
+        let at = text.lines().next().unwrap().split(',').position(|c| c == name).unwrap();
+        text.lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(at).unwrap().parse().unwrap())
+            .collect()
+    };
+    let (sps, learn) = (column(&with_dir, "charts/sps"), column(&with_dir, "time/learn_s"));
+    for (i, (s, rehearsed)) in sps.iter().zip(column(&one, "time/learn_s")).enumerate() {
+        let serial = learn[i] + rehearsed - 0.001;
+        assert!(
+            serial > 0.0 && *s <= 40.0 / serial + 0.05,
+            "update {i}: {s} sps over {serial} s of learning"
+        );
+    }
     assert!(!without_dir.join("rehearsal-1robots").exists());
     // The rehearsal's checkpoint holds the same (shared) actor as the stage's.
     let saved = load_actor(&one).expect("rehearsal checkpoint");
