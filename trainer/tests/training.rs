@@ -477,17 +477,7 @@ fn a_stage_with_rehearsal_also_updates_the_shared_actor_on_the_smaller_team_and_
         "the rehearsal updates move the shared actor"
     );
     let one = with_dir.join("rehearsal-1robots");
-    let rows = |dir: &std::path::Path| {
-        std::fs::read_to_string(dir.join("progress.csv"))
-            .unwrap()
-            .lines()
-            .count()
-            - 1
-    };
-    assert_eq!(rows(&one), 2, "one rehearsal update per stage update");
-    // The stage's agent-steps/s counts its whole cycle: no more than its
-    // 40 steps over its own learning and the rehearsal's, done in turn
-    // (each time printed to the millisecond, sps to 0.1).
+    // One column of a run's progress.csv, a value per update.
     let column = |dir: &std::path::Path, name: &str| -> Vec<f64> {
         let text = std::fs::read_to_string(dir.join("progress.csv")).unwrap();
         let at = text.lines().next().unwrap().split(',').position(|c| c == name).unwrap();
@@ -496,6 +486,11 @@ fn a_stage_with_rehearsal_also_updates_the_shared_actor_on_the_smaller_team_and_
             .map(|l| l.split(',').nth(at).unwrap().parse().unwrap())
             .collect()
     };
+    let rows = |dir: &std::path::Path| column(dir, "update").len();
+    assert_eq!(rows(&one), 2, "one rehearsal update per stage update");
+    // The stage's agent-steps/s counts its whole cycle: no more than its
+    // 40 steps over its own learning and the rehearsal's, done in turn
+    // (each time printed to the millisecond, sps to 0.1).
     let (sps, learn) = (column(&with_dir, "charts/sps"), column(&with_dir, "time/learn_s"));
     for (i, (s, rehearsed)) in sps.iter().zip(column(&one, "time/learn_s")).enumerate() {
         let serial = learn[i] + rehearsed - 0.001;
