@@ -42,6 +42,8 @@ enum Command {
     Curves(cmd::train::CurvesArgs),
     /// Evaluate a policy on unseen random maps (the paper's Table I).
     Eval(cmd::eval::EvalArgs),
+    /// Compare two evaluations paired on the same maps: B − A per team size with its 95 % interval.
+    Compare(cmd::compare::CompareArgs),
     /// Ship a training run's actor: ONNX file, evaluation table and JSON card.
     Ship(cmd::ship::ShipArgs),
     /// Benchmarks of the hot paths.
@@ -63,6 +65,7 @@ fn main() -> ExitCode {
         Command::Replay(args) => cmd::replay::run(args),
         Command::Render(args) => cmd::render::run(args),
         Command::Eval(args) => cmd::eval::run(args),
+        Command::Compare(args) => cmd::compare::run(args),
         Command::Ship(args) => cmd::ship::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Curves(args) => cmd::train::curves(args),

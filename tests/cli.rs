@@ -753,3 +753,91 @@ fn the_centralized_planner_is_evaluated_on_the_same_maps_and_refuses_what_it_can
     assert_eq!(run.status.code(), Some(1));
     assert!(text(&run).1.contains("samples: must be positive"), "{:?}", text(&run));
 }
+
+#[test]
+fn compare_pairs_two_evaluations_on_their_maps_and_refuses_disjoint_ones() {
+    let dir = fresh_dir("compare");
+    let eval = |out: &str, first_seed: &str| {
+        let args = [
+            "eval",
+            "--policy",
+            STAGE1_ACTOR,
+            "--robots",
+            "1,2",
+            "--maps",
+            "6",
+            "--first-seed",
+            first_seed,
+            "--out",
+            out,
+        ];
+        let run = towline(&dir, &args);
+        assert!(run.status.success(), "{:?}", text(&run));
+    };
+    eval("ev", "1000");
+    // The shipped stage-1 actor (B) against the baseline (A) of the same table.
+    let run = towline(
+        &dir,
+        &[
+            "compare",
+            "ev",
+            "ev/episodes.csv",
+            "--policy-a",
+            "baseline",
+            "--out",
+            "cmp",
+        ],
+    );
+    assert!(run.status.success(), "{:?}", text(&run));
+    let csv = std::fs::read_to_string(dir.join("ev/episodes.csv")).expect("csv");
+    // Goal or not per (policy is baseline, robots, seed), counted here from the CSV itself.
+    let mut goal = std::collections::BTreeMap::new();
+    for l in csv.lines().skip(1) {
+        let f: Vec<&str> = l.split(',').collect();
+        goal.insert((f[0] == "baseline", f[1].to_string(), f[3].to_string()), f[4] == "goal");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("cmp/compare.json")).expect("json")).expect("parse");
+    assert_eq!(json["a"]["policy"], "baseline");
+    assert_eq!(json["b"]["policy"], STAGE1_ACTOR);
+    for (k, robots) in ["1", "2"].iter().enumerate() {
+        let row = &json["rows"][k];
+        let count = |a: bool, b: bool| {
+            (1000..1006)
+                .filter(|s| {
+                    let g = |baseline| goal[&(baseline, robots.to_string(), s.to_string())];
+                    (g(true), g(false)) == (a, b)
+                })
+                .count()
+        };
+        assert_eq!(row["robots"], robots.parse::<u64>().expect("n"));
+        assert_eq!(row["maps"], 6);
+        assert_eq!(row["only_a"], count(true, false), "{row}");
+        assert_eq!(row["only_b"], count(false, true), "{row}");
+        let diff = (count(false, true) as f64 - count(true, false) as f64) / 6.0;
+        assert!((row["difference"].as_f64().expect("d") - diff).abs() < 1e-9, "{row}");
+    }
+    assert!(
+        text(&run).0.contains("| robots | maps | A | B | only A | only B |"),
+        "{:?}",
+        text(&run)
+    );
+    assert!(dir.join("cmp/compare.png").exists() && dir.join("cmp/compare.md").exists());
+    // Maps no earlier table ran pair with nothing: an error, not an empty table.
+    eval("elsewhere", "5000");
+    let run = towline(&dir, &["compare", "ev", "elsewhere"]);
+    assert_eq!(run.status.code(), Some(1));
+    assert!(text(&run).1.contains("no map in common"), "{:?}", text(&run));
+    // A label the file lacks is named, with the labels it has.
+    let run = towline(&dir, &["compare", "ev", "ev", "--policy-b", "nobody"]);
+    assert_eq!(run.status.code(), Some(1));
+    let stderr = text(&run).1;
+    assert!(stderr.contains("\"nobody\"") && stderr.contains("baseline"), "{stderr}");
+    let run = towline(&dir, &["compare", "ev", "missing"]);
+    assert_eq!(run.status.code(), Some(1));
+    assert!(
+        text(&run).1.contains("evaluation B: reading missing"),
+        "{:?}",
+        text(&run)
+    );
+}

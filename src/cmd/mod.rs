@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod centralized_seats;
 pub mod chaos;
+pub mod compare;
 pub mod demo;
 pub mod embedded;
 pub mod eval;
