@@ -509,6 +509,45 @@ fn decentralized_eval_gives_the_in_process_table() {
         episodes("local"),
         "sampling changes what the robots do"
     );
+    // A temperature widens the draws: the agents given it repeat the
+    // in-process episodes, which are neither temperature 1's nor the mean's.
+    let hot = table(&["--sample", "--sample-temperature", "2", "--no-baseline"], "hot");
+    let hot_deployed = table(
+        &[
+            "--sample",
+            "--sample-temperature",
+            "2",
+            "--no-baseline",
+            "--decentralized",
+        ],
+        "hot-deployed",
+    );
+    assert_eq!(hot["rows"], hot_deployed["rows"]);
+    assert_eq!(episodes("hot"), episodes("hot-deployed"));
+    assert_eq!(hot["sample_temperature"], 2.0);
+    assert_eq!(sampled["sample_temperature"], 1.0);
+    assert_ne!(
+        episodes("hot"),
+        episodes("sampled"),
+        "twice the std changes the commands"
+    );
+    assert!(std::fs::read_to_string(dir.join("hot/table.md"))
+        .expect("md")
+        .contains("every std × 2"));
+    for bad in [
+        &["--sample-temperature", "2"][..],
+        &["--sample", "--sample-temperature", "0"],
+    ] {
+        let mut args = vec!["eval", "--policy", policy, "--maps", "1"];
+        args.extend_from_slice(bad);
+        let run = towline(&dir, &args);
+        assert_eq!(run.status.code(), Some(1), "{bad:?}");
+        assert!(
+            text(&run).1.contains("--sample-temperature"),
+            "{bad:?}: {:?}",
+            text(&run)
+        );
+    }
     // Behind the safety shield (the shipped deployment form), policy and
     // baseline alike: agent processes run with `--shield` and repeat the
     // in-process episodes; the table names the shield and its settings.

@@ -791,6 +791,14 @@ fn agent_errors_exit_non_zero_with_a_clear_message() {
     // The baseline is deterministic: a sample seed for it is a mistake.
     let err = failure("http://127.0.0.1:9", "x", &["--sample-seed", "3"]);
     assert!(err.contains("--sample-seed"), "{err}");
+    // A temperature scales sampled draws: without a seed, or at zero, it is a mistake.
+    for extra in [
+        &["--sample-temperature", "2"][..],
+        &["--sample-seed", "3", "--sample-temperature", "0"],
+    ] {
+        let err = failure("http://127.0.0.1:9", "x", extra);
+        assert!(err.contains("--sample-temperature"), "{extra:?}: {err}");
+    }
 }
 
 #[test]

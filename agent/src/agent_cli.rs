@@ -36,6 +36,10 @@ pub struct AgentArgs {
     /// each robot's); without it the command is the Gaussian's mean.
     #[arg(long)]
     pub sample_seed: Option<u64>,
+    /// With `--sample-seed`, every std of the Gaussian times this before
+    /// drawing (`towline eval --sample-temperature` passes its own).
+    #[arg(long, default_value_t = 1.0)]
+    pub sample_temperature: f32,
     /// Pass every command through the safety shield (`shield` module: the
     /// command scaled down or turned aside when it would close in on what
     /// the robot's own grids show), with its default settings.
@@ -45,6 +49,11 @@ pub struct AgentArgs {
 
 /// Runs one agent until its episode ends. Prints how it ended.
 pub fn run(args: AgentArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let t = args.sample_temperature;
+    if !(t.is_finite() && t > 0.0) || (t != 1.0 && args.sample_seed.is_none()) {
+        return Err(format!("--sample-temperature: {t} needs --sample-seed and a positive factor on the std").into());
+    }
+    let sampler = args.sample_seed.map(|s| ActionSampler::new(s).with_temperature(t));
     let mut policy: Box<dyn Policy> = match args.policy.as_str() {
         "baseline" if args.sample_seed.is_some() => {
             return Err("--sample-seed: the baseline controller is deterministic; it takes no seed".into())
@@ -53,7 +62,7 @@ pub fn run(args: AgentArgs) -> Result<(), Box<dyn std::error::Error + Send + Syn
         file if file.ends_with(".onnx") => Box::new(
             crate::onnx_policy::OnnxPolicy::load(std::path::Path::new(file))
                 .map_err(|e| format!("--policy: {e}"))?
-                .sampled(args.sample_seed.map(ActionSampler::new)),
+                .sampled(sampler),
         ),
         other => return Err(format!("--policy: unknown policy {other:?}; use baseline or FILE.onnx").into()),
     };

@@ -128,9 +128,11 @@ impl ActionDistribution {
 /// Draws a learned policy's commands from its Gaussian, as the paper
 /// executes its policy: each pre-action component from N(mean, std²), then
 /// the actor's [`ActionDistribution`]. Seeded, so that an evaluation repeats.
+/// A temperature other than 1 scales every std (0.5 draws half as wide).
 #[derive(Clone, Debug)]
 pub struct ActionSampler {
     rng: WorldRng,
+    temperature: f32,
 }
 
 impl ActionSampler {
@@ -138,7 +140,15 @@ impl ActionSampler {
     pub fn new(seed: u64) -> Self {
         Self {
             rng: WorldRng::seed_from_u64(seed),
+            temperature: 1.0,
         }
+    }
+
+    /// The same sampler drawing with every std scaled by `temperature`
+    /// (1: the policy's own distribution).
+    pub fn with_temperature(mut self, temperature: f32) -> Self {
+        self.temperature = temperature;
+        self
     }
 
     /// The seed of `robot`'s samples in the episode of `episode_seed`: what
@@ -158,7 +168,7 @@ impl ActionSampler {
     pub fn command(&mut self, distribution: ActionDistribution, mean: &[f32], std: &[f32]) -> Twist {
         let u: [f32; 3] = std::array::from_fn(|k| {
             let e: f32 = StandardNormal.sample(&mut self.rng);
-            mean[k] + std[k] * e
+            mean[k] + self.temperature * std[k] * e
         });
         distribution.command(&u)
     }
@@ -205,6 +215,32 @@ mod tests {
             choose_command(None, ActionDistribution::Clipped, &mean, &std),
             action_to_twist(&mean)
         );
+    }
+
+    #[test]
+    fn a_temperature_scales_each_draw_about_the_mean() {
+        let (mean, std) = ([0.2f32, 0.0, -0.3], [0.05f32, 0.1, 0.1]);
+        let draws = |t: f32| {
+            let mut s = ActionSampler::new(3).with_temperature(t);
+            (0..200)
+                .map(|_| s.command(ActionDistribution::Clipped, &mean, &std))
+                .collect::<Vec<_>>()
+        };
+        let (one, two) = (draws(1.0), draws(2.0));
+        // A new sampler draws at temperature 1.
+        let mut plain = ActionSampler::new(3);
+        let plain: Vec<_> = (0..200)
+            .map(|_| plain.command(ActionDistribution::Clipped, &mean, &std))
+            .collect();
+        assert_eq!(one, plain);
+        // Same normal draws, twice the deviation from the mean command (0.12 m/s forward).
+        for (a, b) in one.iter().zip(&two) {
+            assert!(
+                ((b.forward - 0.12) - 2.0 * (a.forward - 0.12)).abs() < 1e-5,
+                "{a:?} {b:?}"
+            );
+            assert!((b.lateral - 2.0 * a.lateral).abs() < 1e-5, "{a:?} {b:?}");
+        }
     }
 
     #[test]

@@ -163,7 +163,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let lockstep = args.fast || mppi.is_some();
     // Robot r's `--sample-seed`, when commands are sampled.
     let (sample, episode_seed) = (args.sample, config.seed);
-    let sample_seed = move |robot: u32| sample.then(|| ActionSampler::seed_for(episode_seed, RobotId(robot)));
+    let sample_seed = move |robot: u32| {
+        sample.then(|| super::Sampling {
+            seed: ActionSampler::seed_for(episode_seed, RobotId(robot)),
+            temperature: 1.0,
+        })
+    };
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
         // 1. A server on a free loopback port, recording into the output folder.

@@ -9,6 +9,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use towline_core::policy::ActionSampler;
+
+use super::Sampling;
 use towline_server::grpc;
 use towline_server::host::hosted::EpisodeInfo;
 use towline_server::host::registry::{CreatedEpisode, Host, Limits, ServerTokens};
@@ -75,9 +77,9 @@ impl Embedded {
 /// Runs the created episode with one agent process per seat, seat i
 /// connecting to `urls[i]` and running `policy`, until it ends (or its time
 /// limit plus a minute of wall time passes); closes it and waits for its
-/// agents. With `sample_episode_seed` (the episode's seed) every agent
-/// samples its commands, robot r with [`ActionSampler::seed_for`] of it, as
-/// in-process evaluation does; with `shield` every agent runs behind the
+/// agents. With `sampling` (its seed the episode's) every agent samples
+/// its commands at its temperature, robot r seeded with
+/// [`ActionSampler::seed_for`] of it, as in-process evaluation does; with `shield` every agent runs behind the
 /// safety shield. Its final info.
 pub async fn run_with_agents(
     host: &Arc<Host>,
@@ -85,13 +87,24 @@ pub async fn run_with_agents(
     urls: &[String],
     exe: &Path,
     policy: &str,
-    sample_episode_seed: Option<u64>,
+    sampling: Option<Sampling>,
     shield: bool,
 ) -> Result<EpisodeInfo> {
     let mut agents = Vec::with_capacity(created.seats.len());
     for ((robot, token), url) in created.seats.iter().zip(urls) {
-        let sample_seed = sample_episode_seed.map(|s| ActionSampler::seed_for(s, *robot));
-        agents.push(super::spawn_agent(exe, url, token, policy, sample_seed, shield, true)?);
+        let robot_sampling = sampling.map(|s| Sampling {
+            seed: ActionSampler::seed_for(s.seed, *robot),
+            ..s
+        });
+        agents.push(super::spawn_agent(
+            exe,
+            url,
+            token,
+            policy,
+            robot_sampling,
+            shield,
+            true,
+        )?);
     }
     let hosted = host.episode(created.id)?;
     let limit = Duration::from_secs_f32(hosted.time_limit() + 60.0);

@@ -73,6 +73,11 @@ pub struct EvalArgs {
     /// same one).
     #[arg(long)]
     pub sample: bool,
+    /// With `--sample`, every std of the policy's Gaussian times this
+    /// before drawing (1: the policy's own distribution; 0.5 half as wide,
+    /// 2 twice): how the table moves with the exploration noise.
+    #[arg(long, default_value_t = 1.0)]
+    pub sample_temperature: f32,
     /// How the robots' force limit applies: `body-axes` (forward and lateral
     /// each limited, the default physics), `norm` (the force's norm
     /// limited, the former default physics) or `traction` (the body's own
@@ -146,6 +151,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
     } else {
         super::check_sample(args.sample, &args.policy)?;
     }
+    check_temperature(args)?;
     if args.decentralized && args.policy != "baseline" && onnx.is_none() {
         bail!(
             "--decentralized runs `towline agent` processes, which take `baseline` or an ONNX file; for a run folder pass its actor.onnx"
@@ -166,7 +172,9 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
     let make = |learned: &Option<std::sync::Arc<towline_trainer::nets::Actor>>,
                 sample_seed: u64|
      -> Box<dyn towline_core::policy::Policy> {
-        let sampler = args.sample.then(|| ActionSampler::new(sample_seed));
+        let sampler = args
+            .sample
+            .then(|| ActionSampler::new(sample_seed).with_temperature(args.sample_temperature));
         if let Some(path) = &onnx {
             return match towline_agent::onnx_policy::OnnxPolicy::load(path) {
                 Ok(p) => Box::new(p.sampled(sampler)),
@@ -264,10 +272,10 @@ pub fn evaluate(args: &EvalArgs) -> Result<Evaluation> {
             ),
             None => String::new(),
         },
-        if args.sample {
-            " (commands sampled from its Gaussian)"
-        } else {
-            ""
+        match (args.sample, args.sample_temperature) {
+            (true, t) if t != 1.0 => format!(" (commands sampled from its Gaussian, every std × {t})"),
+            (true, _) => " (commands sampled from its Gaussian)".to_string(),
+            (false, _) => String::new(),
         },
         if args.shield { " behind the safety shield" } else { "" },
         args.maps,
@@ -353,6 +361,19 @@ fn centralized(
         .collect()
 }
 
+/// `--sample-temperature` other than 1 needs `--sample`, and is a
+/// positive number.
+fn check_temperature(args: &EvalArgs) -> Result<()> {
+    let t = args.sample_temperature;
+    if !(t.is_finite() && t > 0.0) {
+        bail!("--sample-temperature: {t} is not a positive factor on the std");
+    }
+    if t != 1.0 && !args.sample {
+        bail!("--sample-temperature: scales the std of sampled commands; add --sample");
+    }
+    Ok(())
+}
+
 /// Writes table.md, table.json, table.png and episodes.csv into
 /// `args.out`, atomically.
 pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
@@ -365,6 +386,7 @@ pub fn write(args: &EvalArgs, e: &Evaluation) -> Result<()> {
         "centralized": centralized_config(&args.policy)?,
         "scenario": args.scenario,
         "sampled": args.sample,
+        "sample_temperature": args.sample.then_some(args.sample_temperature),
         "force_limit": args.force_limit.name(),
         "first_seed": args.first_seed,
         "randomization": e.randomization,
@@ -438,7 +460,7 @@ fn decentralized(
     exe: &std::path::Path,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<EpisodeMetrics>> {
-    let shield = args.shield;
+    let (shield, temperature) = (args.shield, args.sample_temperature);
     let (policy, sample) = if baseline {
         ("baseline", false)
     } else {
@@ -477,7 +499,7 @@ fn decentralized(
                     &vec![url; robots],
                     &exe,
                     &policy,
-                    sample.then_some(seed),
+                    sample.then_some(super::Sampling { seed, temperature }),
                     shield,
                 )
                 .await?;

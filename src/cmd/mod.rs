@@ -70,8 +70,18 @@ pub fn check_sample(sample: bool, policy: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// How an agent draws its commands from the policy's Gaussian
+/// (`towline agent --sample-seed` and `--sample-temperature`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sampling {
+    /// The seed of its draws.
+    pub seed: u64,
+    /// The factor on every std (1: the policy's own distribution).
+    pub temperature: f32,
+}
+
 /// Spawns `towline agent` (this same binary) for one seat, its token in the
-/// environment rather than on the command line; with `sample_seed` it draws
+/// environment rather than on the command line; with `sampling` it draws
 /// its commands from the policy's Gaussian; with `shield` its commands pass
 /// the safety shield; `quiet` drops its stderr.
 pub fn spawn_agent(
@@ -79,14 +89,15 @@ pub fn spawn_agent(
     url: &str,
     token: &str,
     policy: &str,
-    sample_seed: Option<u64>,
+    sampling: Option<Sampling>,
     shield: bool,
     quiet: bool,
 ) -> Result<Child> {
     let mut command = std::process::Command::new(exe);
     command.args(["agent", "--server", url, "--policy", policy]);
-    if let Some(seed) = sample_seed {
-        command.args(["--sample-seed", &seed.to_string()]);
+    if let Some(s) = sampling {
+        command.args(["--sample-seed", &s.seed.to_string()]);
+        command.args(["--sample-temperature", &s.temperature.to_string()]);
     }
     if shield {
         command.arg("--shield");

@@ -135,6 +135,7 @@ pub fn run(args: ShipArgs) -> Result<()> {
         no_baseline: false,
         decentralized: false,
         sample: args.sample,
+        sample_temperature: 1.0,
         force_limit,
         shield: args.shield,
         pictures: 0,

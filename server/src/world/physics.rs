@@ -982,4 +982,35 @@ mod tests {
             }
         );
     }
+
+    #[test]
+    fn a_robot_yanking_its_cable_moves_a_load_too_heavy_to_pull() {
+        // 4 kg needs 19.6 N, twice one robot's pull under `traction`: held
+        // when pulled steadily. Backing up for half a second slackens the
+        // cable; pulling away again, the robot reaches speed on its body
+        // force (24 N) and the cable snaps taut, handing the load part of
+        // the robot's momentum. The force limits bound forces, not impulses.
+        let moved = |yank: bool| {
+            let (r, a) = pullers(1);
+            let mut p = scene_with(&r, a, 4.0);
+            p.sim.force_limit = ForceLimit::Traction;
+            for t in 0..200 {
+                let back = yank && (t / 5) % 2 == 1;
+                let twist = if back {
+                    Twist {
+                        forward: -0.3,
+                        ..FORWARD
+                    }
+                } else {
+                    FORWARD
+                };
+                p.set_commands(&[(RobotId(0), twist)]);
+                assert_eq!(p.step(), None, "unexpected contact");
+            }
+            (p.load_pose().position() - Vec2::new(10.0, 10.0)).length()
+        };
+        let (steady, yanked) = (moved(false), moved(true));
+        assert!(steady < 0.05, "pulled steadily, 4 kg moved {steady} m in 20 s");
+        assert!(yanked > 0.4, "yanked, 4 kg moved only {yanked} m in 20 s");
+    }
 }
