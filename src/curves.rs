@@ -229,9 +229,12 @@ fn draw<DB: DrawingBackend>(
             .y_label_area_size(55)
             .build_cartesian_2d(xlo..xhi, lo..hi)
             .map_err(|e| err(&e))?;
+        // Whole-number x (team sizes) over a short range: one label per value.
+        let whole = points().all(|(x, _)| x.fract() == 0.0) && xhi - xlo <= 16.0;
         chart
             .configure_mesh()
             .x_desc(x_label)
+            .x_labels(if whole { (xhi - xlo) as usize + 1 } else { 10 })
             .x_label_formatter(&|x| compact(*x))
             .y_label_formatter(&|y| compact(*y))
             .label_style(("sans-serif", 12))
