@@ -50,7 +50,7 @@ pub struct AgentArgs {
 /// Runs one agent until its episode ends. Prints how it ended.
 pub fn run(args: AgentArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let t = args.sample_temperature;
-    if !(t.is_finite() && t > 0.0) || (t != 1.0 && args.sample_seed.is_none()) {
+    if !ActionSampler::is_temperature(t) || (t != 1.0 && args.sample_seed.is_none()) {
         return Err(format!("--sample-temperature: {t} needs --sample-seed and a positive factor on the std").into());
     }
     let sampler = args.sample_seed.map(|s| ActionSampler::new(s).with_temperature(t));

@@ -144,8 +144,13 @@ impl ActionSampler {
         }
     }
 
+    /// Whether `t` can be a temperature: finite and positive.
+    pub fn is_temperature(t: f32) -> bool {
+        t.is_finite() && t > 0.0
+    }
+
     /// The same sampler drawing with every std scaled by `temperature`
-    /// (1: the policy's own distribution).
+    /// (1: the policy's own distribution; see [`Self::is_temperature`]).
     pub fn with_temperature(mut self, temperature: f32) -> Self {
         self.temperature = temperature;
         self

@@ -9,11 +9,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use towline_core::policy::ActionSampler;
-
-use super::Sampling;
 use towline_server::grpc;
 use towline_server::host::hosted::EpisodeInfo;
 use towline_server::host::registry::{CreatedEpisode, Host, Limits, ServerTokens};
+
+use super::Sampling;
 
 /// A gRPC server on an ephemeral loopback port, stopped on [`Embedded::stop`].
 pub struct Embedded {
@@ -79,8 +79,8 @@ impl Embedded {
 /// limit plus a minute of wall time passes); closes it and waits for its
 /// agents. With `sampling` (its seed the episode's) every agent samples
 /// its commands at its temperature, robot r seeded with
-/// [`ActionSampler::seed_for`] of it, as in-process evaluation does; with `shield` every agent runs behind the
-/// safety shield. Its final info.
+/// [`ActionSampler::seed_for`] of it, as in-process evaluation does; with
+/// `shield` every agent runs behind the safety shield. Its final info.
 pub async fn run_with_agents(
     host: &Arc<Host>,
     created: &CreatedEpisode,

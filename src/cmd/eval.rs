@@ -365,7 +365,7 @@ fn centralized(
 /// positive number.
 fn check_temperature(args: &EvalArgs) -> Result<()> {
     let t = args.sample_temperature;
-    if !(t.is_finite() && t > 0.0) {
+    if !ActionSampler::is_temperature(t) {
         bail!("--sample-temperature: {t} is not a positive factor on the std");
     }
     if t != 1.0 && !args.sample {

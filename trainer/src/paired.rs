@@ -95,25 +95,23 @@ pub fn read_episodes(file: &str, text: &str) -> Result<Vec<EpisodeEnd>, PairedEr
     for (k, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
         let number = k + 2;
         let mut right: Vec<&str> = line.rsplitn(COLUMNS.len(), ',').collect();
-        if right.len() < COLUMNS.len() {
-            return Err(err(
-                number,
-                format!("{} columns, expected {}", right.len(), COLUMNS.len()),
-            ));
-        }
         right.reverse();
-        let field = |name: &str| right[COLUMNS.iter().position(|c| *c == name).unwrap_or(0)];
-        let robots = field("robots")
+        // The columns in file order; the label is whatever precedes the rest.
+        let columns: [&str; COLUMNS.len()] = right
+            .try_into()
+            .map_err(|short: Vec<&str>| err(number, format!("{} columns, expected {}", short.len(), COLUMNS.len())))?;
+        let [policy, robots, _map, seed, end, ..] = columns;
+        let robots = robots
             .parse()
-            .map_err(|_| err(number, format!("robots: {:?} is not a team size", field("robots"))))?;
-        let seed = field("seed")
+            .map_err(|_| err(number, format!("robots: {robots:?} is not a team size")))?;
+        let seed = seed
             .parse()
-            .map_err(|_| err(number, format!("seed: {:?} is not a seed", field("seed"))))?;
+            .map_err(|_| err(number, format!("seed: {seed:?} is not a seed")))?;
         episodes.push(EpisodeEnd {
-            policy: field("policy").to_string(),
+            policy: policy.to_string(),
             robots,
             seed,
-            reached_goal: field("end") == "goal",
+            reached_goal: end == "goal",
         });
     }
     Ok(episodes)
