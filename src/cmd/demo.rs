@@ -144,6 +144,8 @@ fn all_agents_gone(agents: &mut [(u32, Child)]) -> Option<String> {
     Some(gone.join(", "))
 }
 
+/// Runs the demo episode to its end, prints its outcome and writes its
+/// trajectory picture and replay.
 pub fn run(args: DemoArgs) -> Result<()> {
     let schedule = args.events.iter().map(|e| parse_event(e)).collect::<Result<Vec<_>>>()?;
     let mut config = args.episode.config()?;
