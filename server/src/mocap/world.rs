@@ -209,11 +209,7 @@ impl World for MocapWorld {
 
     fn set_commands(&mut self, commands: &[(RobotId, Twist)]) {
         for r in &mut self.robots {
-            r.command = commands
-                .iter()
-                .find(|(id, _)| *id == r.id)
-                .map(|c| c.1)
-                .unwrap_or_default();
+            r.command = Twist::for_robot(commands, r.id);
         }
     }
 

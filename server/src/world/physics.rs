@@ -271,11 +271,7 @@ impl Physics {
     /// listed keep a zero command.
     pub fn set_commands(&mut self, commands: &[(RobotId, Twist)]) {
         for r in &mut self.robots {
-            r.command = commands
-                .iter()
-                .find(|(id, _)| *id == r.id)
-                .map(|c| c.1)
-                .unwrap_or_default();
+            r.command = Twist::for_robot(commands, r.id);
         }
     }
 
